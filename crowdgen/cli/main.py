@@ -1,0 +1,50 @@
+"""Entry point of the ``crowdgen`` command."""
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from crowdgen.errors import CrowdgenError
+
+# Modules that contribute sub-commands, each with ``register(subparsers)``.
+COMMAND_MODULES = (
+    "crowdgen.face.cli",
+    "crowdgen.impression.cli",
+)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="crowdgen",
+        description="Generate 3D faces and crowds that give chosen personality impressions.",
+    )
+    sub = parser.add_subparsers(dest="group", metavar="COMMAND")
+    sub.required = True
+    for name in COMMAND_MODULES:
+        try:
+            module = importlib.import_module(name)
+        except ModuleNotFoundError as exc:  # a stage not built yet
+            if exc.name == name:
+                continue
+            raise
+        module.register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        code = args.func(args)
+    except CrowdgenError as exc:
+        print(f"crowdgen: error: {exc.format()}", file=sys.stderr)
+        return exc.exit_code
+    except KeyboardInterrupt:
+        print("crowdgen: interrupted", file=sys.stderr)
+        return 130
+    return int(code or 0)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,45 @@
+"""Landmark vertices: the 68-point iBUG convention and dlib's 5-point subset.
+
+The vertex of each landmark was found by running dlib's 68-point predictor on
+renders of several macro faces and taking, per landmark, the visible vertex
+nearest to the detections (``scripts/fit_landmarks.py`` regenerates the file).
+The 5-point set follows dlib's ``shape_predictor_5_face_landmarks`` order:
+outer and inner corner of the image-left eye, then of the image-right eye,
+then the bottom of the nose.
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from importlib import resources
+
+import numpy as np
+
+from crowdgen.errors import AssetError
+
+LANDMARK_FILE = "landmarks.json"
+#: iBUG-68 indices that correspond to dlib's 5 points.
+FIVE_FROM_68 = (36, 39, 45, 42, 33)
+
+
+@dataclass(frozen=True)
+class LandmarkSet:
+    ibug68: np.ndarray  # (68,) head-vertex indices
+    five: np.ndarray  # (5,)
+    meta: dict
+
+
+def load_landmarks() -> LandmarkSet | None:
+    """The shipped landmark vertices, or None while they have not been fitted yet."""
+    path = resources.files("crowdgen.data").joinpath(LANDMARK_FILE)
+    if not path.is_file():
+        return None
+    try:
+        data = json.loads(path.read_text())
+        ibug = np.asarray(data["ibug68"], dtype=np.int64)
+        five = np.asarray(data["five"], dtype=np.int64)
+    except (ValueError, KeyError) as exc:
+        raise AssetError(f"malformed landmark file: {exc}", where=str(path)) from exc
+    if ibug.shape != (68,) or five.shape != (5,):
+        raise AssetError("landmark file must list 68 and 5 vertices", where=str(path))
+    return LandmarkSet(ibug, five, data.get("meta", {}))

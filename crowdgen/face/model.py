@@ -1,0 +1,298 @@
+"""The region face model: θ ↔ mesh and texture, attributes, macro identity.
+
+``FaceModel`` holds the arrays built by :mod:`crowdgen.face.build` and offers
+pure array operations over them:
+
+* ``geometry(face)`` / ``texture(face)``: the exact parametric face,
+  ``V0 + Σ w_k(macro) D_k + Σ β_a ΔV_a`` and ``T_skin + Σ s_l F_l c_l``;
+* ``encode`` / ``decode``: the paper's θ = (v₁…v₈, t₁…t₈), per-region PCA
+  coefficients in units of each component's population standard deviation;
+* ``attribute_delta_theta``: attribute deltas expressed in θ space.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import time
+from dataclasses import dataclass, field
+from functools import cached_property
+from pathlib import Path
+
+import numpy as np
+
+from crowdgen.errors import AssetError, ValueRangeError, unknown_name
+from crowdgen.face import build as build_mod
+from crowdgen.face import texture as tex
+from crowdgen.face.catalogue import BETA_RANGE, AttributeSpec, texture_attributes
+from crowdgen.face.macro import Macro, macro_weights
+from crowdgen.face.regions import REGIONS
+
+
+@dataclass(frozen=True)
+class Face:
+    """A parametric face: macro identity, skin tone and attribute values β."""
+
+    macro: Macro = field(default_factory=Macro)
+    skin_tone: float = 0.5  # 0 lightest … 1 darkest within the ethnicity mix
+    attributes: dict[str, float] = field(default_factory=dict)
+
+    def to_dict(self) -> dict:
+        return {"macro": self.macro.to_dict(), "skin_tone": self.skin_tone, "attributes": dict(self.attributes)}
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "Face":
+        return cls(Macro.from_dict(data.get("macro", {})), float(data.get("skin_tone", 0.5)),
+                   {str(k): float(v) for k, v in data.get("attributes", {}).items()})
+
+
+class FaceModel:
+    """Arrays of the face model and the pure functions over them."""
+
+    def __init__(self, arrays: dict[str, np.ndarray], meta: dict):
+        self.arrays = arrays
+        self.meta = meta
+        a = arrays
+        self.n_components = int(meta["config"]["n_components"])
+        self.texture_size = int(meta["config"]["texture_size"])
+        self.v0 = a["v0"].astype(np.float64)
+        self.triangles = a["triangles"]
+        self.triangle_uv = a["triangle_uv"]
+        self.triangle_part = a["triangle_part"]
+        self.uvs = a["uvs"]
+        self.part = a["part"]
+        self.region = a["region"]
+        self.macro_deltas = a["macro_deltas"]
+        self.attr_geom = a["attr_geom"]
+        self.layer_fields = a["layer_fields"]
+        self.detail = a["detail"]
+        self.texel_map = tex.TexelMap(
+            self.texture_size, a["texel_flat"], a["texel_triangle"], a["texel_bary"], a["texel_region"],
+            a["texel_pad_index"], a["texel_pad_source"],
+        )
+        geo_specs = [AttributeSpec(**{**d, "sources": tuple(d["sources"])}) for d in meta["geometry_attributes"]]
+        self.attributes: list[AttributeSpec] = geo_specs + texture_attributes()
+        self._index = {s.name: i for i, s in enumerate(self.attributes)}
+        self._n_geometry = len(geo_specs)
+        self._layer_index = {name: i for i, name in enumerate(tex.LAYER_NAMES)}
+        self._colours = np.array([tex.LAYER_COLOURS[n] for n in tex.LAYER_NAMES])
+        m = self.n_components
+        self._geo_blocks = [
+            (a[f"pca_geom_index_{r}"], a[f"pca_geom_mean_{r}"].astype(np.float64),
+             a[f"pca_geom_basis_{r}"].astype(np.float64), a[f"pca_geom_sdev_{r}"].astype(np.float64))
+            for r in range(len(REGIONS))
+        ]
+        self._tex_blocks = [
+            (a[f"pca_tex_index_{r}"], a[f"pca_tex_mean_{r}"].astype(np.float64),
+             a[f"pca_tex_basis_{r}"].astype(np.float64), a[f"pca_tex_sdev_{r}"].astype(np.float64))
+            for r in range(len(REGIONS))
+        ]
+        self.theta_size = 2 * len(REGIONS) * m
+
+    # ----------------------------------------------------------------- naming
+    @property
+    def attribute_names(self) -> list[str]:
+        return [s.name for s in self.attributes]
+
+    def attribute(self, name: str) -> AttributeSpec:
+        try:
+            return self.attributes[self._index[name]]
+        except KeyError:
+            raise unknown_name("attribute", name, self._index) from None
+
+    def check_beta(self, name: str, beta: float) -> float:
+        self.attribute(name)
+        try:
+            value = float(beta)
+        except (TypeError, ValueError):
+            raise ValueRangeError(f"attribute {name!r}: β must be a number, got {beta!r}") from None
+        lo, hi = BETA_RANGE
+        if not (lo <= value <= hi) or not np.isfinite(value):
+            raise ValueRangeError(f"attribute {name!r}: β = {value} is outside [{lo}, {hi}]",
+                                  hint="β = ±1 is the full MakeHuman target; larger values are caricature")
+        return value
+
+    # ------------------------------------------------------- parametric faces
+    def macro_geometry(self, macro: Macro) -> np.ndarray:
+        """(n, 3) vertices of a macro face, no attributes applied."""
+        w = macro_weights(macro)
+        nz = np.flatnonzero(w)
+        return self.v0 + np.tensordot(w[nz], self.macro_deltas[nz], axes=1)
+
+    def attribute_delta(self, name: str) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """(ΔV_a (n, 3) or None, ΔT_a (P, 3) or None) of one attribute at β = 1."""
+        i = self._index.get(name)
+        if i is None:
+            raise unknown_name("attribute", name, self._index)
+        if i < self._n_geometry:
+            return self.attr_geom[i].astype(np.float64), None
+        spec = self.attributes[i]
+        layer = self._layer_index[spec.sources[0]]
+        sign = 1.0 if spec.direction == "+" else -1.0
+        return None, sign * self.layer_fields[layer][:, None].astype(np.float64) * self._colours[layer]
+
+    def _betas(self, face: Face) -> tuple[np.ndarray, np.ndarray]:
+        geo = np.zeros(self._n_geometry)
+        layers = np.zeros(len(tex.LAYER_NAMES))
+        for name, beta in face.attributes.items():
+            value = self.check_beta(name, beta)
+            i = self._index[name]
+            if i < self._n_geometry:
+                geo[i] += value
+            else:
+                spec = self.attributes[i]
+                layers[self._layer_index[spec.sources[0]]] += value if spec.direction == "+" else -value
+        return geo, layers
+
+    def geometry(self, face: Face) -> np.ndarray:
+        geo, _ = self._betas(face)
+        nz = np.flatnonzero(geo)
+        out = self.macro_geometry(face.macro)
+        if nz.size:
+            out = out + np.tensordot(geo[nz], self.attr_geom[nz].astype(np.float64), axes=1)
+        return out
+
+    def texture(self, face: Face) -> np.ndarray:
+        """(P, 3) albedo of the head texels (sRGB, nominally in [0, 1])."""
+        if not 0.0 <= face.skin_tone <= 1.0:
+            raise ValueRangeError(f"skin_tone must be in [0, 1], got {face.skin_tone}")
+        _, layers = self._betas(face)
+        skin = tex.skin_colour(face.macro.ethnicity, face.skin_tone)
+        strengths = tex.baseline_strengths(face.macro.gender, face.macro.age_years) + layers
+        return tex.compose_texture(skin, strengths, self.layer_fields, self.detail).astype(np.float64)
+
+    # -------------------------------------------------------------- θ space
+    def encode(self, vertices: np.ndarray, texture: np.ndarray) -> np.ndarray:
+        """Project a mesh (n, 3) and texture (P, 3) into θ (16·m,)."""
+        v = [((vertices[idx].ravel() - mu) @ basis) / sd for idx, mu, basis, sd in self._geo_blocks]
+        t = [((texture[idx].ravel() - mu) @ basis) / sd for idx, mu, basis, sd in self._tex_blocks]
+        return np.concatenate(v + t)
+
+    def encode_face(self, face: Face) -> np.ndarray:
+        return self.encode(self.geometry(face), self.texture(face))
+
+    def split_theta(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """θ → (v (8, m), t (8, m))."""
+        theta = np.asarray(theta, dtype=np.float64)
+        if theta.shape != (self.theta_size,):
+            raise ValueRangeError(f"θ must have {self.theta_size} values, got shape {theta.shape}")
+        m = self.n_components
+        half = len(REGIONS) * m
+        return theta[:half].reshape(len(REGIONS), m), theta[half:].reshape(len(REGIONS), m)
+
+    def decode_geometry(self, theta: np.ndarray) -> np.ndarray:
+        v, _ = self.split_theta(theta)
+        out = np.empty((len(self.v0), 3))
+        for r, (idx, mu, basis, sd) in enumerate(self._geo_blocks):
+            out[idx] = (mu + basis @ (v[r] * sd)).reshape(-1, 3)
+        return out
+
+    def decode_texture(self, theta: np.ndarray) -> np.ndarray:
+        _, t = self.split_theta(theta)
+        out = np.empty((self.texel_map.n_texels, 3))
+        for r, (idx, mu, basis, sd) in enumerate(self._tex_blocks):
+            out[idx] = (mu + basis @ (t[r] * sd)).reshape(-1, 3)
+        return out
+
+    def decode(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return self.decode_geometry(theta), self.decode_texture(theta)
+
+    def attribute_delta_theta(self, name: str) -> np.ndarray:
+        """Δθ_a: the attribute's delta projected into its region's θ block."""
+        i = self._index.get(name)
+        if i is None:
+            raise unknown_name("attribute", name, self._index)
+        return self._delta_theta_table[i]
+
+    @cached_property
+    def _delta_theta_table(self) -> np.ndarray:
+        m = self.n_components
+        half = len(REGIONS) * m
+        table = np.zeros((len(self.attributes), self.theta_size))
+        for i, spec in enumerate(self.attributes):
+            r = spec.region_index
+            dv, dt = self.attribute_delta(spec.name)
+            if dv is not None:
+                idx, _, basis, sd = self._geo_blocks[r]
+                table[i, r * m : (r + 1) * m] = (dv[idx].ravel() @ basis) / sd
+            else:
+                idx, _, basis, sd = self._tex_blocks[r]
+                table[i, half + r * m : half + (r + 1) * m] = (dt[idx].ravel() @ basis) / sd
+        return table
+
+    # ------------------------------------------------------------ utilities
+    def texture_image(self, texture: np.ndarray) -> np.ndarray:
+        return tex.texture_image(texture, self.texel_map)
+
+    def region_vertices(self, region: str) -> np.ndarray:
+        return np.flatnonzero(self.region == REGIONS.index(region))
+
+    @cached_property
+    def landmarks(self):
+        from crowdgen.face.landmarks import load_landmarks
+
+        return load_landmarks()
+
+
+# --------------------------------------------------------------------- cache
+def default_model_path(config: build_mod.BuildConfig | None = None) -> Path:
+    config = config or build_mod.BuildConfig()
+    return build_mod.cache_dir() / f"face_model_v{build_mod.MODEL_FORMAT_VERSION}_{build_mod.build_key(config)}.npz"
+
+
+def save_model(arrays: dict[str, np.ndarray], meta: dict, path: Path) -> None:
+    """Write the model atomically with a SHA-256 checksum sidecar."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
+    with open(tmp, "wb") as fh:
+        np.savez(fh, __meta__=np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8), **arrays)
+    digest = hashlib.sha256(tmp.read_bytes()).hexdigest()
+    os.replace(tmp, path)
+    path.with_name(path.name + ".sha256").write_text(digest + "\n")
+
+
+def load_model_file(path: Path) -> FaceModel:
+    """Load a model file, refusing it if its checksum does not match."""
+    path = Path(path)
+    sidecar = path.with_name(path.name + ".sha256")
+    try:
+        data = path.read_bytes()
+        expected = sidecar.read_text().strip()
+    except OSError as exc:
+        raise AssetError(f"cannot read face model: {exc.strerror}", where=str(path)) from exc
+    if hashlib.sha256(data).hexdigest() != expected:
+        raise AssetError("face model file is corrupt (checksum mismatch)", where=str(path),
+                         hint="delete it; it is rebuilt on next use")
+    import io
+
+    with np.load(io.BytesIO(data), allow_pickle=False) as npz:
+        arrays = {k: npz[k] for k in npz.files}
+    meta = json.loads(arrays.pop("__meta__").tobytes())
+    return FaceModel(arrays, meta)
+
+
+_DEFAULT: FaceModel | None = None
+
+
+def load_face_model(path: str | Path | None = None, *, progress=None) -> FaceModel:
+    """The default face model, built into the cache on first use (~10 s)."""
+    global _DEFAULT
+    if path is not None:
+        return load_model_file(Path(path))
+    if _DEFAULT is not None:
+        return _DEFAULT
+    target = default_model_path()
+    if not target.exists():
+        t0 = time.perf_counter()
+        arrays, meta = build_mod.build_arrays(build_mod.BuildConfig(), progress=progress)
+        save_model(arrays, meta, target)
+        if progress:
+            progress(f"face model built in {time.perf_counter() - t0:.1f} s → {target}")
+    try:
+        _DEFAULT = load_model_file(target)
+    except AssetError:
+        target.unlink(missing_ok=True)  # corrupt cache entry: rebuild once
+        arrays, meta = build_mod.build_arrays(build_mod.BuildConfig(), progress=progress)
+        save_model(arrays, meta, target)
+        _DEFAULT = load_model_file(target)
+    return _DEFAULT
