@@ -173,12 +173,21 @@ def build_arrays(config: BuildConfig = BuildConfig(), progress=None) -> tuple[di
     )
 
     log("regions")
+    # A vertex goes to the region whose targets move it most; targets that act on
+    # a small area (lip middle, chin cleft) outrank broad ones (chin height, jaw
+    # jut), else broad targets would swallow the small features they also move.
     influence = np.zeros((n, len(regions.REGIONS) - 1))
+    claimed = np.zeros((n, len(regions.REGIONS) - 1), dtype=bool)
+    supports = {i: max(int((_relative(d) >= regions.CLAIM_THRESHOLD).sum()), 1) for i, d in enumerate(raw)}
+    typical = float(np.median(list(supports.values())))
     for r, name in enumerate(regions.REGIONS[:-1]):
-        for s, delta in zip(geo_specs, raw):
+        for i, (s, delta) in enumerate(zip(geo_specs, raw)):
             if s.region == name:
-                influence[:, r] = np.maximum(influence[:, r], _relative(delta))
+                rel = _relative(delta)
+                claimed[:, r] |= rel >= regions.CLAIM_THRESHOLD
+                influence[:, r] = np.maximum(influence[:, r], rel * np.sqrt(typical / supports[i]))
     influence[topo.part != 0] = 0.0
+    influence[~claimed] = 0.0
     fixed = {
         regions.REGIONS.index("eyes"): np.flatnonzero(topo.part == 1),
         regions.REGIONS.index("mouth"): np.flatnonzero(topo.part == 2),

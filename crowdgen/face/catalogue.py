@@ -144,7 +144,7 @@ TEXTURE_LAYERS: dict[str, tuple[str, str, str]] = {
     "cheek-freckles": ("cheeks", "cheeks more freckled", "cheeks less freckled"),
     "nose-redness": ("nose", "nose redder", "nose paler"),
     "nose-shine": ("nose", "nose brighter", "nose duller"),
-    "forehead-lines": ("face_contour", "forehead lines deeper", "forehead lines fainter"),
+    "forehead-lines": ("eyebrows", "forehead lines deeper", "forehead lines fainter"),
     "temple-shadow": ("face_contour", "temples darker", "temples lighter"),
     "chin-shadow": ("chin", "chin darker", "chin lighter"),
     "nasolabial-shadow": ("cheeks", "nasolabial folds darker", "nasolabial folds lighter"),

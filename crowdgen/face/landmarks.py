@@ -4,7 +4,7 @@ The vertex of each landmark was found by running dlib's 68-point predictor on
 renders of several macro faces and taking, per landmark, the visible vertex
 nearest to the detections (``scripts/fit_landmarks.py`` regenerates the file).
 The 5-point set follows dlib's ``shape_predictor_5_face_landmarks`` order:
-outer and inner corner of the image-left eye, then of the image-right eye,
+outer and inner corner of the subject's left eye (image right), then of the right eye,
 then the bottom of the nose.
 """
 from __future__ import annotations
@@ -19,7 +19,7 @@ from crowdgen.errors import AssetError
 
 LANDMARK_FILE = "landmarks.json"
 #: iBUG-68 indices that correspond to dlib's 5 points.
-FIVE_FROM_68 = (36, 39, 45, 42, 33)
+FIVE_FROM_68 = (45, 42, 36, 39, 33)
 
 
 @dataclass(frozen=True)

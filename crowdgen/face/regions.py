@@ -40,14 +40,14 @@ FALLOFF_RINGS = 3
 def assign_regions(influence: np.ndarray, adjacency: sp.csr_matrix, fixed: dict[int, np.ndarray]) -> np.ndarray:
     """Partition vertices from per-region relative influence.
 
-    ``influence`` is (n, 7) for the local regions (``REGIONS[:-1]``), each entry
-    the largest relative displacement any of that region's targets gives the
-    vertex. ``fixed`` maps a region index to vertices that must belong to it
+    ``influence`` is (n, 7) for the local regions (``REGIONS[:-1]``): a claim
+    score, 0 where none of that region's targets moves the vertex by at least
+    :data:`CLAIM_THRESHOLD` of its peak. ``fixed`` maps a region index to vertices that must belong to it
     (eyeballs, teeth). Returns (n,) region indices into :data:`REGIONS`.
     """
     n = influence.shape[0]
     contour = len(REGIONS) - 1
-    label = np.where(influence.max(axis=1) >= CLAIM_THRESHOLD, influence.argmax(axis=1), contour)
+    label = np.where(influence.max(axis=1) > 0, influence.argmax(axis=1), contour)
     one_hot = np.zeros((n, len(REGIONS)))
     for _ in range(SMOOTHING_ROUNDS):
         one_hot[:] = 0
@@ -55,7 +55,7 @@ def assign_regions(influence: np.ndarray, adjacency: sp.csr_matrix, fixed: dict[
         votes = adjacency @ one_hot + one_hot
         # a vertex only switches to a region that claims it or to the contour
         allowed = np.zeros_like(votes, dtype=bool)
-        allowed[:, :contour] = influence >= CLAIM_THRESHOLD * 0.5
+        allowed[:, :contour] = influence > 0
         allowed[:, contour] = True
         label = np.where(allowed, votes, -1).argmax(axis=1)
     for region, vertices in fixed.items():

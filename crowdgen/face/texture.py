@@ -202,38 +202,36 @@ def layer_fields(
     hairs = 0.75 + 0.25 * np.clip(noise(0.7, 11), -2, 2) / 2
     brow_core = along * _smoothstep((1.15 - across) / 0.5) * front
     brow_wide = along * _smoothstep((1.8 - across) / 0.6) * front
-    brows = in_region("eyebrows")
 
-    lips = lip_field * in_region("mouth")
+    lips = lip_field
     mouth_y = anchors.mouth_centre[1]
     mw = anchors.mouth_half_width
     stubble = np.clip(0.6 + 0.4 * noise(0.6, 23), 0, 1.2)
     below_nose = _smoothstep((anchors.nose_tip[1] - 0.25 * er - y) / (0.5 * er))
-    moustache = below_nose * _smoothstep((y - mouth_y) / (0.25 * er)) * (1 - lip_field) * in_region("mouth")
+    moustache = below_nose * _smoothstep((y - mouth_y) / (0.25 * er)) * (1 - lip_field)
     lower_face = _smoothstep((mouth_y - 0.2 * er - y) / (0.6 * er)) * (1 - lip_field)
-    beard = lower_face * in_region("chin")
-    jaw = _smoothstep((mouth_y + 0.8 * er - y) / (1.0 * er)) * in_region("jaw")
+    beard = lower_face
+    jaw = _smoothstep((mouth_y + 0.8 * er - y) / (1.0 * er))
 
     eye_dy = y - eye_y
     eye_dx = ax - eye_x
-    under_eye = _gauss(eye_dx**2 / 1.6 + (eye_dy + 1.15 * er) ** 2, 0.45 * er) * in_region("eyes")
-    eyelid = _gauss(eye_dx**2 / 1.4 + (eye_dy - 0.85 * er) ** 2, 0.38 * er) * in_region("eyes")
+    under_eye = _gauss(eye_dx**2 / 1.6 + (eye_dy + 1.15 * er) ** 2, 0.45 * er)
+    eyelid = _gauss(eye_dx**2 / 1.4 + (eye_dy - 0.85 * er) ** 2, 0.38 * er)
 
     cheek_c = (eye_x + 0.35 * er, eye_y - 2.4 * er)
-    flush = _gauss((ax - cheek_c[0]) ** 2 + (y - cheek_c[1]) ** 2, 1.2 * er) * in_region("cheeks")
+    flush = _gauss((ax - cheek_c[0]) ** 2 + (y - cheek_c[1]) ** 2, 1.2 * er)
     freckle_dots = np.clip(noise(0.8, 37) - 1.0, 0, None)
-    freckles = freckle_dots * _gauss((ax - cheek_c[0]) ** 2 + (y - cheek_c[1] - 0.6 * er) ** 2, 1.6 * er) * in_region("cheeks")
+    freckles = freckle_dots * _gauss((ax - cheek_c[0]) ** 2 + (y - cheek_c[1] - 0.6 * er) ** 2, 1.6 * er)
     nasolabial_line = ax - (mw * 1.05 + 0.55 * (y - mouth_y))
     nasolabial = (
         _gauss(nasolabial_line**2, 0.12 * er)
         * _smoothstep((y - mouth_y + 0.4 * er) / (0.5 * er))
         * _smoothstep((anchors.nose_tip[1] - y) / (0.5 * er))
-        * in_region("cheeks")
     )
 
     tip = anchors.nose_tip
-    nose_red = _gauss((x - tip[0]) ** 2 + (y - tip[1]) ** 2 + (z - tip[2]) ** 2, 0.9 * er) * in_region("nose")
-    nose_shine = _gauss(x**2 * 4 + (y - tip[1] - 0.6 * er) ** 2, 1.0 * er) * in_region("nose")
+    nose_red = _gauss((x - tip[0]) ** 2 + (y - tip[1]) ** 2 + (z - tip[2]) ** 2, 0.9 * er)
+    nose_shine = _gauss(x**2 * 4 + (y - tip[1] - 0.6 * er) ** 2, 1.0 * er)
 
     forehead_y0 = eye_y + 2.4 * er
     lines = 0.5 + 0.5 * np.cos(2 * np.pi * (y - forehead_y0) / (0.55 * er))
@@ -243,20 +241,18 @@ def layer_fields(
         * _smoothstep((forehead_y0 + 3.0 * er - y) / (0.6 * er))
         * _smoothstep((2.6 * er - ax) / (0.8 * er))
         * front
-        * in_region("face_contour")
     )
     temples = (
         _gauss((ax - (eye_x + 2.6 * er)) ** 2 + (y - (eye_y + 1.2 * er)) ** 2, 1.3 * er)
-        * in_region("face_contour")
     )
-    chin_shadow = _gauss(x**2 + (y - anchors.chin_bottom[1] - 0.6 * er) ** 2, 1.0 * er) * in_region("chin")
-    jaw_shadow = _smoothstep((mouth_y - y) / (1.5 * er)) * _smoothstep((1 - normal_z) / 0.6) * in_region("jaw")
+    chin_shadow = _gauss(x**2 + (y - anchors.chin_bottom[1] - 0.6 * er) ** 2, 1.0 * er)
+    jaw_shadow = _smoothstep((mouth_y - y) / (1.5 * er)) * _smoothstep((1 - normal_z) / 0.6)
 
     fields = {
-        "brow-darkness": brow_core * hairs * brows,
-        "brow-density": brow_core * np.clip(noise(0.5, 13), 0, 2) / 2 * brows,
-        "brow-thickness": np.clip(brow_wide - brow_core, 0, 1) * hairs * brows,
-        "brow-warmth": brow_core * brows,
+        "brow-darkness": brow_core * hairs,
+        "brow-density": brow_core * np.clip(noise(0.5, 13), 0, 2) / 2,
+        "brow-thickness": np.clip(brow_wide - brow_core, 0, 1) * hairs,
+        "brow-warmth": brow_core,
         "lip-tint": lips,
         "lip-darkness": lips,
         "moustache-shadow": moustache * stubble,
@@ -274,7 +270,8 @@ def layer_fields(
         "nasolabial-shadow": nasolabial,
         "jaw-shadow": jaw_shadow,
     }
-    return np.stack([fields[name] for name in LAYER_NAMES]).astype(np.float32)
+    # each layer is confined to the region the catalogue gives it
+    return np.stack([fields[name] * in_region(TEXTURE_LAYERS[name][0]) for name in LAYER_NAMES]).astype(np.float32)
 
 
 def skin_colour(ethnicity: np.ndarray, tone: float) -> np.ndarray:

@@ -16,12 +16,11 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
+from crowdgen.face.landmarks import FIVE_FROM_68
 from crowdgen.errors import ImageError
 from crowdgen.impression import dlib_models
 from crowdgen.impression.geometry import geometry_features
 
-#: Indices of dlib's 5-point shape (outer/inner corner of each eye, nose base) in the 68.
-FIVE_FROM_68 = (45, 42, 36, 39, 33)
 DESCRIPTOR_DIM = 128
 #: Bump when extraction changes, so cached features are recomputed.
 EXTRACTOR_VERSION = "dlib20-hog1-chip150p025-v1"

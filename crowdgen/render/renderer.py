@@ -116,9 +116,9 @@ class FaceRenderer:
     ) -> RenderResult:
         """Render a face given its vertices (n, 3) and head-texel albedo (P, 3)."""
         pyrender = self._pyrender
-        yaw = VIEWS[view] if isinstance(view, str) else float(view)
         if isinstance(view, str) and view not in VIEWS:
             raise ValueRangeError(f"unknown view {view!r}; use one of {', '.join(VIEWS)}")
+        yaw = VIEWS[view] if isinstance(view, str) else float(view)
         framing = framing or cam.frame_face(self.model, vertices)
         posed = cam.rotate_about(vertices, framing.pivot, yaw)
         normals = vertex_normals(posed, self._all_triangles)

@@ -1,0 +1,69 @@
+"""Binary glTF (GLB) export through trimesh: one node and mesh per part."""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+import trimesh
+from PIL import Image
+from trimesh.visual.material import PBRMaterial
+from trimesh.visual.texture import TextureVisuals
+
+from crowdgen.export.parts import MeshPart, part_name, srgb_to_linear, write_atomic
+
+ROUGHNESS = 0.6
+_ARRAY_BUFFER, _ELEMENT_ARRAY_BUFFER = 34962, 34963
+
+
+def _set_buffer_view_targets(tree: dict) -> None:
+    """Mark vertex and index buffer views with their GL target (trimesh leaves it unset)."""
+    views, accessors = tree.get("bufferViews", []), tree.get("accessors", [])
+    for mesh in tree.get("meshes", []):
+        for primitive in mesh["primitives"]:
+            for accessor in primitive["attributes"].values():
+                views[accessors[accessor]["bufferView"]]["target"] = _ARRAY_BUFFER
+            if "indices" in primitive:
+                views[accessors[primitive["indices"]]["bufferView"]]["target"] = _ELEMENT_ARRAY_BUFFER
+
+
+def part_mesh(part: MeshPart, name: str) -> trimesh.Trimesh:
+    """A trimesh mesh of one part with its explicit normals and PBR material."""
+    colour = np.append(srgb_to_linear(part.base_colour), 1.0)  # glTF factors are linear
+    material = PBRMaterial(
+        name=name,
+        baseColorFactor=colour,
+        baseColorTexture=None if part.texture is None else Image.fromarray(np.ascontiguousarray(part.texture)),
+        metallicFactor=0.0,
+        roughnessFactor=ROUGHNESS,
+        doubleSided=False,
+    )
+    # UVs only where a texture reads them (an unread TEXCOORD_0 is just weight)
+    visual = TextureVisuals(uv=np.array(part.uv) if part.texture is not None else None, material=material)
+    # process=False keeps the seam-split vertices; normals passed here live in the
+    # cache, which is exported as NORMAL (never go through Trimesh.copy(): it drops them)
+    return trimesh.Trimesh(
+        vertices=np.array(part.positions), faces=np.array(part.triangles), vertex_normals=np.array(part.normals),
+        visual=visual, process=False, validate=False,
+    )
+
+
+def glb_scene(parts: Sequence[MeshPart], name_prefix: str | None = None) -> trimesh.Scene:
+    """A scene with one node per part, nodes and meshes named ``{prefix}_{part}``."""
+    scene = trimesh.Scene()
+    for part in parts:
+        name = part_name(part, name_prefix)
+        scene.add_geometry(part_mesh(part, name), node_name=name, geom_name=name)
+    return scene
+
+
+def glb_bytes(parts: Sequence[MeshPart], name_prefix: str | None = None) -> bytes:
+    """The GLB file contents of ``parts``."""
+    return glb_scene(parts, name_prefix).export(
+        file_type="glb", include_normals=True, tree_postprocessor=_set_buffer_view_targets)
+
+
+def export_glb(parts: Sequence[MeshPart], path: str | os.PathLike, *, name_prefix: str | None = None) -> Path:
+    """Write ``parts`` to a GLB file (metres, Y up, +Z forward), atomically."""
+    return write_atomic(Path(path), glb_bytes(parts, name_prefix))
