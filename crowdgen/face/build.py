@@ -231,8 +231,8 @@ def build_arrays(config: BuildConfig = BuildConfig(), progress=None) -> tuple[di
     fields = texture.layer_fields(
         texel_pos, texel_nz, tmap.region, texel_w, np.stack([rows, cols], 1), anchors, lip_texel, config.texture_size
     )
-    detail = (0.035 * texture.smooth_noise(config.texture_size, 0.6, 5)[rows, cols]
-              + 0.03 * texture.smooth_noise(config.texture_size, 4.0, 6)[rows, cols]).astype(np.float32)
+    detail = (0.015 * texture.smooth_noise(config.texture_size, 0.6, 5)[rows, cols]
+              + 0.012 * texture.smooth_noise(config.texture_size, 4.0, 6)[rows, cols]).astype(np.float32)
 
     eye_tris = topo.triangle_part == 1
     eye_tri_v = topo.triangles[eye_tris]

@@ -48,10 +48,10 @@ LAYER_COLOURS = {
     "cheek-freckles": (-0.10, -0.14, -0.14),
     "nose-redness": (0.05, -0.08, -0.06),
     "nose-shine": (0.06, 0.06, 0.06),
-    "forehead-lines": (-0.16, -0.17, -0.15),
+    "forehead-lines": (-0.07, -0.075, -0.065),
     "temple-shadow": (-0.08, -0.09, -0.08),
     "chin-shadow": (-0.08, -0.08, -0.07),
-    "nasolabial-shadow": (-0.14, -0.15, -0.12),
+    "nasolabial-shadow": (-0.07, -0.08, -0.06),
     "jaw-shadow": (-0.08, -0.08, -0.07),
 }
 LAYER_NAMES = tuple(TEXTURE_LAYERS)
@@ -206,7 +206,7 @@ def layer_fields(
     lips = lip_field
     mouth_y = anchors.mouth_centre[1]
     mw = anchors.mouth_half_width
-    stubble = np.clip(0.6 + 0.4 * noise(0.6, 23), 0, 1.2)
+    stubble = np.clip(0.8 + 0.2 * noise(0.5, 23), 0, 1.2)
     below_nose = _smoothstep((anchors.nose_tip[1] - 0.25 * er - y) / (0.5 * er))
     moustache = below_nose * _smoothstep((y - mouth_y) / (0.25 * er)) * (1 - lip_field)
     lower_face = _smoothstep((mouth_y - 0.2 * er - y) / (0.6 * er)) * (1 - lip_field)
@@ -224,7 +224,7 @@ def layer_fields(
     freckles = freckle_dots * _gauss((ax - cheek_c[0]) ** 2 + (y - cheek_c[1] - 0.6 * er) ** 2, 1.6 * er)
     nasolabial_line = ax - (mw * 1.05 + 0.55 * (y - mouth_y))
     nasolabial = (
-        _gauss(nasolabial_line**2, 0.12 * er)
+        _gauss(nasolabial_line**2, 0.22 * er)
         * _smoothstep((y - mouth_y + 0.4 * er) / (0.5 * er))
         * _smoothstep((anchors.nose_tip[1] - y) / (0.5 * er))
     )
@@ -234,7 +234,7 @@ def layer_fields(
     nose_shine = _gauss(x**2 * 4 + (y - tip[1] - 0.6 * er) ** 2, 1.0 * er)
 
     forehead_y0 = eye_y + 2.4 * er
-    lines = 0.5 + 0.5 * np.cos(2 * np.pi * (y - forehead_y0) / (0.55 * er))
+    lines = (0.5 + 0.5 * np.cos(2 * np.pi * (y - forehead_y0) / (0.55 * er))) * (0.7 + 0.3 * noise(3.0, 41))
     forehead = (
         lines ** 3
         * _smoothstep((y - forehead_y0) / (0.4 * er))

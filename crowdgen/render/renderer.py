@@ -30,7 +30,7 @@ from crowdgen.render.sh import DEFAULT_SH, as_rgb_coefficients, shade  # noqa: E
 
 GAMMA = 2.2
 BACKGROUND = (0.5, 0.5, 0.5)
-TEETH_COLOUR = (0.86, 0.83, 0.76)
+TEETH_COLOUR = (0.55, 0.50, 0.46)  # seen only in the shadow between the lips
 MAX_RESOLUTION = 2048
 VIEWS = {"front": 0.0, "three_quarter": 35.0, "profile": 90.0}
 
