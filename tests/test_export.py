@@ -11,7 +11,7 @@ import trimesh
 from crowdgen.errors import CrowdgenError
 from crowdgen.export import MeshPart, export_glb, export_obj, face_parts, validate_glb
 from crowdgen.export.validate import ENV_DIR, validator_available
-from crowdgen.face import Face, Macro, load_face_model
+from crowdgen.face import Face, Macro
 
 needs_validator = pytest.mark.skipif(
     not validator_available(),
@@ -25,13 +25,11 @@ def _digest(model) -> dict[str, str]:
 
 
 @pytest.fixture(scope="module")
-def model():
-    return load_face_model()
-
-
-@pytest.fixture(scope="module")
 def exported(model, tmp_path_factory):
-    """Parts of one face, exported once as OBJ and GLB; the model digest before export."""
+    """Parts of one face, exported once as OBJ and GLB; the model digest before export.
+
+    ``model`` is the session fixture of conftest.py (the real default model).
+    """
     before = _digest(model)
     face = Face(Macro(gender=1.0, age=0.6), attributes={"mouth-angles-up": 0.5})
     parts = face_parts(model, model.geometry(face), model.texture(face))

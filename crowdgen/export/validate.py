@@ -20,6 +20,8 @@ SCRIPT = Path(__file__).with_name("gltf_validate.mjs")
 DEFAULT_DIR = Path(__file__).resolve().parents[2] / "tools" / "gltf-validator"
 ENV_DIR = "CROWDGEN_GLTF_VALIDATOR_DIR"
 TIMEOUT_S = 120
+#: The version tools/gltf-validator/package.json pins.
+VALIDATOR_VERSION = "2.0.0-dev.3.10"
 
 
 def validator_dir() -> Path:
@@ -28,9 +30,9 @@ def validator_dir() -> Path:
 
 
 def _install_hint(folder: Path) -> str:
-    return (f"install Node.js (>= 18) and run `npm install --prefix {folder}` "
-            f"(the repository's tools/gltf-validator/package.json pins gltf-validator), "
-            f"or point {ENV_DIR} at such a folder")
+    package = "" if (folder / "package.json").is_file() else f" gltf-validator@{VALIDATOR_VERSION}"
+    return (f"install Node.js (>= 18) and run `npm install --prefix {folder}{package}`, "
+            f"or point {ENV_DIR} at a folder where it is installed")
 
 
 def find_validator() -> tuple[str, Path]:
