@@ -11,6 +11,7 @@ from crowdgen.errors import CrowdgenError
 COMMAND_MODULES = (
     "crowdgen.face.cli",
     "crowdgen.impression.cli",
+    "crowdgen.synthesis.cli",
 )
 
 
@@ -21,6 +22,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="group", metavar="COMMAND")
     sub.required = True
+    sub.groups = {}  # command groups that later stages extend, by name
     for name in COMMAND_MODULES:
         try:
             module = importlib.import_module(name)

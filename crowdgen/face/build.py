@@ -91,13 +91,16 @@ def _pca(z: np.ndarray, generator: np.ndarray, offset: np.ndarray, m: int):
     evals, evecs = np.linalg.eigh(small)
     order = np.argsort(evals)[::-1][:m]
     var = np.clip(evals[order], 0.0, None)
+    # directions with (numerically) no population variance are dropped: a whitened
+    # coefficient along them would be rounding noise divided by ~0
+    order = order[var > 1e-8 * max(var[0], 1e-30)]
+    var = var[: len(order)]
     sdev = np.sqrt(var)
     basis = (g.T @ (root @ evecs[:, order])) / np.where(sdev > 1e-12, sdev, np.inf)
     # a fixed sign convention keeps the build deterministic across BLAS versions
     flip = np.sign(basis[np.abs(basis).argmax(axis=0), np.arange(basis.shape[1])])
     basis *= np.where(flip == 0, 1.0, flip)
     mean = z_mean @ g + offset
-    sdev = np.where(sdev > 1e-12, sdev, 1.0)
     if basis.shape[1] < m:  # the region varies in fewer than m directions: pad with inert columns
         basis = np.pad(basis, ((0, 0), (0, m - basis.shape[1])))
         sdev = np.pad(sdev, (0, m - len(sdev)), constant_values=1.0)

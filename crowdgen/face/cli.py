@@ -68,6 +68,7 @@ def register(sub) -> None:
 
     face = sub.add_parser("face", help="single faces")
     face_sub = face.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    sub.groups["face"] = face_sub  # later stages add commands to the face group (face synth)
     rnd = face_sub.add_parser("random", help="a seeded random face: meshes, renders, θ")
     rnd.add_argument("--seed", type=int, default=0)
     rnd.add_argument("--out", required=True, help="output directory")

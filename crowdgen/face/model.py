@@ -194,6 +194,15 @@ class FaceModel:
             out[idx] = (mu + basis @ (t[r] * sd)).reshape(-1, 3)
         return out
 
+    def decode_texture_regions(self, theta: np.ndarray, regions, out: np.ndarray) -> np.ndarray:
+        """Update only the texels of ``regions`` in ``out`` (P, 3): the cheap path when a
+        move changed one region's block of θ."""
+        _, t = self.split_theta(theta)
+        for r in regions:
+            idx, mu, basis, sd = self._tex_blocks[r]
+            out[idx] = (mu + basis @ (t[r] * sd)).reshape(-1, 3)
+        return out
+
     def decode(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return self.decode_geometry(theta), self.decode_texture(theta)
 

@@ -13,7 +13,10 @@ module sets ``PYOPENGL_PLATFORM`` when it is unset.
 """
 from __future__ import annotations
 
+import atexit
 import os
+import sys
+import weakref
 from dataclasses import dataclass
 
 import numpy as np
@@ -54,6 +57,12 @@ def vertex_normals(vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:
     return normals / np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-12)
 
 
+def _close_if_alive(ref) -> None:
+    renderer = ref()
+    if renderer is not None:
+        renderer.close()
+
+
 class FaceRenderer:
     """One reusable offscreen renderer for faces of one :class:`FaceModel`."""
 
@@ -68,6 +77,7 @@ class FaceRenderer:
         self.sh = as_rgb_coefficients(sh)
         self.background = np.asarray(background, dtype=np.float64)
         self._renderer = pyrender.OffscreenRenderer(resolution, resolution)
+        atexit.register(_close_if_alive, weakref.ref(self))  # release GL before interpreter teardown
         self._parts = {}
         for part, name in ((0, "skin"), (1, "eyes"), (2, "teeth")):
             sel = model.triangle_part == part
@@ -91,11 +101,12 @@ class FaceRenderer:
     def __exit__(self, *exc):
         self.close()
 
-    def __del__(self):  # pragma: no cover - best effort at interpreter exit
-        try:
-            self.close()
-        except Exception:
-            pass
+    def __del__(self):  # pragma: no cover - OpenGL cannot be called once Python is shutting down
+        if not sys.is_finalizing():
+            try:
+                self.close()
+            except Exception:
+                pass
 
     def _primitive(self, name, vertices, normals, shading, material):
         src, uv, tris = self._parts[name]

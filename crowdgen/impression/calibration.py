@@ -1,0 +1,55 @@
+"""Impression scores relative to a population of CG faces.
+
+The classifiers are calibrated on photographs: relative to the OMI faces, bald
+CG renders read as extreme (FINDINGS.md: "glum and out of domain"), so the
+photo-relative probability of a type can sit at 0 or 1 for every render and
+give an optimiser nothing to climb. The *CG-relative* probability compares a
+render's continuous type score ``s`` with the scores of a reference population
+of 200 random CG faces (the same seeds as the similarity reference):
+
+    p_cg = sigmoid(1.702 · (s − median_cg) / scale_cg)
+
+0.5 means "as hostile-looking as a typical crowdgen face". The optimiser's
+``Cp`` uses ``p_cg``; results report both (``scores_*`` is CG-relative,
+``scores_photo_*`` photo-relative).
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+
+from crowdgen.errors import AssetError
+
+CALIBRATION_PATH = Path(__file__).resolve().parents[1] / "data" / "cg_calibration.json"
+
+
+@dataclass(frozen=True)
+class CGCalibration:
+    types: tuple[str, ...]
+    median: np.ndarray  # (8,)
+    scale: np.ndarray  # (8,)
+    meta: dict
+
+    def probabilities(self, type_scores: np.ndarray) -> np.ndarray:
+        z = (np.asarray(type_scores, dtype=np.float64) - self.median) / self.scale
+        return 1.0 / (1.0 + np.exp(-1.702 * z))
+
+
+@lru_cache(maxsize=1)
+def load_calibration(path: str | None = None) -> CGCalibration:
+    path = Path(path or CALIBRATION_PATH)
+    try:
+        data = json.loads(path.read_text())
+        types = tuple(data["types"])
+        median = np.asarray(data["median"], dtype=np.float64)
+        scale = np.asarray(data["scale"], dtype=np.float64)
+    except (OSError, ValueError, KeyError) as exc:
+        raise AssetError(f"cannot read the CG score calibration: {exc}", where=str(path),
+                         hint="regenerate it with scripts/build_cg_calibration.py") from exc
+    if median.shape != (len(types),) or scale.shape != (len(types),) or not (scale > 0).all():
+        raise AssetError("CG score calibration has inconsistent arrays", where=str(path))
+    return CGCalibration(types, median, scale, data.get("meta", {}))

@@ -1,0 +1,239 @@
+"""``synthesize``: edit a face until it gives the chosen impressions.
+
+``C(θ) = Σ_k w_k · Cp(I_θ, P_k) + λ · Cs(I_θ, I_input) + μ · plausibility(θ)``
+
+with normalised weights (Σ w_k = 1), ``Cp = 1 − p_k`` from the impression
+classifier on the rendered frontal image, ``Cs`` the normalised identity
+distance to the input face's render, and a penalty that keeps θ inside the
+sampled population (μ = ``config.plausibility_weight``; 0 gives the paper's cost).
+"""
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+
+from crowdgen.errors import CrowdgenError, ValueRangeError
+from crowdgen.face import Face, load_face_model
+from crowdgen.face.model import FaceModel
+from crowdgen.impression import IMPRESSION_TYPES, load_default_model
+from crowdgen.synthesis.edits import DEFAULT_EDITS, edit_statistics, read_edits
+from crowdgen.synthesis.evaluator import Evaluation, FaceEvaluator
+from crowdgen.synthesis.optimizer import (MoveSampler, SynthesisConfig, plausibility_penalty, should_stop,
+                                          temperature)
+from crowdgen.synthesis.targets import parse_impressions
+
+
+@dataclass
+class SynthesisResult:
+    theta: np.ndarray
+    vertices: np.ndarray
+    texture: np.ndarray
+    renders: dict[str, np.ndarray]
+    impressions: dict[str, float]
+    lam: float
+    seed: int
+    cost_trace: list[float]
+    scores_before: dict[str, float]
+    scores_after: dict[str, float]
+    identity_distance: float
+    iterations: int
+    seconds: float
+    input_face: Face | None
+    locked: dict[str, float]
+    config: SynthesisConfig
+    descriptor: np.ndarray
+    details: dict = field(default_factory=dict)
+
+    def to_json(self) -> dict:
+        return {
+            "format": "crowdgen.synthesis/1",
+            "theta": np.round(self.theta, 6).tolist(),
+            "impressions": self.impressions,
+            "lambda": self.lam,
+            "seed": self.seed,
+            "cost_trace": [round(c, 6) for c in self.cost_trace],
+            "scores_before": self.scores_before,
+            "scores_after": self.scores_after,
+            "identity_distance": self.identity_distance,
+            "iterations": self.iterations,
+            "seconds": round(self.seconds, 3),
+            "input_face": None if self.input_face is None else self.input_face.to_dict(),
+            "locked": self.locked,
+            "config": self.config.to_dict(),
+            **self.details,
+        }
+
+
+@lru_cache(maxsize=4)
+def _renderer(resolution: int):
+    from crowdgen.render import FaceRenderer
+
+    return FaceRenderer(load_face_model(), resolution)
+
+
+@lru_cache(maxsize=1)
+def _edit_stats(path: str, components: int):
+    if not Path(path).exists():
+        return edit_statistics([], components, IMPRESSION_TYPES)
+    _, records = read_edits(path)
+    return edit_statistics(records, components, IMPRESSION_TYPES)
+
+
+def _priors():
+    try:
+        from crowdgen.reconstruct.priors import load_priors
+    except ImportError:
+        return None
+    return load_priors()
+
+
+def _similarity(input_descriptor: np.ndarray):
+    from crowdgen.similarity import SimilarityCost
+
+    return SimilarityCost(input_descriptor)
+
+
+def resolve_input(model: FaceModel, face) -> tuple[np.ndarray, Face | None]:
+    """θ of the input: a Face, a face/synthesis JSON file, or θ itself."""
+    if isinstance(face, Face):
+        return model.encode_face(face), face
+    if isinstance(face, np.ndarray):
+        model.split_theta(face)
+        return face.astype(np.float64), None
+    if isinstance(face, (str, Path)):
+        path = Path(face)
+        try:
+            data = json.loads(path.read_text())
+        except OSError as exc:
+            raise CrowdgenError(f"cannot read face file: {exc.strerror}", where=str(path)) from exc
+        except json.JSONDecodeError as exc:
+            raise CrowdgenError(f"face file is not valid JSON ({exc.msg}, line {exc.lineno})", where=str(path)) from None
+        if not isinstance(data, dict) or ("theta" not in data and "face" not in data):
+            raise CrowdgenError("face file needs a 'theta' or 'face' field", where=str(path),
+                                hint="use a face.json written by `crowdgen face random`, `face synth` or `reconstruct`")
+        if "theta" in data:
+            theta = np.asarray(data["theta"], dtype=np.float64)
+            if theta.shape != (model.theta_size,):
+                raise CrowdgenError(f"'theta' must hold {model.theta_size} numbers, got {theta.shape}", where=str(path))
+            parsed = Face.from_dict(data["face"]) if isinstance(data.get("face"), dict) else None
+            return theta, parsed
+        parsed = Face.from_dict(data["face"])
+        return model.encode_face(parsed), parsed
+    raise CrowdgenError(f"unsupported input face of type {type(face).__name__}")
+
+
+def synthesize(face, impressions, lam: float = 0.5, seed: int = 0, locked: dict[str, float] | None = None,
+               config: SynthesisConfig | None = None, *, progress=None) -> SynthesisResult:
+    """Optimise a face toward ``impressions`` (see the module docstring for the cost)."""
+    t_start = time.perf_counter()
+    config = config or SynthesisConfig()
+    try:
+        lam = float(lam)
+    except (TypeError, ValueError):
+        raise ValueRangeError(f"λ must be a number, got {lam!r}") from None
+    if not np.isfinite(lam) or lam < 0:
+        raise ValueRangeError(f"λ must be ≥ 0, got {lam}")
+    model = load_face_model()
+    weights = parse_impressions(impressions)
+    locked = dict(locked or {})
+    theta_input, input_face = resolve_input(model, face)
+
+    names = model.attribute_names
+    index = {n: i for i, n in enumerate(names)}
+    betas = np.zeros(len(names))
+    theta = theta_input.copy()
+    for name, beta in locked.items():
+        value = model.check_beta(name, beta)
+        theta = theta + value * model.attribute_delta_theta(name)
+        betas[index[name]] = value
+    movable = np.ones(len(names), dtype=bool)
+    movable[[index[n] for n in locked]] = False
+
+    impression_model = load_default_model()
+    evaluator = FaceEvaluator(model, impression_model, _renderer(config.render_resolution))
+    evaluator.fix_framing(theta_input)
+    v_in, t_in = evaluator.decode(theta_input)
+    eval_input = evaluator.evaluate_arrays(v_in, t_in)
+    similarity = _similarity(eval_input.descriptor)
+    type_index = np.array([IMPRESSION_TYPES.index(t) for t in weights])
+    w = np.array(list(weights.values()))
+
+    # faces that start outside the bound are not punished for where they start
+    bound = np.maximum(config.plausibility_bound, np.abs(theta_input))
+
+    def total_cost(ev: Evaluation, th: np.ndarray) -> tuple[float, dict]:
+        cp = 1.0 - ev.probabilities[type_index]
+        cs = similarity(ev.descriptor)
+        plaus = plausibility_penalty(th, bound)
+        c = float(w @ cp + lam * cs + config.plausibility_weight * plaus)
+        return c, {"cp": cp, "cs": cs, "plausibility": plaus}
+
+    stats = _edit_stats(str(DEFAULT_EDITS), model.n_components)
+    priors = _priors()
+    sampler = MoveSampler(
+        model._delta_theta_table, np.array([s.region_index for s in model.attributes]),
+        stats.for_targets(weights), priors, weights, model.n_components, config, movable,
+    )
+    rng = np.random.default_rng(seed)
+    v0, t0 = evaluator.decode(theta)
+    current = evaluator.evaluate_arrays(v0, t0)
+    evaluator.accept(theta, t0)
+    cost, parts = total_cost(current, theta)
+    best = (cost, theta, betas, current, t0, parts)
+    trace, accepted, moves = [], 0, {"region": 0, "prior": 0, "baseline": 0}
+    iteration = 0
+    for iteration in range(config.max_iterations):
+        ts = time.perf_counter()
+        proposal = sampler.propose(theta, betas, rng)
+        evaluator.timings.sampler += time.perf_counter() - ts
+        vp, tp = evaluator.decode(proposal.theta, proposal.changed_regions)
+        candidate = evaluator.evaluate_arrays(vp, tp)
+        c_new, parts_new = total_cost(candidate, proposal.theta)
+        t = temperature(iteration, config)
+        moves[proposal.move] += 1
+        if c_new <= cost or rng.uniform() < np.exp(-(c_new - cost) / t):
+            theta, betas, current, cost, parts = proposal.theta, proposal.betas, candidate, c_new, parts_new
+            evaluator.accept(theta, tp)
+            accepted += 1
+            if cost < best[0]:
+                best = (cost, theta, betas, current, tp, parts)
+        trace.append(cost)
+        if progress:
+            progress(iteration, cost)
+        if should_stop(trace, iteration, config):
+            break
+
+    best_cost, theta_best, betas_best, eval_best, tex_best, parts_best = best
+    vertices = model.decode_geometry(theta_best)
+    renders = {"front": eval_best.image}
+    renders["three_quarter"] = evaluator.renderer.render(vertices, tex_best, view="three_quarter",
+                                                         framing=evaluator.framing).image
+    from crowdgen.similarity import identity_distance
+
+    details = {
+        "best_cost": best_cost,
+        "cost_parts": {"impression": float(w @ parts_best["cp"]), "similarity": float(parts_best["cs"]),
+                       "plausibility": float(parts_best["plausibility"])},
+        "acceptance_rate": accepted / max(iteration + 1, 1),
+        "moves": moves,
+        "attribute_betas": {names[i]: round(float(b), 4) for i, b in enumerate(betas_best) if b != 0.0},
+        "scores_photo_before": eval_input.photo_scores(),
+        "scores_photo_after": eval_best.photo_scores(),
+        "predicted_before": {k: round(v, 2) for k, v in eval_input.predicted.items() if k in ("gender", "age")},
+        "predicted_after": {k: round(v, 2) for k, v in eval_best.predicted.items() if k in ("gender", "age")},
+        "timings": evaluator.timings.as_dict(),
+        "edit_counts": stats.counts,
+        "priors": priors is not None,
+    }
+    return SynthesisResult(
+        theta=theta_best, vertices=vertices, texture=tex_best, renders=renders, impressions=weights, lam=lam,
+        seed=int(seed), cost_trace=trace, scores_before=eval_input.scores(), scores_after=eval_best.scores(),
+        identity_distance=float(identity_distance(eval_best.descriptor, eval_input.descriptor)),
+        iterations=iteration + 1, seconds=time.perf_counter() - t_start, input_face=input_face, locked=locked,
+        config=config, descriptor=eval_best.descriptor, details=details,
+    )

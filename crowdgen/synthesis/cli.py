@@ -1,0 +1,165 @@
+"""CLI: ``crowdgen face synth`` and ``crowdgen edits add|stats``."""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from crowdgen.errors import CrowdgenError, ValueRangeError
+
+
+def _locked(text: str | None) -> dict[str, float]:
+    if not text:
+        return {}
+    out = {}
+    for item in text.split(","):
+        if not item.strip():
+            continue
+        if "=" not in item:
+            raise CrowdgenError(f"expected NAME=BETA, got {item.strip()!r}", where="--lock",
+                                hint="for example --lock mouth-angles-up=0.4,chin-width-incr=0.2")
+        name, value = item.split("=", 1)
+        try:
+            out[name.strip()] = float(value)
+        except ValueError:
+            raise ValueRangeError(f"β of {name.strip()!r} must be a number, got {value!r}", where="--lock") from None
+    return out
+
+
+def write_synthesis_outputs(result, out: Path, stem: str = "face") -> list[Path]:
+    """JSON result, front/¾ PNGs, GLB and USDA of a synthesized face, written whole or not at all."""
+    from PIL import Image
+
+    from crowdgen.export import export_glb, face_parts
+    from crowdgen.export.bundle import prepare_output_dir
+    from crowdgen.face import load_face_model
+
+    out = prepare_output_dir(out)
+    model = load_face_model()
+    staging = Path(tempfile.mkdtemp(prefix=".staging-", dir=out))
+    try:
+        for view, image in result.renders.items():
+            Image.fromarray(image).save(staging / f"{view}.png")
+        parts = face_parts(model, result.vertices, result.texture)
+        export_glb(parts, staging / f"{stem}.glb", name_prefix=stem)
+        _write_usd(parts, staging / f"{stem}.usda", stem, result)
+        record = result.to_json()
+        (staging / f"{stem}.json").write_text(json.dumps(record, indent=1) + "\n")
+        written = []
+        for item in sorted(staging.iterdir()):
+            os.replace(item, out / item.name)
+            written.append(out / item.name)
+        return written
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+
+
+def _write_usd(parts, path: Path, name: str, result) -> None:
+    from crowdgen.export.usd import write_face_usd
+
+    custom = {
+        "crowdgen:impressions": result.impressions,
+        "crowdgen:seed": result.seed,
+        "crowdgen:lambda": result.lam,
+        "crowdgen:scores": result.scores_after,
+        "crowdgen:identityDistance": result.identity_distance,
+        "crowdgen:theta": f"{name}.json",
+    }
+    write_face_usd(parts, path, name, custom)
+
+
+def cmd_face_synth(args) -> int:
+    from crowdgen.face.sampling import random_face
+    from crowdgen.synthesis import SynthesisConfig, parse_impressions, synthesize
+
+    weights = parse_impressions(args.impression, args.weights)  # validate before any heavy work
+    locked = _locked(args.lock)
+    config = SynthesisConfig(max_iterations=args.max_iterations, sampler=args.sampler)
+    if args.input:
+        face = args.input
+    else:
+        from crowdgen.face import load_face_model
+
+        face = random_face(load_face_model(), args.seed)
+
+    def progress(i, cost):
+        if not args.quiet and i % 10 == 0:
+            print(f"[synth] iteration {i:4d}  cost {cost:.4f}", file=sys.stderr)
+
+    result = synthesize(face, weights, lam=args.lam, seed=args.seed, locked=locked, config=config,
+                        progress=progress)
+    for path in write_synthesis_outputs(result, Path(args.out)):
+        print(path)
+    before = {t: round(result.scores_before[t], 3) for t in weights}
+    after = {t: round(result.scores_after[t], 3) for t in weights}
+    print(f"[synth] {result.iterations} iterations, {result.seconds:.1f} s; scores {before} → {after}; "
+          f"identity distance {result.identity_distance:.3f}", file=sys.stderr)
+    return 0
+
+
+def cmd_edits_add(args) -> int:
+    from crowdgen.face import load_face_model
+    from crowdgen.synthesis.api import resolve_input
+    from crowdgen.synthesis.edits import EditRecord, append_edits
+    from crowdgen.synthesis.targets import impression_word
+
+    model = load_face_model()
+    impression = impression_word(args.impression, where="--impression")
+    base, _ = resolve_input(model, args.base)
+    edited, _ = resolve_input(model, args.edited)
+    if np.allclose(base, edited):
+        raise CrowdgenError("the edited face equals the base face: nothing to record", where=str(args.edited))
+    record = EditRecord(impression, base, edited, args.author, "artist", args.note or "")
+    total = append_edits(args.dataset, [record], model.theta_size, model.n_components)
+    print(f"recorded 1 {impression} edit by {args.author}; {args.dataset} now holds {total} edits")
+    return 0
+
+
+def cmd_edits_stats(args) -> int:
+    from crowdgen.face import REGIONS, load_face_model
+    from crowdgen.impression import IMPRESSION_TYPES
+    from crowdgen.synthesis.edits import edit_statistics, read_edits
+
+    model = load_face_model()
+    _, records = read_edits(args.dataset, model.theta_size)
+    stats = edit_statistics(records, model.n_components, IMPRESSION_TYPES)
+    print(f"{'type':12s} {'edits':>5s}  " + " ".join(f"{r[:8]:>8s}" for r in REGIONS))
+    for t in IMPRESSION_TYPES:
+        print(f"{t:12s} {stats.counts[t]:5d}  " + " ".join(f"{p:8.3f}" for p in stats.region_probabilities[t]))
+    return 0
+
+
+def register(sub) -> None:
+    from crowdgen.synthesis.edits import DEFAULT_EDITS
+
+    synth = sub.groups["face"].add_parser("synth", help="optimise a face toward target impressions")
+    synth.add_argument("--impression", required=True, help="one or more types joined by '+', e.g. hostile+smart")
+    synth.add_argument("--weights", default=None, help="TYPE=WEIGHT,… (normalised to sum 1)")
+    synth.add_argument("--input", default=None, help="face JSON (from face random / synth / reconstruct)")
+    synth.add_argument("--seed", type=int, default=0)
+    synth.add_argument("--lambda", dest="lam", type=float, default=0.5, help="similarity weight λ (default 0.5)")
+    synth.add_argument("--lock", default=None, help="NAME=BETA,…: attributes the optimiser must keep")
+    synth.add_argument("--max-iterations", type=int, default=150)
+    synth.add_argument("--sampler", choices=("data-driven", "baseline"), default="data-driven")
+    synth.add_argument("--out", required=True)
+    synth.add_argument("--quiet", action="store_true")
+    synth.set_defaults(func=cmd_face_synth)
+
+    edits = sub.add_parser("edits", help="the edits dataset behind Region-Move")
+    edits_sub = edits.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    add = edits_sub.add_parser("add", help="record one edit (base face → edited face) for an impression")
+    add.add_argument("--impression", required=True)
+    add.add_argument("--base", required=True, help="face JSON before the edit")
+    add.add_argument("--edited", required=True, help="face JSON after the edit")
+    add.add_argument("--author", required=True)
+    add.add_argument("--note", default=None)
+    add.add_argument("--dataset", default=str(DEFAULT_EDITS), help="edits file (JSON Lines) to append to")
+    add.set_defaults(func=cmd_edits_add)
+    stats = edits_sub.add_parser("stats", help="print per-type region probabilities of a dataset")
+    stats.add_argument("--dataset", default=str(DEFAULT_EDITS))
+    stats.set_defaults(func=cmd_edits_stats)

@@ -1,0 +1,157 @@
+"""Data-driven MCMC with simulated annealing (the paper's "Face Synthesis by Optimization").
+
+State: θ plus the accumulated β of every attribute (so attribute ranges stay
+bounded: the total β of an attribute never leaves [−1, 1]). Moves:
+
+* **Region-Move** (probability α): a region r from the per-type edit statistics,
+  an attribute a of r uniformly, β ~ U(−1, 1): ``θ' = θ + (β_a' − β_a) Δθ_a``.
+* **Prior-Move** (1 − α): region r as above, its block (v_r, t_r) drawn from the
+  target type's normal prior fitted on reconstructed annotated faces.
+
+Acceptance is Metropolis, ``min(1, exp(−(C' − C)/t))``; t starts at ``t0`` and
+drops by ``t_step`` every ``t_every`` iterations down to ``t_min``; the run stops
+when the total cost changed by less than ``stop_tolerance`` (relative) over the
+last ``stop_window`` iterations, or after ``max_iterations``.
+
+The paper's baseline sampler picks one attribute uniformly and resets it to a
+random value, with the same cost and budget.
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from crowdgen.errors import ValueRangeError
+
+
+@dataclass(frozen=True)
+class SynthesisConfig:
+    alpha: float = 0.8  # probability of Region-Move (else Prior-Move)
+    # The paper's schedule: t0 = 1, −0.05 every 10 iterations. Its shape is kept, scaled by
+    # t_scale: our costs change by ~0.01–0.1 between neighbouring faces, and at t ≈ 1 the
+    # chain would accept almost every uphill move and drift away from the input.
+    t0: float = 1.0
+    t_step: float = 0.05
+    t_every: int = 10
+    t_min: float = 0.01  # floor (before scaling), so exp(−ΔC/t) stays defined
+    t_scale: float = 0.05
+    stop_window: int = 20
+    stop_tolerance: float = 0.05
+    min_iterations: int = 20
+    max_iterations: int = 150
+    beta_range: float = 1.0  # |accumulated β| per attribute
+    plausibility_weight: float = 1.0  # μ of the penalty that keeps faces inside the population
+    plausibility_bound: float = 2.5  # |θ_i| (population SDs) beyond which the penalty grows
+    sampler: str = "data-driven"  # or "baseline"
+    render_resolution: int = 224
+
+    def __post_init__(self):
+        if not 0.0 <= self.alpha <= 1.0:
+            raise ValueRangeError(f"alpha must be in [0, 1], got {self.alpha}")
+        if self.max_iterations < 1 or self.max_iterations > 5000:
+            raise ValueRangeError(f"max_iterations must be in [1, 5000], got {self.max_iterations}")
+        if self.t_min <= 0 or self.t0 <= 0 or self.t_scale <= 0:
+            raise ValueRangeError("temperatures must be > 0")
+        if self.sampler not in ("data-driven", "baseline"):
+            raise ValueRangeError(f"sampler must be 'data-driven' or 'baseline', got {self.sampler!r}")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def temperature(iteration: int, config: SynthesisConfig) -> float:
+    t = max(config.t_min, config.t0 - config.t_step * (iteration // config.t_every))
+    return t * config.t_scale
+
+
+def should_stop(trace: list[float], iteration: int, config: SynthesisConfig) -> bool:
+    if iteration + 1 >= config.max_iterations:
+        return True
+    if iteration + 1 < max(config.min_iterations, config.stop_window + 1):
+        return False
+    old, new = trace[-config.stop_window - 1], trace[-1]
+    return abs(new - old) <= config.stop_tolerance * max(abs(old), 1e-9)
+
+
+def plausibility_penalty(theta: np.ndarray, bound) -> float:
+    """100 × mean squared excess of |θ_i| over ``bound`` population SDs (0 inside).
+
+    ``bound`` is a number or a per-coordinate array."""
+    excess = np.clip(np.abs(theta) - bound, 0.0, None)
+    return float((excess**2).mean() * 100.0)
+
+
+@dataclass
+class Proposal:
+    theta: np.ndarray
+    betas: np.ndarray
+    changed_regions: tuple[int, ...]  # regions whose texture block changed
+    move: str
+
+
+class MoveSampler:
+    """Proposes θ' from θ (data-driven or baseline)."""
+
+    def __init__(self, delta_theta: np.ndarray, attribute_region: np.ndarray, region_probs: np.ndarray,
+                 priors, target_weights: dict[str, float], components: int, config: SynthesisConfig,
+                 movable: np.ndarray):
+        self.delta = delta_theta  # (A, 640)
+        self.region_of = attribute_region  # (A,)
+        self.region_probs = region_probs  # (8,)
+        self.priors = priors
+        self.types = list(target_weights)
+        self.type_p = np.array(list(target_weights.values()))
+        self.m = components
+        self.config = config
+        self.movable = movable  # (A,) bool: not locked
+        self.by_region = [np.flatnonzero((attribute_region == r) & movable) for r in range(len(region_probs))]
+        p = region_probs * np.array([len(a) > 0 for a in self.by_region])
+        self.region_probs = p / p.sum()
+        half = len(region_probs) * components
+        self.is_texture = np.abs(delta_theta[:, half:]).sum(axis=1) > 0
+        self.prior_regions = np.array([not np.any((attribute_region == r) & ~movable) for r in range(len(region_probs))])
+
+    def propose(self, theta: np.ndarray, betas: np.ndarray, rng: np.random.Generator) -> Proposal:
+        if self.config.sampler == "baseline":
+            return self._reset_attribute(theta, betas, rng)
+        if self.priors is not None and rng.uniform() >= self.config.alpha:
+            proposal = self._prior_move(theta, betas, rng)
+            if proposal is not None:
+                return proposal
+        return self._region_move(theta, betas, rng)
+
+    def _apply(self, theta, betas, a, new_beta, move) -> Proposal:
+        lim = self.config.beta_range
+        new_beta = float(np.clip(new_beta, -lim, lim))
+        theta2 = theta + (new_beta - betas[a]) * self.delta[a]
+        betas2 = betas.copy()
+        betas2[a] = new_beta
+        # only texture attributes change texels; geometry moves need no texture decode
+        changed = (int(self.region_of[a]),) if self.is_texture[a] else ()
+        return Proposal(theta2, betas2, changed, move)
+
+    def _region_move(self, theta, betas, rng) -> Proposal:
+        r = rng.choice(len(self.region_probs), p=self.region_probs)
+        a = int(rng.choice(self.by_region[r]))
+        return self._apply(theta, betas, a, betas[a] + rng.uniform(-1.0, 1.0), "region")
+
+    def _reset_attribute(self, theta, betas, rng) -> Proposal:
+        a = int(rng.choice(np.flatnonzero(self.movable)))
+        return self._apply(theta, betas, a, rng.uniform(-1.0, 1.0), "baseline")
+
+    def _prior_move(self, theta, betas, rng) -> Proposal | None:
+        p = self.region_probs * self.prior_regions
+        if p.sum() <= 0:
+            return None
+        r = int(rng.choice(len(p), p=p / p.sum()))
+        t = self.types[int(rng.choice(len(self.types), p=self.type_p))]
+        mean, sd = self.priors.region(t, r)  # each (2, m): geometry row, texture row
+        theta2 = theta.copy()
+        half = len(self.region_probs) * self.m
+        draw = mean + sd * rng.standard_normal(mean.shape)
+        theta2[r * self.m:(r + 1) * self.m] = draw[0]
+        theta2[half + r * self.m: half + (r + 1) * self.m] = draw[1]
+        betas2 = betas.copy()
+        betas2[self.region_of == r] = 0.0  # the region was replaced: its attribute totals restart
+        return Proposal(theta2, betas2, (r,), "prior")

@@ -1,0 +1,74 @@
+"""Build the shipped default edits dataset (crowdgen/data/default_edits.jsonl).
+
+Stand-in for artists' edits, derived from data and labelled so (source
+"derived"): for each of 5 base faces (men and women, three ethnicity mixes) every
+attribute is applied at β = ±0.5 and the render is scored by the shipped
+classifier (fitted on OMI human ratings). For each impression type, the "edit"
+of a base face applies the 6 attribute moves that raise that type's CG-relative
+probability most. Region-Move's statistics are then the mean size of these edits
+per region. Real artists' edits recorded with `crowdgen edits add` go into the
+same format and, once present, shape the statistics too.
+
+Usage: python scripts/build_default_edits.py   (~4 minutes)
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from crowdgen.face import Face, Macro, load_face_model
+from crowdgen.impression import IMPRESSION_TYPES, load_default_model
+from crowdgen.synthesis.api import _renderer
+from crowdgen.synthesis.edits import DEFAULT_EDITS, EditRecord, header, write_edits
+from crowdgen.synthesis.evaluator import FaceEvaluator
+
+BASES = [
+    Macro(gender=1.0, age=0.6, african=0.0, asian=0.0, caucasian=1.0),
+    Macro(gender=0.0, age=0.55, african=0.0, asian=1.0, caucasian=0.0),
+    Macro(gender=1.0, age=0.7, african=1.0, asian=0.0, caucasian=0.0),
+    Macro(gender=0.0, age=0.65, african=0.3, asian=0.0, caucasian=0.7),
+    Macro(gender=1.0, age=0.5, african=0.0, asian=0.6, caucasian=0.4),
+]
+STEP = 0.5
+TOP_K = 6
+
+
+def main() -> None:
+    t0 = time.perf_counter()
+    model = load_face_model()
+    evaluator = FaceEvaluator(model, load_default_model(), _renderer(224))
+    names = model.attribute_names
+    records = []
+    for b, macro in enumerate(BASES):
+        theta = model.encode_face(Face(macro))
+        evaluator.fix_framing(theta)
+        base = evaluator.evaluate_arrays(*evaluator.decode(theta)).probabilities
+        gains = np.zeros((len(names), 2, len(IMPRESSION_TYPES)))
+        for a, name in enumerate(names):
+            for s, sign in enumerate((STEP, -STEP)):
+                edited = theta + sign * model.attribute_delta_theta(name)
+                gains[a, s] = evaluator.evaluate_arrays(*evaluator.decode(edited)).probabilities - base
+        for k, impression in enumerate(IMPRESSION_TYPES):
+            flat = gains[:, :, k].ravel()
+            best = np.argsort(flat)[::-1][:TOP_K]
+            edited = theta.copy()
+            chosen = []
+            for idx in best:
+                a, s = divmod(int(idx), 2)
+                beta = STEP if s == 0 else -STEP
+                edited = edited + beta * model.attribute_delta_theta(names[a])
+                chosen.append(f"{names[a]}{beta:+.1f} ({flat[idx]:+.3f})")
+            records.append(EditRecord(impression, theta, edited, "crowdgen classifier sensitivity", "derived",
+                                      f"base face {b}: " + ", ".join(chosen)))
+        print(f"base face {b + 1}/{len(BASES)} done ({time.perf_counter() - t0:.0f} s)", flush=True)
+    head = header(model.theta_size, model.n_components,
+                  "DERIVED, not artists' edits: per type, the 6 attribute moves that most raise the shipped "
+                  "classifier's CG-relative probability on each of 5 base faces (scripts/build_default_edits.py). "
+                  "The classifier is fitted on One Million Impressions ratings (CC BY-NC-SA 4.0).")
+    write_edits(DEFAULT_EDITS, head, records)
+    print(f"wrote {len(records)} edits to {DEFAULT_EDITS} in {time.perf_counter() - t0:.0f} s")
+
+
+if __name__ == "__main__":
+    main()

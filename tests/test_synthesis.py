@@ -1,0 +1,125 @@
+import json
+
+import numpy as np
+import pytest
+
+from crowdgen.errors import CrowdgenError, UnknownNameError, ValueRangeError
+from crowdgen.face import REGIONS, Face, Macro
+from crowdgen.synthesis import SynthesisConfig, parse_impressions, synthesize
+from crowdgen.synthesis.edits import EditRecord, edit_statistics, header, read_edits, write_edits
+from crowdgen.synthesis.optimizer import MoveSampler, plausibility_penalty, should_stop, temperature
+
+FACE = Face(Macro(gender=1.0, age=0.6, african=0.0, asian=0.0, caucasian=1.0))
+
+
+def test_impressions_parse_and_normalise():
+    assert parse_impressions("hostile+smart") == {"hostile": 0.5, "smart": 0.5}
+    w = parse_impressions("hostile+smart", "hostile=1,smart=0.5")
+    assert w["hostile"] == pytest.approx(2 / 3) and sum(w.values()) == pytest.approx(1.0)
+    assert parse_impressions("Hostile-looking") == {"hostile": 1.0}
+    with pytest.raises(UnknownNameError, match="hostile"):
+        parse_impressions("hostle")
+    with pytest.raises(ValueRangeError):
+        parse_impressions("hostile", "hostile=0")
+    with pytest.raises(ValueRangeError):
+        parse_impressions("hostile", "hostile=abc")
+    with pytest.raises(CrowdgenError, match="not a target"):
+        parse_impressions("hostile", "smart=1")
+
+
+def test_annealing_schedule_and_stop_rule_follow_the_paper():
+    cfg = SynthesisConfig(t_scale=1.0)
+    assert temperature(0, cfg) == 1.0 and temperature(9, cfg) == 1.0
+    assert temperature(10, cfg) == pytest.approx(0.95)
+    assert temperature(1000, cfg) == cfg.t_min
+    flat = [1.0] * 30
+    assert should_stop(flat, 29, cfg)
+    falling = list(np.linspace(1.0, 0.2, 30))
+    assert not should_stop(falling, 29, cfg)
+    assert should_stop(falling[:5], cfg.max_iterations - 1, cfg)
+
+
+def test_plausibility_penalty_is_zero_inside_the_bound():
+    assert plausibility_penalty(np.full(10, 2.0), 2.5) == 0.0
+    assert plausibility_penalty(np.full(10, 4.0), 2.5) > plausibility_penalty(np.full(10, 3.0), 2.5) > 0
+
+
+def test_edit_statistics_favour_the_edited_region(tmp_path):
+    m, size = 4, 2 * len(REGIONS) * 4
+    base = np.zeros(size)
+    nose = REGIONS.index("nose")
+    edited = base.copy()
+    edited[nose * m:(nose + 1) * m] = 1.0  # geometry of the nose
+    edited[len(REGIONS) * m + nose * m] = 0.5  # and its texture
+    recs = [EditRecord("smart", base, edited, "tester", "artist")]
+    path = tmp_path / "edits.jsonl"
+    write_edits(path, header(size, m, "test"), recs)
+    _, back = read_edits(path)
+    stats = edit_statistics(back, m, ("smart", "silly"))
+    assert stats.region_probabilities["smart"].argmax() == nose
+    assert stats.region_probabilities["smart"].sum() == pytest.approx(1.0)
+    np.testing.assert_allclose(stats.region_probabilities["silly"], 1 / len(REGIONS))  # no edits: uniform
+
+
+def test_malformed_edits_file_names_the_line(tmp_path):
+    path = tmp_path / "bad.jsonl"
+    path.write_text(json.dumps(header(4, 1, "x")) + "\n" + '{"impression": "smart"}\n')
+    with pytest.raises(CrowdgenError, match=r"bad.jsonl:2.*missing"):
+        read_edits(path)
+    path.write_text(json.dumps(header(4, 1, "x")) + "\n{oops\n")
+    with pytest.raises(CrowdgenError, match=r"bad.jsonl:2"):
+        read_edits(path)
+
+
+def test_sampler_keeps_locked_attributes_and_bounds_beta(model):
+    table = model._delta_theta_table
+    region_of = np.array([s.region_index for s in model.attributes])
+    movable = np.ones(len(region_of), dtype=bool)
+    locked = model.attribute_names.index("mouth-angles-up")
+    movable[locked] = False
+    cfg = SynthesisConfig()
+    sampler = MoveSampler(table, region_of, np.full(8, 1 / 8), None, {"hostile": 1.0}, model.n_components, cfg, movable)
+    rng = np.random.default_rng(0)
+    theta, betas = np.zeros(model.theta_size), np.zeros(len(region_of))
+    for _ in range(300):
+        p = sampler.propose(theta, betas, rng)
+        theta, betas = p.theta, p.betas
+    assert betas[locked] == 0.0
+    assert np.abs(betas).max() <= 1.0
+    np.testing.assert_allclose(theta, betas @ table, atol=1e-9)
+
+
+@pytest.fixture(scope="module")
+def short_run():
+    return synthesize(FACE, "hostile", seed=3, config=SynthesisConfig(max_iterations=4))
+
+
+def test_synthesis_is_deterministic(short_run):
+    again = synthesize(FACE, "hostile", seed=3, config=SynthesisConfig(max_iterations=4))
+    np.testing.assert_array_equal(again.theta, short_run.theta)
+    assert again.cost_trace == short_run.cost_trace
+
+
+def test_synthesis_result_has_the_documented_fields(short_run):
+    record = short_run.to_json()
+    for key in ("theta", "impressions", "lambda", "seed", "cost_trace", "scores_before", "scores_after",
+                "identity_distance", "iterations", "seconds"):
+        assert key in record
+    assert len(record["cost_trace"]) == record["iterations"] == 4
+    assert set(record["scores_after"]) == {"smart", "silly", "friendly", "hostile", "humorous", "boring",
+                                           "confident", "unconfident"}
+    assert all(0.0 <= p <= 1.0 for p in record["scores_after"].values())
+    assert short_run.renders["front"].shape == (224, 224, 3)
+    # the best state is returned: its cost is the lowest seen
+    assert record["best_cost"] <= min(record["cost_trace"]) + 1e-12
+
+
+def test_bad_synthesis_arguments_are_refused():
+    with pytest.raises(ValueRangeError):
+        synthesize(FACE, "hostile", lam=-1)
+    with pytest.raises(UnknownNameError):
+        synthesize(FACE, "hostile", locked={"no-such-attribute": 0.2})
+    with pytest.raises(UnknownNameError):
+        synthesize(FACE, "sneaky")
+    with pytest.raises(ValueRangeError):
+        SynthesisConfig(max_iterations=0)
