@@ -184,6 +184,7 @@ def synthesize(face, impressions, lam: float = 0.5, seed: int = 0, locked: dict[
     current = evaluator.evaluate_arrays(v0, t0)
     evaluator.accept(theta, t0)
     cost, parts = total_cost(current, theta)
+    start_cost = cost
     best = (cost, theta, betas, current, t0, parts)
     trace, accepted, moves = [], 0, {"region": 0, "prior": 0, "baseline": 0}
     iteration = 0
@@ -216,6 +217,7 @@ def synthesize(face, impressions, lam: float = 0.5, seed: int = 0, locked: dict[
     from crowdgen.similarity import identity_distance
 
     details = {
+        "start_cost": start_cost,
         "best_cost": best_cost,
         "cost_parts": {"impression": float(w @ parts_best["cp"]), "similarity": float(parts_best["cs"]),
                        "plausibility": float(parts_best["plausibility"])},

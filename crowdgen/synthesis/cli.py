@@ -31,6 +31,25 @@ def _locked(text: str | None) -> dict[str, float]:
     return out
 
 
+def _macro(text: str) -> dict[str, float]:
+    from crowdgen.face.macro import Macro
+
+    values = {}
+    for item in text.split(","):
+        if not item.strip():
+            continue
+        if "=" not in item:
+            raise CrowdgenError(f"expected NAME=VALUE, got {item.strip()!r}", where="--macro",
+                                hint="for example --macro gender=1,age=0.6,caucasian=1,african=0,asian=0")
+        name, value = (x.strip() for x in item.split("=", 1))
+        try:
+            values[name] = float(value)
+        except ValueError:
+            raise ValueRangeError(f"macro {name!r} must be a number, got {value!r}", where="--macro") from None
+    Macro.from_dict(values)  # validates names and ranges
+    return values
+
+
 def write_synthesis_outputs(result, out: Path, stem: str = "face") -> list[Path]:
     """JSON result, front/¾ PNGs, GLB and USDA of a synthesized face, written whole or not at all."""
     from PIL import Image
@@ -80,12 +99,15 @@ def cmd_face_synth(args) -> int:
     weights = parse_impressions(args.impression, args.weights)  # validate before any heavy work
     locked = _locked(args.lock)
     config = SynthesisConfig(max_iterations=args.max_iterations, sampler=args.sampler)
+    if args.input and args.macro:
+        raise CrowdgenError("give either --input or --macro, not both")
     if args.input:
         face = args.input
     else:
         from crowdgen.face import load_face_model
 
-        face = random_face(load_face_model(), args.seed)
+        macro = _macro(args.macro) if args.macro else {}
+        face = random_face(load_face_model(), args.seed, **macro)
 
     def progress(i, cost):
         if not args.quiet and i % 10 == 0:
@@ -141,6 +163,8 @@ def register(sub) -> None:
     synth.add_argument("--impression", required=True, help="one or more types joined by '+', e.g. hostile+smart")
     synth.add_argument("--weights", default=None, help="TYPE=WEIGHT,… (normalised to sum 1)")
     synth.add_argument("--input", default=None, help="face JSON (from face random / synth / reconstruct)")
+    synth.add_argument("--macro", default=None,
+                       help="base face from macro values, e.g. gender=1,age=0.6 (others random from --seed)")
     synth.add_argument("--seed", type=int, default=0)
     synth.add_argument("--lambda", dest="lam", type=float, default=0.5, help="similarity weight λ (default 0.5)")
     synth.add_argument("--lock", default=None, help="NAME=BETA,…: attributes the optimiser must keep")
