@@ -2,7 +2,8 @@
 
 Stand-in for artists' edits, derived from data and labelled so (source
 "derived"): for each of 5 base faces (men and women, three ethnicity mixes) every
-attribute is applied at β = ±0.5 and the render is scored by the shipped
+attribute is applied at β = +0.5 (each direction of a MakeHuman slider is its
+own attribute, so negative steps would only repeat the opposite attribute) and the render is scored by the shipped
 classifier (fitted on OMI human ratings). For each impression type, the "edit"
 of a base face applies the 6 attribute moves that raise that type's CG-relative
 probability most. Region-Move's statistics are then the mean size of these edits
@@ -44,21 +45,17 @@ def main() -> None:
         theta = model.encode_face(Face(macro))
         evaluator.fix_framing(theta)
         base = evaluator.evaluate_arrays(*evaluator.decode(theta)).probabilities
-        gains = np.zeros((len(names), 2, len(IMPRESSION_TYPES)))
+        gains = np.zeros((len(names), len(IMPRESSION_TYPES)))
         for a, name in enumerate(names):
-            for s, sign in enumerate((STEP, -STEP)):
-                edited = theta + sign * model.attribute_delta_theta(name)
-                gains[a, s] = evaluator.evaluate_arrays(*evaluator.decode(edited)).probabilities - base
+            edited = theta + STEP * model.attribute_delta_theta(name)
+            gains[a] = evaluator.evaluate_arrays(*evaluator.decode(edited)).probabilities - base
         for k, impression in enumerate(IMPRESSION_TYPES):
-            flat = gains[:, :, k].ravel()
-            best = np.argsort(flat)[::-1][:TOP_K]
+            best = np.argsort(gains[:, k])[::-1][:TOP_K]
             edited = theta.copy()
             chosen = []
-            for idx in best:
-                a, s = divmod(int(idx), 2)
-                beta = STEP if s == 0 else -STEP
-                edited = edited + beta * model.attribute_delta_theta(names[a])
-                chosen.append(f"{names[a]}{beta:+.1f} ({flat[idx]:+.3f})")
+            for a in best:
+                edited = edited + STEP * model.attribute_delta_theta(names[a])
+                chosen.append(f"{names[a]} ({gains[a, k]:+.3f})")
             records.append(EditRecord(impression, theta, edited, "crowdgen classifier sensitivity", "derived",
                                       f"base face {b}: " + ", ".join(chosen)))
         print(f"base face {b + 1}/{len(BASES)} done ({time.perf_counter() - t0:.0f} s)", flush=True)

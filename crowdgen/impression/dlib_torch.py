@@ -402,8 +402,16 @@ def load_dlib_resnet(path: str | os.PathLike | None = None) -> DlibResNet:
 _lock = threading.Lock()
 
 
+#: CPU threads for the network (``$CROWDGEN_TORCH_THREADS``, default 1). One thread is
+#: only ~30% slower than two on an idle 2-core machine and does not collapse when the
+#: other core is busy (parallel crowd jobs, renders), where two threads ran 10–100× slower.
+CPU_THREADS = int(os.environ.get("CROWDGEN_TORCH_THREADS", "1"))
+
+
 @functools.lru_cache(maxsize=2)
 def _shared_net(key: str | None) -> DlibResNet:
+    if device().type == "cpu":
+        torch.set_num_threads(max(1, CPU_THREADS))
     return load_dlib_resnet(key)
 
 

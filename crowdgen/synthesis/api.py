@@ -84,12 +84,16 @@ def _edit_stats(path: str, components: int):
     return edit_statistics(records, components, IMPRESSION_TYPES)
 
 
-def _priors():
-    try:
-        from crowdgen.reconstruct.priors import load_priors
-    except ImportError:
-        return None
-    return load_priors()
+def _priors(model: FaceModel):
+    """The Prior-Move priors, or (None, why) when none usable are installed."""
+    from crowdgen.reconstruct.priors import PRIORS_PATH, load_priors
+
+    if not PRIORS_PATH.exists():
+        return None, "not installed"
+    priors = load_priors()  # a corrupt file is an error, never silently skipped
+    if not priors.compatible_with(model):
+        return None, "built on another θ basis (rebuild with scripts/reconstruct_omi.py)"
+    return priors, "ok"
 
 
 def _similarity(input_descriptor: np.ndarray):
@@ -174,7 +178,7 @@ def synthesize(face, impressions, lam: float = 0.5, seed: int = 0, locked: dict[
         return c, {"cp": cp, "cs": cs, "plausibility": plaus}
 
     stats = _edit_stats(str(DEFAULT_EDITS), model.n_components)
-    priors = _priors()
+    priors, priors_status = _priors(model)
     sampler = MoveSampler(
         model._delta_theta_table, np.array([s.region_index for s in model.attributes]),
         stats.for_targets(weights), priors, weights, model.n_components, config, movable,
@@ -230,7 +234,7 @@ def synthesize(face, impressions, lam: float = 0.5, seed: int = 0, locked: dict[
         "predicted_after": {k: round(v, 2) for k, v in eval_best.predicted.items() if k in ("gender", "age")},
         "timings": evaluator.timings.as_dict(),
         "edit_counts": stats.counts,
-        "priors": priors is not None,
+        "priors": priors_status,
     }
     return SynthesisResult(
         theta=theta_best, vertices=vertices, texture=tex_best, renders=renders, impressions=weights, lam=lam,

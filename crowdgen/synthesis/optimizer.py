@@ -23,11 +23,13 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from crowdgen.errors import ValueRangeError
+from crowdgen.face.regions import REGIONS
 
 
 @dataclass(frozen=True)
 class SynthesisConfig:
     alpha: float = 0.8  # probability of Region-Move (else Prior-Move)
+    region_smoothing: float = 0.05  # share of uniform region choice mixed in, so no region is never tried
     # The paper's schedule: t0 = 1, −0.05 every 10 iterations. Its shape is kept, scaled by
     # t_scale: our costs change by ~0.01–0.1 between neighbouring faces, and at t ≈ 1 the
     # chain would accept almost every uphill move and drift away from the input.
@@ -38,7 +40,7 @@ class SynthesisConfig:
     t_scale: float = 0.05
     stop_window: int = 20
     stop_tolerance: float = 0.05
-    min_iterations: int = 20
+    min_iterations: int = 50  # the stop rule is checked from here on (see docs/optimizer.md)
     max_iterations: int = 150
     beta_range: float = 1.0  # |accumulated β| per attribute
     plausibility_weight: float = 1.0  # μ of the penalty that keeps faces inside the population
@@ -106,7 +108,9 @@ class MoveSampler:
         self.config = config
         self.movable = movable  # (A,) bool: not locked
         self.by_region = [np.flatnonzero((attribute_region == r) & movable) for r in range(len(region_probs))]
-        p = region_probs * np.array([len(a) > 0 for a in self.by_region])
+        n_regions = len(region_probs)
+        mixed = (1 - config.region_smoothing) * region_probs + config.region_smoothing / n_regions
+        p = mixed * np.array([len(a) > 0 for a in self.by_region])
         self.region_probs = p / p.sum()
         half = len(region_probs) * components
         self.is_texture = np.abs(delta_theta[:, half:]).sum(axis=1) > 0
@@ -146,12 +150,11 @@ class MoveSampler:
             return None
         r = int(rng.choice(len(p), p=p / p.sum()))
         t = self.types[int(rng.choice(len(self.types), p=self.type_p))]
-        mean, sd = self.priors.region(t, r)  # each (2, m): geometry row, texture row
+        v_r, t_r = self.priors.sample(t, REGIONS[r], rng)
         theta2 = theta.copy()
         half = len(self.region_probs) * self.m
-        draw = mean + sd * rng.standard_normal(mean.shape)
-        theta2[r * self.m:(r + 1) * self.m] = draw[0]
-        theta2[half + r * self.m: half + (r + 1) * self.m] = draw[1]
+        theta2[r * self.m:(r + 1) * self.m] = v_r
+        theta2[half + r * self.m: half + (r + 1) * self.m] = t_r
         betas2 = betas.copy()
         betas2[self.region_of == r] = 0.0  # the region was replaced: its attribute totals restart
         return Proposal(theta2, betas2, (r,), "prior")
