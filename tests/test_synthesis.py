@@ -28,7 +28,7 @@ def test_impressions_parse_and_normalise():
 
 
 def test_annealing_schedule_and_stop_rule_follow_the_paper():
-    cfg = SynthesisConfig(t_scale=1.0)
+    cfg = SynthesisConfig(t_scale=1.0, min_iterations=20)
     assert temperature(0, cfg) == 1.0 and temperature(9, cfg) == 1.0
     assert temperature(10, cfg) == pytest.approx(0.95)
     assert temperature(1000, cfg) == cfg.t_min
