@@ -1,0 +1,80 @@
+"""Body build speed (issue 7 target: ≤ 1 s per character after the one-time cache).
+
+Usage: .venv/bin/python benchmarks/bench_body.py [n_characters]
+"""
+from __future__ import annotations
+
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def main(n: int = 20) -> None:
+    from crowdgen.body import ROLES, body_preset, build_body, load_body_model
+    from crowdgen.body.gltf import body_gltf, glb_bytes
+    from crowdgen.body.model import default_model_path, load_model_file
+    from crowdgen.body.usd import write_body_usd
+    from crowdgen.face import Face, Macro, load_face_model
+
+    face_model = load_face_model()
+    path = default_model_path()
+    t = time.perf_counter()
+    fresh = not path.exists()
+    load_body_model()
+    first_s = time.perf_counter() - t
+    t = time.perf_counter()
+    body_model = load_model_file(path)
+    load_s = time.perf_counter() - t
+
+    roles = list(ROLES)
+    inputs = []
+    for i in range(n):
+        preset = body_preset(roles[i % len(roles)], i, pose=("rest", "idle", "sit")[i % 3])
+        face = Face(preset.macro(Macro(african=0.3, asian=0.3, caucasian=0.4)), skin_tone=0.5)
+        inputs.append((face.macro, preset.body_params, face_model.geometry(face), i, face_model.texture(face)))
+    build_body(*inputs[0][:4], albedo=inputs[0][4], face_model=face_model, model=body_model)  # warm-up
+    times, bodies = [], []
+    for macro, params, head, seed, albedo in inputs:
+        t = time.perf_counter()
+        bodies.append(build_body(macro, params, head, seed, albedo=albedo, face_model=face_model, model=body_model))
+        times.append(time.perf_counter() - t)
+    t = time.perf_counter()
+    sizes = [len(glb_bytes(*body_gltf(b))) for b in bodies]
+    glb_s = (time.perf_counter() - t) / n
+    from pxr import Usd, UsdGeom
+
+    stage = Usd.Stage.CreateInMemory()
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+    t = time.perf_counter()
+    for i, b in enumerate(bodies):
+        write_body_usd(stage, f"/Crowd/char_{i:03d}", b)
+    usd_s = (time.perf_counter() - t) / n
+    with tempfile.TemporaryDirectory() as tmp:
+        t = time.perf_counter()
+        stage.GetRootLayer().Export(str(Path(tmp) / "crowd.usdc"))
+        usdc_s = (time.perf_counter() - t) / n
+        usdc_mb = (Path(tmp) / "crowd.usdc").stat().st_size / 1e6
+    verts = np.mean([sum(p.n_vertices for p in b.parts) for b in bodies])
+    tris = np.mean([sum(len(p.triangles) for p in b.parts) for b in bodies])
+    rows = [
+        ("body model " + ("build + save (first use)" if fresh else "first load (cache present)"), first_s, "s", ""),
+        ("body model load from cache (checksum verified)", load_s, "s", ""),
+        ("build_body per character (mean)", float(np.mean(times)), "s", "≤ 1"),
+        ("build_body per character (max)", float(np.max(times)), "s", "≤ 1"),
+        ("glTF bytes per character (skin + PNG textures)", glb_s, "s", ""),
+        ("UsdSkel authoring per character (in memory)", usd_s, "s", ""),
+        ("usdc export per character", usdc_s, "s", ""),
+    ]
+    print(f"{'measure':50s} {'value':>9s}  target")
+    for name, value, unit, target in rows:
+        print(f"{name:50s} {value:9.4f} {unit}  {target}")
+    print(f"{n} characters ({len(roles)} roles; rest/idle/sit): {verts:.0f} vertices, {tris:.0f} triangles, "
+          f"{len(bodies[0].joint_names)} joints each; .glb {np.mean(sizes) / 1e6:.2f} MB each; "
+          f"usdc {usdc_mb / n:.2f} MB each")
+
+
+if __name__ == "__main__":
+    main(int(sys.argv[1]) if len(sys.argv) > 1 else 20)

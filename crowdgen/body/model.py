@@ -1,0 +1,513 @@
+"""Full-body characters on the hm08 base mesh, carrying a synthesized head exactly.
+
+``BodyModel`` holds arrays built once from the MakeHuman assets (all
+macrodetails targets of the body — gender × age × ethnicity, muscle × weight,
+height, proportions — the ``game_engine`` rig and weights, garment helper
+geometry) and cached under ``$CROWDGEN_CACHE_DIR`` (default ``~/.cache/crowdgen``)
+with a key of the build code, config and assets. :func:`build_body` then shapes
+one character in a few tens of milliseconds:
+
+1. ``V = V0 + Σ_k w_k(macro, height, proportions) · D_k`` over the whole mesh;
+2. the head model's vertices replace the hm08 vertices the head shares
+   (``base_index``), so the head *is* the synthesized head. Height and
+   proportion targets also move and scale the head; that residual is taken out
+   of the body: a translation of everything, plus the seam ring's remainder
+   faded out over the neck (1 dm), so the neck meets the head ring exactly;
+3. garments from the tights/skirt helpers, the skeleton fitted to the shaped
+   mesh, per-vertex skin weights, and a pose; the soles stand on y = 0.
+"""
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import os
+import time
+from dataclasses import dataclass, field, replace
+from importlib import metadata
+from pathlib import Path
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.spatial import cKDTree
+
+from crowdgen.body import assets as body_assets, clothing as clothing_mod, skeleton as skel_mod
+from crowdgen.errors import AssetError, CrowdgenError, ValueRangeError
+from crowdgen.export.parts import METRES_PER_UNIT, MeshPart
+from crowdgen.face import assets as face_assets, macro as macro_mod, topology as topo_mod
+from crowdgen.face import texture as tex
+from crowdgen.face.build import cache_dir
+from crowdgen.face.macro import Macro
+from crowdgen.render.renderer import TEETH_COLOUR
+
+MODEL_FORMAT_VERSION = 1
+RIG = "game_engine"
+#: Below the neck seam the head/body residual fades out over this height (decimetres).
+NECK_FADE_DM = 1.0
+_BUILD_MODULES = (body_assets, clothing_mod, face_assets, macro_mod, topo_mod)
+
+
+@dataclass(frozen=True)
+class BodyParams:
+    """Body-only controls, each in [0, 1] (0.5 = MakeHuman's average).
+
+    ``muscle``/``weight`` override the macro's for the body (None: the face macro's);
+    ``clothing`` None picks a style for the gender from the seed.
+    """
+
+    height: float = 0.5
+    proportions: float = 0.5  # 0 uncommon … 0.5 neutral … 1 idealised
+    muscle: float | None = None
+    weight: float | None = None
+    clothing: clothing_mod.Clothing | None = None
+    pose: str = "rest"  # rest, idle, sit, t-pose
+
+    def __post_init__(self):
+        for name in ("height", "proportions", "muscle", "weight"):
+            value = getattr(self, name)
+            if value is not None and not (isinstance(value, (int, float)) and 0.0 <= float(value) <= 1.0):
+                raise ValueRangeError(f"body {name} must be a number in [0, 1], got {value!r}")
+        if self.pose not in skel_mod.POSES:
+            from crowdgen.errors import unknown_name
+
+            raise unknown_name("pose", self.pose, skel_mod.POSES)
+
+
+# ------------------------------------------------------------------ build
+def build_key() -> str:
+    digest = hashlib.sha256(json.dumps({"format": MODEL_FORMAT_VERSION, "rig": RIG, "fade": NECK_FADE_DM}).encode())
+    for module in _BUILD_MODULES + (__import__(__name__, fromlist=["x"]),):
+        digest.update(Path(module.__file__).read_bytes())
+    try:
+        digest.update(metadata.version("anny").encode())
+    except metadata.PackageNotFoundError:
+        digest.update(str(face_assets.asset_root()).encode())
+    return digest.hexdigest()[:16]
+
+
+def target_names() -> list[str]:
+    """All body targets (paths under ``targets/``) in the order of the model's rows."""
+    return ([f"macrodetails/{k}" for k in macro_mod.macro_target_names()]
+            + body_assets.height_target_names() + body_assets.proportion_target_names())
+
+
+def vertex_normals(vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """Area-weighted unit vertex normals (bincount, no Python loop over triangles)."""
+    a, b, c = (vertices[triangles[:, i]] for i in range(3))
+    fn = np.cross(b - a, c - a)
+    n = len(vertices)
+    idx = triangles.ravel()
+    out = np.stack([np.bincount(idx, np.repeat(fn[:, k], 3), minlength=n) for k in range(3)], axis=1)
+    length = np.linalg.norm(out, axis=1, keepdims=True)
+    flat = length[:, 0] < 1e-12
+    out[flat] = (0.0, 0.0, 1.0)
+    length[flat] = 1.0
+    return out / length
+
+
+def _triangles(quads: np.ndarray) -> np.ndarray:
+    return np.concatenate([quads[:, [0, 1, 2]], quads[:, [0, 2, 3]]])
+
+
+def _outward(tri: np.ndarray, v: np.ndarray, skin_tree, skin_normals: np.ndarray) -> np.ndarray:
+    """Flip a helper's winding if its normals point into the body."""
+    used = np.unique(tri)
+    n = vertex_normals(v, tri)[used]
+    _, nn = skin_tree.query(v[used])
+    return tri[:, ::-1] if np.median(np.einsum("ij,ij->i", n, skin_normals[nn])) < 0 else tri
+
+
+def build_arrays(progress=None) -> tuple[dict[str, np.ndarray], dict]:
+    """Every array of the body model (about 10 s). Returns ``(arrays, metadata)``."""
+    t0 = time.perf_counter()
+    log = progress or (lambda msg: None)
+    mesh = face_assets.load_base_mesh()
+    v0 = mesh.vertices
+    n = len(v0)
+    groups = {name: i for i, name in enumerate(mesh.group_names)}
+    topo = topo_mod.build_head_topology(mesh)
+
+    log("body targets")
+    names = target_names()
+    targets = np.zeros((len(names), n, 3), dtype=np.float32)
+    for k, name in enumerate(names):
+        idx, off = face_assets.load_target(f"targets/{name}", n)
+        targets[k, idx] = off
+
+    log("rig and weights")
+    rig = body_assets.load_rig(RIG)
+    dense = body_assets.load_weight_matrix(rig, n)
+    joints, weights = body_assets.top_influences(dense)
+
+    log("seam and garments")
+    skin_tri = topo.triangles[topo.triangle_part == 0]
+    edges = np.sort(np.concatenate([skin_tri[:, [0, 1]], skin_tri[:, [1, 2]], skin_tri[:, [2, 0]]]), axis=1)
+    uniq, count = np.unique(edges, axis=0, return_counts=True)
+    seam_rows = np.unique(uniq[count == 1])
+    seam = topo.base_index[seam_rows]
+    _, seam_nn = cKDTree(v0[seam]).query(v0)
+    below = v0[seam[seam_nn], 1] - v0[:, 1]
+    x = np.clip(1.0 - below / NECK_FADE_DM, 0.0, 1.0)
+    fade = x * x * (3 - 2 * x)
+
+    body_quads = mesh.face_groups == groups["body"]
+    body_tri = _triangles(mesh.quads[body_quads])
+    body_tri_uv = _triangles(mesh.quad_uvs[body_quads])
+    skin_src, skin_uv, skin_render_tri = topo_mod.split_by_uv(body_tri, body_tri_uv)
+    n_body = int(mesh.quads[body_quads].max()) + 1
+    skin_tree = cKDTree(v0[:n_body])
+    skin_normals = vertex_normals(v0, body_tri)[:n_body]
+
+    helpers = {}
+    groups_w = dense @ np.eye(len(clothing_mod.GROUPS))[[clothing_mod.GROUPS.index(clothing_mod.joint_group(j))
+                                                          for j in rig.joints]]
+    tights_tri = _triangles(mesh.quads[mesh.face_groups == groups["helper-tights"]])
+    rig_heads = v0[rig.head_index].mean(axis=1)
+    blend, tri, piece = clothing_mod.cut_tights(v0, tights_tri, groups_w[tights_tri].sum(axis=1).argmax(axis=1),
+                                                lambda name: rig_heads[rig.index(name)])
+    helpers["tights"] = (blend, tri, {"tights_piece": piece})
+    skirt_tri = _triangles(mesh.quads[mesh.face_groups == groups["helper-skirt"]])
+    waist = rig_heads[rig.index("spine_01"), 1] - clothing_mod.WAIST_BELOW_SPINE_DM
+    blend, tri, band = clothing_mod.cut_skirt(v0, skirt_tri, waist)
+    helpers["skirt"] = (blend, tri, {"skirt_band": band})
+    arrays = {}
+    for name, (blend, tri, extra) in helpers.items():
+        base = blend @ v0
+        hj, hw = body_assets.top_influences(blend @ dense)
+        arrays.update({f"{name}_tri": _outward(tri, base, skin_tree, skin_normals), f"{name}_n": np.array(len(base)),
+                       f"{name}_blend_data": blend.data, f"{name}_blend_indices": blend.indices,
+                       f"{name}_blend_indptr": blend.indptr, f"{name}_joints": hj, f"{name}_weights": hw,
+                       f"{name}_source": np.asarray(blend.argmax(axis=1)).ravel(), **extra})
+        if name == "tights":
+            d_nn, i_nn = cKDTree(base).query(v0[:n_body])
+    arrays.update(
+        v0=v0, targets=targets, head_index=topo.base_index, head_part=topo.part, seam=seam, seam_rows=seam_rows,
+        seam_nn=seam_nn, fade=fade, joints=joints, weights=weights,
+        rig_parents=rig.parents, rig_head=rig.head_index, rig_tail=rig.tail_index, rig_roll=rig.roll,
+        body_tri=body_tri, skin_src=skin_src, skin_uv=mesh.uvs[skin_uv], skin_tri=skin_render_tri,
+        skin_nn=i_nn, skin_nn_dist=d_nn,
+    )
+    meta = {
+        "format": MODEL_FORMAT_VERSION, "rig": RIG, "joints": list(rig.joints), "targets": names,
+        "n_vertices": int(n), "n_seam": int(len(seam)), "build_seconds": round(time.perf_counter() - t0, 1),
+        "source": "MakeHuman hm08 (CC0) assets shipped in the anny package",
+    }
+    return arrays, meta
+
+
+# ------------------------------------------------------------------ model
+class BodyModel:
+    """The cached body arrays and the operations over them."""
+
+    def __init__(self, arrays: dict[str, np.ndarray], meta: dict):
+        self.arrays = arrays
+        self.meta = meta
+        self.v0 = arrays["v0"]
+        self.targets = arrays["targets"].reshape(len(arrays["targets"]), -1)
+        self.head_index = arrays["head_index"]
+        self.helpers = {h: sp.csr_matrix((arrays[f"{h}_blend_data"], arrays[f"{h}_blend_indices"],
+                                          arrays[f"{h}_blend_indptr"]), shape=(int(arrays[f"{h}_n"]), len(self.v0)))
+                        for h in ("tights", "skirt")}
+        self.rig = body_assets.RigDef(RIG, tuple(meta["joints"]), arrays["rig_parents"], arrays["rig_head"],
+                                      arrays["rig_tail"], arrays["rig_roll"])
+
+    @property
+    def n_vertices(self) -> int:
+        return len(self.v0)
+
+    def target_weights(self, macro: Macro, height: float = 0.5, proportions: float = 0.5) -> np.ndarray:
+        """Weights of :func:`target_names` (MakeHuman's modifier memberships)."""
+        g = np.array([1.0 - macro.gender, macro.gender])
+        a = np.array([np.interp(macro.age, macro_mod.AGE_KNOTS, e) for e in np.eye(4)])
+        m = np.array([np.interp(macro.muscle, (0, 0.5, 1), e) for e in np.eye(3)])
+        w = np.array([np.interp(macro.weight, (0, 0.5, 1), e) for e in np.eye(3)])
+        h = np.array([max(0.0, 1 - 2 * height), max(0.0, 2 * height - 1)])
+        p = np.array([max(0.0, 1 - 2 * proportions), max(0.0, 2 * proportions - 1)])
+        return np.concatenate([macro_mod.macro_weights(macro), np.einsum("g,a,m,w,h->gamwh", g, a, m, w, h).ravel(),
+                               np.einsum("g,a,m,w,p->gamwp", g, a[1:], m, w, p).ravel()])
+
+    def shape(self, macro: Macro, height: float = 0.5, proportions: float = 0.5) -> np.ndarray:
+        """(V, 3) hm08 vertices of the body targets alone (decimetres)."""
+        w = self.target_weights(macro, height, proportions)
+        nz = np.flatnonzero(w > 1e-12)
+        return self.v0 + (w[nz].astype(np.float32) @ self.targets[nz]).reshape(-1, 3)
+
+    def fit_head(self, shaped: np.ndarray, head_vertices: np.ndarray) -> np.ndarray:
+        """Put the head model's vertices into a shaped body (see the module docstring)."""
+        a = self.arrays
+        residual = shaped[a["seam"]] - head_vertices[a["seam_rows"]]
+        shift = residual.mean(axis=0)
+        out = shaped - shift - a["fade"][:, None] * (residual - shift)[a["seam_nn"]]
+        out[self.head_index] = head_vertices
+        return out
+
+
+def save_model(arrays: dict[str, np.ndarray], meta: dict, path: Path) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    buffer = io.BytesIO()
+    np.savez(buffer, __meta__=np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8), **arrays)
+    data = buffer.getvalue()
+    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
+    tmp.write_bytes(data)
+    os.replace(tmp, path)
+    path.with_name(path.name + ".sha256").write_text(hashlib.sha256(data).hexdigest() + "\n")
+
+
+def load_model_file(path: Path) -> BodyModel:
+    sidecar = path.with_name(path.name + ".sha256")
+    try:
+        data = path.read_bytes()
+        expected = sidecar.read_text().strip()
+    except OSError as exc:
+        raise AssetError(f"cannot read body model: {exc.strerror}", where=str(path)) from exc
+    if hashlib.sha256(data).hexdigest() != expected:
+        raise AssetError("body model file is corrupt (checksum mismatch)", where=str(path),
+                         hint="delete it; it is rebuilt on next use")
+    with np.load(io.BytesIO(data), allow_pickle=False) as npz:
+        arrays = {k: npz[k] for k in npz.files}
+    meta = json.loads(arrays.pop("__meta__").tobytes())
+    return BodyModel(arrays, meta)
+
+
+_DEFAULT: BodyModel | None = None
+
+
+def default_model_path() -> Path:
+    return cache_dir() / f"body_model_v{MODEL_FORMAT_VERSION}_{build_key()}.npz"
+
+
+def load_body_model(progress=None) -> BodyModel:
+    """The body model, built into the cache on first use (~10 s, 80 MB)."""
+    global _DEFAULT
+    if _DEFAULT is None:
+        target = default_model_path()
+        for attempt in range(2):
+            if not target.exists():
+                save_model(*build_arrays(progress), target)
+            try:
+                _DEFAULT = load_model_file(target)
+                break
+            except AssetError:
+                if attempt:
+                    raise
+                target.unlink(missing_ok=True)  # corrupt entry: rebuild once
+    return _DEFAULT
+
+
+# ------------------------------------------------------------------- body
+@dataclass(frozen=True, eq=False)
+class Body:
+    """A rigged, clothed character. Positions in metres, Y up, face toward +Z, soles on y = 0.
+
+    Parts: ``skin`` (whole body with the head, the face texture on a body-coloured
+    atlas), ``eyes``, ``teeth``, then the garments. Part ``i`` has ``sources[i]``
+    (the hm08 vertex of each render vertex; for a garment vertex cut between two
+    helper vertices, the nearer one) and ``joints[i]``/``weights[i]`` (4
+    influences, rows summing to 1). ``vertices_dm`` is the shaped hm08 mesh in
+    the head model's frame (decimetres): its rows ``head_index`` are the head
+    model's vertices bit for bit, and for skin, eyes and teeth
+    ``positions == (vertices_dm[sources] + offset_dm) * 0.1``.
+    """
+
+    parts: tuple[MeshPart, ...]
+    sources: tuple[np.ndarray, ...]
+    joints: tuple[np.ndarray, ...]
+    weights: tuple[np.ndarray, ...]
+    skeleton: skel_mod.Skeleton
+    vertices_dm: np.ndarray
+    head_index: np.ndarray
+    offset_dm: np.ndarray
+    macro: Macro
+    params: BodyParams
+    clothing: clothing_mod.Clothing
+    skin_colour: tuple[float, float, float]
+    metrics: dict = field(default_factory=dict)
+
+    @property
+    def joint_names(self) -> tuple[str, ...]:
+        return self.skeleton.joints
+
+    @property
+    def parents(self) -> np.ndarray:
+        return self.skeleton.parents
+
+    @property
+    def rest_transforms(self) -> np.ndarray:
+        """(J, 4, 4) rest (bind) pose, joint → parent; ``skeleton.bind`` has them joint → body."""
+        return self.skeleton.rest_local
+
+    def part_index(self, name: str) -> int:
+        names = [p.name for p in self.parts]
+        if name not in names:
+            from crowdgen.errors import unknown_name
+
+            raise unknown_name("body part", name, names)
+        return names.index(name)
+
+    def head_rows(self, name: str = "skin") -> np.ndarray:
+        """(k,) head-model row of each render vertex of a part, −1 off the head
+        (where face blend shapes apply)."""
+        rows = np.full(len(self.vertices_dm), -1, dtype=np.int64)
+        rows[self.head_index] = np.arange(len(self.head_index))
+        return rows[self.sources[self.part_index(name)]]
+
+    def gltf_skin(self) -> dict:
+        """Skin data in glTF terms: joint names and parents, inverse bind matrices
+        (J, 4, 4; column vectors) and the pose as node TRS (translations (J, 3),
+        rotations (J, 4) as x, y, z, w)."""
+        local = self.skeleton.local
+        return {"joints": list(self.joint_names), "parents": self.parents.tolist(),
+                "inverse_bind": skel_mod.rigid_inverse(self.skeleton.bind),
+                "translations": local[:, :3, 3].copy(), "rotations": skel_mod.quaternions(local[:, :3, :3])}
+
+    def posed_parts(self) -> list[MeshPart]:
+        """The parts deformed into the skeleton's pose (linear blend skinning)."""
+        mats = self.skeleton.skinning_matrices()
+        out = []
+        for part, j, w in zip(self.parts, self.joints, self.weights):
+            p, n = skel_mod.skin_points(part.positions, j, w.astype(np.float64), mats, part.normals)
+            out.append(replace(part, positions=_frozen(p), normals=_frozen(n)))
+        return out
+
+
+def _frozen(a, dtype=None) -> np.ndarray:
+    out = np.array(a, dtype=dtype, copy=True)
+    out.setflags(write=False)
+    return out
+
+
+_FACE_CACHE: dict[int, tuple] = {}
+
+
+def _face_pieces(face_model) -> dict:
+    """Per face model: eye/teeth render splits and the neck-band texels (cached)."""
+    key = id(face_model)
+    if key not in _FACE_CACHE or _FACE_CACHE[key][0] is not face_model:
+        tri, tri_uv, part = face_model.triangles, face_model.triangle_uv, face_model.triangle_part
+        pieces = {}
+        for name, code in (("eyes", 1), ("teeth", 2)):
+            src, uv_index, t = topo_mod.split_by_uv(tri[part == code], tri_uv[part == code])
+            pieces[name] = (src, face_model.uvs[uv_index].astype(np.float64), t)
+        skin_tri = tri[part == 0]
+        corners = skin_tri[face_model.texel_map.triangle]
+        y = face_model.v0[:, 1]
+        low = y[face_model.part == 0].min()
+        pieces["neck_texels"] = np.flatnonzero((y[corners] < low + 0.3).all(axis=1))
+        _FACE_CACHE.clear()
+        _FACE_CACHE[key] = (face_model, pieces)
+    return _FACE_CACHE[key][1]
+
+
+def body_colour(macro: Macro, albedo: np.ndarray | None, face_model, skin_tone: float = 0.5) -> np.ndarray:
+    """sRGB body skin colour: the median of the face albedo over the lowest neck
+    texels (what the body meets), else :func:`crowdgen.face.texture.skin_colour`."""
+    if albedo is None:
+        return np.asarray(tex.skin_colour(macro.ethnicity, skin_tone), dtype=np.float64)
+    return np.median(np.asarray(albedo)[_face_pieces(face_model)["neck_texels"]], axis=0).astype(np.float64)
+
+
+def build_body(macro: Macro, body_params: BodyParams, head_vertices: np.ndarray, seed: int = 0, *,
+               albedo: np.ndarray | None = None, skin_tone: float = 0.5, face_model=None,
+               model: BodyModel | None = None) -> Body:
+    """One rigged, clothed character around a synthesized head.
+
+    ``head_vertices`` (n, 3) are the head model's vertices (decimetres, from
+    ``FaceModel.geometry``/``decode_geometry``), ``albedo`` (P, 3) its texture
+    (then the skin part carries the face texture on a body-coloured atlas);
+    ``seed`` draws what ``body_params`` leaves open (clothing colours).
+    """
+    from crowdgen.face.model import load_face_model
+
+    model = model or load_body_model()
+    face_model = face_model or load_face_model()
+    a = model.arrays
+    head_vertices = np.asarray(head_vertices, dtype=np.float64)
+    if head_vertices.shape != (len(model.head_index), 3):
+        raise CrowdgenError(f"head_vertices must have shape ({len(model.head_index)}, 3), got {head_vertices.shape}")
+    if not np.array_equal(face_model.arrays["base_index"], model.head_index):
+        raise CrowdgenError("the face model's head cut does not match the body model's",
+                            hint="rebuild both caches with the same crowdgen version")
+    rng = np.random.default_rng(seed)
+    body_macro = replace(macro, **{k: getattr(body_params, k) for k in ("muscle", "weight")
+                                   if getattr(body_params, k) is not None})
+    shaped = model.shape(body_macro, body_params.height, body_params.proportions)
+    verts = model.fit_head(shaped, head_vertices)
+    clothing = body_params.clothing or clothing_mod.default_clothing(macro.gender, rng)
+    colour = body_colour(macro, albedo, face_model, skin_tone)
+
+    # garments: helper vertices are fixed blends of mesh vertices; the outward offset uses
+    # normals of the whole helper, so garments sharing a border stay shut
+    garments = [(g, clothing_mod.garment_triangles(a, g)) for g in clothing.garments]
+    helper_pos = {h: blend @ verts for h, blend in model.helpers.items()}
+    helper_normals = {h: vertex_normals(p, a[f"{h}_tri"]) for h, p in helper_pos.items()}
+    hidden = clothing_mod.hidden_skin(a, [t for g, t in garments if g.helper == "tights"], model.n_vertices)
+    hidden[model.head_index] = False
+
+    skin_tri = a["skin_tri"]
+    keep = ~hidden[a["skin_src"]][skin_tri].all(axis=1)
+    used, skin_tri = np.unique(skin_tri[keep], return_inverse=True)
+    skin_tri = skin_tri.reshape(-1, 3)
+    skin_src = a["skin_src"][used]
+    normals = vertex_normals(verts, a["body_tri"])
+
+    pieces = []  # (name, src, positions_dm, normals, uv, triangles, texture, colour)
+    image = None if albedo is None else tex.texture_image(np.asarray(albedo, np.float32), face_model.texel_map,
+                                                          background=colour)
+    pieces.append(("skin", skin_src, verts[skin_src], normals[skin_src], a["skin_uv"][used], skin_tri, image,
+                   (1.0, 1.0, 1.0) if image is not None else tuple(colour)))
+    face = _face_pieces(face_model)
+    head_normals = vertex_normals(head_vertices, face_model.triangles)
+    box = np.asarray(face_model.arrays["eye_uv_box"], dtype=np.float64)
+    for name in ("eyes", "teeth"):
+        src, uv, t = face[name]
+        if name == "eyes":
+            uv = (uv - box[:2]) / (box[2:] - box[:2])
+        texture = face_model.arrays["eye_texture"] if name == "eyes" else None
+        pieces.append((name, model.head_index[src], head_vertices[src], head_normals[src], uv, t, texture,
+                       (1.0, 1.0, 1.0) if name == "eyes" else tuple(float(c) for c in TEETH_COLOUR)))
+    for g, tri in garments:
+        if not len(tri):
+            continue
+        h = g.helper
+        src, t = np.unique(tri, return_inverse=True)
+        offset = clothing_mod.SKIRT_OFFSET_DM if h == "skirt" else clothing_mod.TIGHTS_OFFSET_DM
+        n = helper_normals[h][src]
+        pieces.append((g.name, (h, src), helper_pos[h][src] + offset * n, n, np.zeros((len(src), 2)),
+                       t.reshape(-1, 3), None, g.colour))
+
+    ground = min(p[2][:, 1].min() for p in pieces)
+    offset_dm = np.array([0.0, -ground, 0.0])
+    parts, sources, joints, weights = [], [], [], []
+    for name, src, pos, nrm, uv, t, texture, col in pieces:
+        parts.append(MeshPart(name=name, positions=_frozen((pos + offset_dm) * METRES_PER_UNIT), normals=_frozen(nrm),
+                              uv=_frozen(uv), triangles=_frozen(t, np.int64),
+                              texture=None if texture is None else _frozen(texture, np.uint8),
+                              base_colour=tuple(float(c) for c in col)))
+        if isinstance(src, tuple):  # a garment: rows of a helper
+            h, rows = src
+            src, j, w = a[f"{h}_source"][rows], a[f"{h}_joints"][rows], a[f"{h}_weights"][rows]
+        else:
+            j, w = a["joints"][src], a["weights"][src]
+        sources.append(_frozen(src, np.int64))
+        joints.append(_frozen(j))
+        weights.append(_frozen(w, np.float32))
+
+    skeleton = skel_mod.fit_skeleton(model.rig, (verts + offset_dm) * METRES_PER_UNIT)
+    if body_params.pose != "rest":
+        local = skel_mod.pose_locals(skeleton, body_params.pose)
+        posed = replace(skeleton, local=local)
+        mats = posed.skinning_matrices()
+        posed_y = [skel_mod.skin_points(p.positions, j, w.astype(np.float64), mats)[:, 1]
+                   for p, j, w in zip(parts, joints, weights)]
+        low = min(y.min() for y in posed_y)
+        local[0, 1, 3] -= low  # the root joint carries the whole body: soles back on the ground
+        skeleton = replace(skeleton, local=local)
+    metrics = {"height_m": float(max(p.positions[:, 1].max() for p in parts))}
+    if body_params.pose == "sit":  # the thighs' underside: what a chair must meet
+        seat = [skeleton.index(n) for n in ("pelvis", "thigh_l", "thigh_r")]
+        metrics["seat_height_m"] = float(min(y[np.isin(j[:, 0], seat)].min() for y, j in zip(posed_y, joints)
+                                             if np.isin(j[:, 0], seat).any()) - low)
+    return Body(parts=tuple(parts), sources=tuple(sources), joints=tuple(joints), weights=tuple(weights),
+                skeleton=skeleton, vertices_dm=_frozen(verts), head_index=model.head_index,
+                offset_dm=_frozen(offset_dm), macro=macro, params=body_params, clothing=clothing,
+                skin_colour=tuple(float(c) for c in colour), metrics=metrics)

@@ -1,0 +1,220 @@
+"""A rigged body as UsdSkel: SkelRoot, Skeleton, skinned meshes, and its pose.
+
+Authored under one prim path (the crowd stage calls :func:`write_body_usd` per
+character or per shared body asset)::
+
+    <prim>            UsdSkel.Root
+    <prim>/Skel       UsdSkel.Skeleton  joints (paths), bindTransforms (world), restTransforms (local)
+    <prim>/Pose       UsdSkel.Animation the pose (only when it is not the rest pose)
+    <prim>/<part>     UsdGeom.Mesh + SkelBindingAPI (4 jointIndices / jointWeights per vertex)
+    <prim>/Looks/...  UsdPreviewSurface materials (unless the caller passes its own)
+
+:func:`write_blend_shapes` adds face blend shapes to the head vertices of the
+body's skin, eyes and teeth (blend-shape mode on a shared body asset).
+
+USD matrices are row-vector (the transpose of numpy's column-vector ones).
+"""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Mapping
+
+import numpy as np
+
+from crowdgen.body.skeleton import quaternions
+from crowdgen.errors import CrowdgenError
+from crowdgen.export.parts import srgb_to_linear, write_atomic
+
+ROUGHNESS = 0.6
+
+
+def _matrices(m: np.ndarray):
+    from pxr import Vt
+
+    return Vt.Matrix4dArray.FromNumpy(np.ascontiguousarray(np.swapaxes(m, 1, 2), dtype=np.float64))
+
+
+def _material(stage, path: str, colour, texture: str | None):
+    """A UsdPreviewSurface with a base colour, or a texture read through ``st``."""
+    from pxr import Gf, Sdf, UsdShade
+
+    material = UsdShade.Material.Define(stage, path)
+    surface = UsdShade.Shader.Define(stage, f"{path}/Surface")
+    surface.CreateIdAttr("UsdPreviewSurface")
+    surface.CreateInput("roughness", Sdf.ValueTypeNames.Float).Set(ROUGHNESS)
+    surface.CreateInput("metallic", Sdf.ValueTypeNames.Float).Set(0.0)
+    diffuse = surface.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f)
+    if texture is None:
+        diffuse.Set(Gf.Vec3f(*(float(c) for c in srgb_to_linear(colour))))
+    else:
+        reader = UsdShade.Shader.Define(stage, f"{path}/StReader")
+        reader.CreateIdAttr("UsdPrimvarReader_float2")
+        reader.CreateInput("varname", Sdf.ValueTypeNames.String).Set("st")
+        reader.CreateOutput("result", Sdf.ValueTypeNames.Float2)
+        image = UsdShade.Shader.Define(stage, f"{path}/Texture")
+        image.CreateIdAttr("UsdUVTexture")
+        image.CreateInput("file", Sdf.ValueTypeNames.Asset).Set(Sdf.AssetPath(texture))
+        image.CreateInput("sourceColorSpace", Sdf.ValueTypeNames.Token).Set("sRGB")
+        image.CreateInput("st", Sdf.ValueTypeNames.Float2).ConnectToSource(reader.ConnectableAPI(), "result")
+        image.CreateOutput("rgb", Sdf.ValueTypeNames.Float3)
+        diffuse.ConnectToSource(image.ConnectableAPI(), "rgb")
+    surface.CreateOutput("surface", Sdf.ValueTypeNames.Token)
+    material.CreateSurfaceOutput().ConnectToSource(surface.ConnectableAPI(), "surface")
+    return material
+
+
+def write_skeleton(stage, path: str, body):
+    """The Skeleton (rest = bind pose) and, for a non-rest pose, its SkelAnimation."""
+    from pxr import Sdf, UsdSkel, Vt
+
+    sk = body.skeleton
+    joints = sk.path_names()
+    skel = UsdSkel.Skeleton.Define(stage, f"{path}/Skel")
+    skel.CreateJointsAttr(joints)
+    skel.CreateJointNamesAttr(list(sk.joints))
+    skel.CreateBindTransformsAttr(_matrices(sk.bind))
+    skel.CreateRestTransformsAttr(_matrices(sk.rest_local))
+    if body.params.pose != "rest":
+        anim = UsdSkel.Animation.Define(stage, f"{path}/Pose")
+        anim.CreateJointsAttr(joints)
+        q = quaternions(sk.local[:, :3, :3])  # x, y, z, w: the memory order of GfQuatf
+        anim.CreateTranslationsAttr(Vt.Vec3fArray.FromNumpy(sk.local[:, :3, 3].astype(np.float32)))
+        anim.CreateRotationsAttr(Vt.QuatfArray.FromNumpy(q.astype(np.float32)))
+        anim.CreateScalesAttr(Vt.Vec3hArray.FromNumpy(np.ones((len(joints), 3), dtype=np.float16)))
+        UsdSkel.BindingAPI.Apply(skel.GetPrim()).CreateAnimationSourceRel().SetTargets([Sdf.Path(f"{path}/Pose")])
+    return skel
+
+
+def write_body_usd(stage, prim_path: str, body, material_paths: Mapping[str, str] | None = None,
+                   texture_paths: Mapping[str, str] | None = None):
+    """Author ``body`` at ``prim_path`` (see the module docstring); returns the SkelRoot.
+
+    ``material_paths`` maps part names to existing Material prims to bind (shared
+    looks of a crowd); parts without one get a material under ``<prim>/Looks``,
+    textured when ``texture_paths`` gives the part an image asset path (relative
+    to the layer). Caller sets the stage's up axis (Y) and metersPerUnit (1).
+    """
+    from pxr import Gf, Sdf, UsdGeom, UsdShade, UsdSkel, Vt
+
+    material_paths = dict(material_paths or {})
+    texture_paths = dict(texture_paths or {})
+    root = UsdSkel.Root.Define(stage, prim_path)
+    skel = write_skeleton(stage, prim_path, body)
+    lows, highs = [], []
+    for part, joints, weights in zip(body.parts, body.joints, body.weights):
+        name = part.name
+        mesh = UsdGeom.Mesh.Define(stage, f"{prim_path}/{name}")
+        points = part.positions.astype(np.float32)
+        mesh.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(points))
+        mesh.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(len(part.triangles), 3, dtype=np.int32)))
+        mesh.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(part.triangles.astype(np.int32).ravel()))
+        mesh.CreateNormalsAttr(Vt.Vec3fArray.FromNumpy(part.normals.astype(np.float32)))
+        mesh.SetNormalsInterpolation(UsdGeom.Tokens.vertex)
+        mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
+        lows.append(points.min(axis=0))
+        highs.append(points.max(axis=0))
+        mesh.CreateExtentAttr(Vt.Vec3fArray([Gf.Vec3f(*map(float, lows[-1])), Gf.Vec3f(*map(float, highs[-1]))]))
+        texture = texture_paths.get(name) if part.texture is not None else None
+        if texture is not None:
+            st = UsdGeom.PrimvarsAPI(mesh).CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray,
+                                                         UsdGeom.Tokens.vertex)
+            st.Set(Vt.Vec2fArray.FromNumpy(part.uv.astype(np.float32)))
+        binding = UsdSkel.BindingAPI.Apply(mesh.GetPrim())
+        binding.CreateSkeletonRel().SetTargets([skel.GetPath()])
+        k = joints.shape[1]
+        binding.CreateJointIndicesPrimvar(False, k).Set(Vt.IntArray.FromNumpy(joints.astype(np.int32).ravel()))
+        binding.CreateJointWeightsPrimvar(False, k).Set(Vt.FloatArray.FromNumpy(weights.astype(np.float32).ravel()))
+        binding.CreateGeomBindTransformAttr(Gf.Matrix4d(1.0))
+        if name in material_paths:
+            material = UsdShade.Material(stage.GetPrimAtPath(material_paths[name]))
+            if not material:
+                raise CrowdgenError(f"no Material prim at {material_paths[name]}")
+        else:
+            material = _material(stage, f"{prim_path}/Looks/{name}", part.base_colour, texture)
+        UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim()).Bind(material)
+    if body.params.pose != "rest":  # the model's extent covers the posed (skinned) body
+        posed = np.concatenate([p.positions for p in body.posed_parts()])
+        lows, highs = [posed.min(axis=0)], [posed.max(axis=0)]
+    lo, hi = np.min(lows, axis=0), np.max(highs, axis=0)
+    UsdGeom.ModelAPI(root.GetPrim()).SetExtentsHint(Vt.Vec3fArray([Gf.Vec3f(*map(float, lo)),
+                                                                    Gf.Vec3f(*map(float, hi))]))
+    return root
+
+
+def write_blend_shapes(stage, prim_path: str, body, shapes) -> list[str]:
+    """Face blend shapes on the body's head: the shared-head-on-shared-body path.
+
+    ``shapes`` is a sequence of ``(name, head_rows (m,), offsets (m, 3) metres)``
+    — offsets of head-model vertices, as the head asset of blend-shape mode uses.
+    Each becomes a ``UsdSkel.BlendShape`` under every part of ``<prim>`` that
+    carries head vertices (skin, eyes, teeth), bound with ``skel:blendShapes``.
+    Weights go on a SkelAnimation (``blendShapes`` = the returned names, in order;
+    for a posed body, on ``<prim>/Pose``). Returns the shape names.
+    """
+    from pxr import UsdSkel, Vt
+
+    names = [name for name, _, _ in shapes]
+    n = len(body.head_index)
+    for part in body.parts:
+        rows = body.head_rows(part.name)
+        if not (rows >= 0).any():
+            continue
+        mesh = stage.GetPrimAtPath(f"{prim_path}/{part.name}")
+        binding = UsdSkel.BindingAPI(mesh)
+        used, targets = [], []
+        for name, head_rows, offsets in shapes:
+            slot = np.full(n, -1)
+            slot[np.asarray(head_rows)] = np.arange(len(head_rows))
+            hit = np.flatnonzero((rows >= 0) & (slot[np.maximum(rows, 0)] >= 0))
+            if not len(hit):
+                continue
+            shape = UsdSkel.BlendShape.Define(stage, f"{mesh.GetPath()}/{name}")
+            shape.CreateOffsetsAttr(Vt.Vec3fArray.FromNumpy(
+                np.asarray(offsets, dtype=np.float32)[slot[rows[hit]]]))
+            shape.CreatePointIndicesAttr(Vt.IntArray.FromNumpy(hit.astype(np.int32)))
+            used.append(name)
+            targets.append(shape.GetPath())
+        binding.CreateBlendShapesAttr(used)
+        binding.CreateBlendShapeTargetsRel().SetTargets(targets)
+    return names
+
+
+def write_character_usd(path: str | os.PathLike, body, *, name: str = "Character") -> Path:
+    """A standalone stage (``.usda``/``.usdc``) holding one body, textures as PNG beside it."""
+    from pxr import Usd, UsdGeom
+
+    path = Path(path)
+    if path.suffix not in (".usda", ".usdc", ".usd"):
+        raise CrowdgenError(f"USD file must end in .usda, .usdc or .usd, got {path.name!r}")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    textures = {}
+    for part in body.parts:
+        if part.texture is not None:
+            from crowdgen.body.gltf import _png
+
+            file = path.with_name(f"{path.stem}_{part.name}.png")
+            write_atomic(file, _png(part.texture))
+            textures[part.name] = f"./{file.name}"
+    stage = Usd.Stage.CreateInMemory()
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+    UsdGeom.SetStageMetersPerUnit(stage, 1.0)
+    root = write_body_usd(stage, f"/{name}", body, texture_paths=textures)
+    stage.SetDefaultPrim(root.GetPrim())
+    stage.GetRootLayer().Export(str(path))
+    return path
+
+
+def validation_errors(path: str | os.PathLike) -> list[str]:
+    """Errors and warnings of the ``pxr.UsdValidation`` validators ``usdchecker`` runs
+    (usdz-only ones skipped), as ``"validator: message"`` strings."""
+    from pxr import Usd, UsdValidation
+
+    registry = UsdValidation.ValidationRegistry()
+    names = [m.name for m in registry.GetAllValidatorMetadata()
+             if not m.isSuite and "UsdzValidators" not in list(m.GetKeywords())]
+    context = UsdValidation.ValidationContext(list(registry.GetOrLoadValidatorsByName(sorted(names))))
+    stage = Usd.Stage.Open(str(path))
+    bad = (UsdValidation.ValidationErrorType.Error, UsdValidation.ValidationErrorType.Warn)
+    return sorted(f"{e.GetValidator().GetMetadata().name if e.GetValidator() else '?'}: {e.GetMessage()}"
+                  for e in context.Validate(stage) if e.GetType() in bad)
