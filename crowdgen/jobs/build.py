@@ -1,0 +1,243 @@
+"""``crowdgen build``: recipe → jobs → USD stage, glTF, report — all or nothing.
+
+Output folder layout (see docs/usd.md)::
+
+    scene.usda|usdc|usdz     the stage (usdz packs head asset and textures)
+    head.usda|usdc           shared blend-shape head (blendshapes mode, not usdz)
+    textures/                per-character skin PNGs, shared eye texture
+    characters/<name>.json   θ, input face, seed, scores, cost trace of each character
+    glb/<name>.glb, scene.glb
+    report.md, contact_sheet.png, cost_curves.png, build.json
+
+Everything is written into a staging folder inside the output folder and renamed
+into place at the end; files of an earlier build that this one does not write are
+removed (only those listed in its ``build.json``).
+"""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+
+from crowdgen.errors import CrowdgenError
+from crowdgen.jobs.cache import ResultCache
+from crowdgen.jobs.runner import RunReport, run_jobs
+from crowdgen.jobs.spec import CharacterResult, JobSpec
+from crowdgen.jobs.variety import too_close
+
+MAX_VARIETY_ROUNDS = 3
+MANIFEST = "build.json"
+
+
+@dataclass
+class BuildOptions:
+    n_jobs: int = 1
+    scheduler: object = None  # "tcp://host:port", a distributed.Client or a cluster
+    fmt: str = "usda"
+    usd_mode: str = "mesh"
+    max_iterations: int | None = None  # overrides the recipe's budgets
+    cache_dir: str | os.PathLike | None = None
+    use_cache: bool = True
+    job_fn: Callable | None = None  # default: crowdgen.synthesis.synthesize
+    glb: bool = True
+    report: bool = True
+    progress: bool = False
+    allow_outside: bool = False
+    max_retries: int = 2
+
+
+@dataclass
+class BuildSummary:
+    out: Path
+    stage: Path | None
+    names: list[str]
+    computed: list[str]
+    cached: list[str]
+    corrupt: list[str]
+    failures: dict[str, str]
+    variety: list[str]
+    seconds: float
+    run_seconds: float
+    reports: list[RunReport] = field(default_factory=list)
+
+    @property
+    def exit_code(self) -> int:
+        """0 when every character was built, 1 when some failed."""
+        return 1 if self.failures else 0
+
+
+def _spec(job, model, max_iterations: int | None, seed: int | None = None) -> JobSpec:
+    from crowdgen.recipe.expand import input_face
+
+    seed = job.seed if seed is None else seed
+    return JobSpec(name=job.name, face=input_face(job, model, seed), impressions=dict(job.impressions), lam=job.lam,
+                   seed=seed, max_iterations=job.max_iterations if max_iterations is None else max_iterations,
+                   locked=tuple(job.locked))
+
+
+
+def recipe_specs(recipe, max_iterations: int | None = None, *, allow_outside: bool = False) -> list[JobSpec]:
+    """The job specs of a recipe, in recipe order (what :func:`build` runs)."""
+    from crowdgen.face import load_face_model
+    from crowdgen.recipe.expand import expand
+    from crowdgen.recipe.scenes import recipe_scene
+
+    model = load_face_model()
+    return [_spec(j, model, max_iterations) for j in expand(recipe, recipe_scene(recipe, allow_outside=allow_outside))]
+
+
+def _character_record(job, spec: JobSpec, result: CharacterResult) -> dict:
+    return {"format": "crowdgen.character/1", "name": job.name, "group": job.group, "index": job.index,
+            "role": job.role, "seed": spec.seed, "impressions": dict(job.impressions), "lambda": job.lam,
+            "max_iterations": spec.max_iterations, "locked": dict(job.locked), "face": spec.face.to_dict(),
+            "position": list(job.position), "yaw": job.yaw, "spawn": job.spawn,
+            "scores_before": result.scores_before, "scores_after": result.scores_after,
+            "identity_distance": result.identity_distance, "iterations": result.iterations,
+            "cost_trace": result.cost_trace, "theta": [float(x) for x in result.theta]}
+
+
+def _output_dir(out: Path) -> Path:
+    from crowdgen.export.bundle import prepare_output_dir
+
+    return prepare_output_dir(out)
+
+
+def _publish(staging: Path, out: Path) -> list[str]:
+    """Move every staged file into ``out``; remove files of the previous build not rewritten."""
+    new = sorted(str(p.relative_to(staging)) for p in staging.rglob("*") if p.is_file())
+    old = []
+    try:
+        old = json.loads((out / MANIFEST).read_text()).get("files", [])
+    except (OSError, ValueError, AttributeError):
+        pass
+    for rel in new:
+        target = out / rel
+        target.parent.mkdir(parents=True, exist_ok=True)
+        os.replace(staging / rel, target)
+    keep = set(new)
+    for rel in old:
+        if isinstance(rel, str) and rel not in keep and ".." not in Path(rel).parts and not Path(rel).is_absolute():
+            (out / rel).unlink(missing_ok=True)
+    return new
+
+
+def build(recipe, out: str | os.PathLike, options: BuildOptions | None = None, *, log=None) -> BuildSummary:
+    """Build a recipe (a :class:`~crowdgen.recipe.Recipe`) into ``out``."""
+    from crowdgen.export import face_parts
+    from crowdgen.export.usd import FORMATS, MODES, StageCharacter, check_format, write_scene_usd
+    from crowdgen.face import load_face_model
+    from crowdgen.face.sampling import seed_from
+    from crowdgen.recipe.expand import expand
+    from crowdgen.recipe.scenes import recipe_scene
+    from crowdgen.recipe.schema import MAX_ITERATIONS
+
+    o = options or BuildOptions()
+    t0 = time.perf_counter()
+    check_format(o.fmt)
+    if o.usd_mode not in MODES:
+        from crowdgen.errors import unknown_name
+
+        raise unknown_name("USD mode", o.usd_mode, MODES)
+    if o.max_iterations is not None and not 0 <= o.max_iterations <= MAX_ITERATIONS:
+        raise CrowdgenError(f"--max-iterations must be in [0, {MAX_ITERATIONS}], got {o.max_iterations}")
+    assert o.fmt in FORMATS
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        _output_dir(out)  # the error for a file in the way, before anything is computed
+    template = recipe_scene(recipe, allow_outside=o.allow_outside)
+    jobs = expand(recipe, template)
+    out = _output_dir(out)
+    model = load_face_model()
+    cache = ResultCache(o.cache_dir) if o.use_cache else None
+    specs = {j.name: _spec(j, model, o.max_iterations) for j in jobs}
+    run_kw = dict(n_jobs=o.n_jobs, scheduler=o.scheduler, cache=cache, progress=o.progress,
+                  max_retries=o.max_retries, log=log)
+    report = run_jobs(list(specs.values()), o.job_fn, **run_kw)
+    reports = [report]
+    results, failures = dict(report.results), {n: f.message for n, f in report.failures.items()}
+    variety_notes: list[str] = []
+    for attempt in range(1, MAX_VARIETY_ROUNDS + 1):
+        order = [j.name for j in jobs if j.name in results]
+        close = too_close(order, [results[n] for n in order], recipe.variety)
+        if not close:
+            break
+        by_name = {j.name: j for j in jobs}
+        if attempt == MAX_VARIETY_ROUNDS:
+            variety_notes += [f"{a} is still {d:.3f} from {b} (threshold {recipe.variety:g}) after "
+                              f"{MAX_VARIETY_ROUNDS - 1} resamples" for a, b, d in close]
+            break
+        redo = []
+        for a, b, d in close:
+            variety_notes.append(f"{a} was {d:.3f} from {b}: resampled with a derived seed (round {attempt})")
+            redo.append(_spec(by_name[a], model, o.max_iterations, seed_from(by_name[a].seed, "variety", attempt)))
+        again = run_jobs(redo, o.job_fn, **run_kw)
+        reports.append(again)
+        for spec in redo:
+            if spec.name in again.results:  # a failed resample keeps the first result
+                specs[spec.name], results[spec.name] = spec, again.results[spec.name]
+        variety_notes += [f"resampling {n} failed ({f.message}); kept its first face" for n, f in again.failures.items()]
+    run_seconds = time.perf_counter() - t0
+
+    built = [j for j in jobs if j.name in results]
+    characters, entries = [], []
+    staging = Path(tempfile.mkdtemp(prefix=".build-staging-", dir=out))
+    try:
+        (staging / "characters").mkdir()
+        for j in built:
+            spec, res = specs[j.name], results[j.name]
+            record = _character_record(j, spec, res)
+            (staging / "characters" / f"{j.prim_name}.json").write_text(json.dumps(record, indent=1) + "\n")
+            custom = {"impressions": dict(j.impressions), "seed": spec.seed, "scores": res.scores_after,
+                      "identityDistance": round(res.identity_distance, 6), "lambda": j.lam,
+                      "theta": f"characters/{j.prim_name}.json", "group": j.group, "role": j.role,
+                      "iterations": res.iterations}
+            characters.append(StageCharacter(j.prim_name, face_parts(model, res.vertices, res.texture), j.position,
+                                             j.yaw, custom, res.theta))
+            entries.append({"name": j.name, "group": j.group, "role": j.role, "impressions": dict(j.impressions),
+                            "scores_before": res.scores_before, "scores_after": res.scores_after,
+                            "identity_distance": res.identity_distance, "iterations": res.iterations,
+                            "seconds": res.seconds, "cost_trace": res.cost_trace, "vertices": res.vertices,
+                            "texture": res.texture, "worker": res.worker, "front": res.front,
+                            "cached": any(j.name in r.cached for r in reports)})
+        stage_info = {"recipe": recipe.name, "scene": template.name, "mode": o.usd_mode}
+        written = write_scene_usd(characters, staging, template=template, fmt=o.fmt, mode=o.usd_mode, model=model,
+                                  custom_data=stage_info)
+        stage = next(p for p in written if p.name.startswith("scene."))
+        if o.glb:
+            from crowdgen.export import export_glb
+            from crowdgen.report import scene_glb
+
+            for ch in characters:
+                export_glb(ch.parts, staging / "glb" / f"{ch.name}.glb", name_prefix=ch.name)
+            (staging / "scene.glb").write_bytes(scene_glb(characters, template))
+        export_seconds = time.perf_counter() - t0 - run_seconds
+        summary = {"recipe": recipe.name, "scene": template.name, "n_characters": len(jobs), "n_ok": len(built),
+                   "n_computed": sum(len(r.computed) for r in reports), "n_cached": len(report.cached),
+                   "backend": report.backend, "seconds": time.perf_counter() - t0, "run_seconds": run_seconds,
+                   "export_seconds": export_seconds, "stage": stage.name, "usd_mode": o.usd_mode,
+                   "failures": failures, "variety": variety_notes}
+        if o.report:
+            from crowdgen.report import write_report
+
+            write_report(staging, model, entries, summary)
+        summary["seconds"] = time.perf_counter() - t0
+        manifest = {"format": "crowdgen.build/1", **summary,
+                    "computed": sorted(set().union(*[r.computed for r in reports])),
+                    "cached": report.cached, "corrupt_cache_entries": report.corrupt,
+                    "worker_peak_rss_mb": max([e["worker"].get("peak_rss_mb", 0) for e in entries if e["worker"]],
+                                              default=None)}
+        files = sorted(str(p.relative_to(staging)) for p in staging.rglob("*") if p.is_file()) + [MANIFEST]
+        (staging / MANIFEST).write_text(json.dumps({**manifest, "files": files}, indent=1) + "\n")
+        _publish(staging, out)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+    return BuildSummary(out=out, stage=out / stage.name, names=[j.name for j in jobs],
+                        computed=manifest["computed"], cached=report.cached, corrupt=report.corrupt,
+                        failures=failures, variety=variety_notes, seconds=time.perf_counter() - t0,
+                        run_seconds=run_seconds, reports=reports)

@@ -1,0 +1,208 @@
+"""Run character jobs: cached, in-process, on local loky workers, or on a Dask cluster.
+
+* Every job's key is looked up in the :class:`~crowdgen.jobs.cache.ResultCache`
+  first; a finished job is stored the moment it comes back, so an interrupted
+  run resumes with every finished character kept.
+* A job that raises becomes a :class:`~crowdgen.jobs.spec.Failure` naming its
+  character; the other jobs go on.
+* A worker that dies (killed, out of memory) breaks the loky pool: the unfinished
+  jobs are run again, at most ``max_retries`` times. Dask reschedules a lost
+  worker's tasks itself (``distributed.scheduler.allowed-failures``, default 3)
+  and reports a task that kept killing workers as failed.
+"""
+from __future__ import annotations
+
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Iterable, Iterator, Sequence
+
+from crowdgen.errors import CrowdgenError
+from crowdgen.jobs.cache import ResultCache
+from crowdgen.jobs.spec import CharacterResult, Failure, JobSpec, execute, job_key, synthesis_job
+
+MAX_JOBS = 64
+#: loky replaces a worker whose memory grew this much since its first job (its own default
+#: is 300 MB). Each replacement costs a worker start (~5–10 s: imports, models, renderer);
+#: the renderer currently grows ~3 MB per render, so 300 MB meant a restart every few jobs.
+#: 600 MB keeps workers near 1.5 GB. Override with $CROWDGEN_WORKER_LEAK_MB.
+WORKER_LEAK_MB = 600
+
+
+@dataclass
+class RunReport:
+    """What a run did, per character name."""
+
+    results: dict[str, CharacterResult] = field(default_factory=dict)
+    failures: dict[str, Failure] = field(default_factory=dict)
+    computed: list[str] = field(default_factory=list)
+    cached: list[str] = field(default_factory=list)
+    corrupt: list[str] = field(default_factory=list)  # cache entries found corrupt and recomputed
+    retries: int = 0  # pool restarts after a worker died
+    seconds: float = 0.0
+    backend: str = "sequential"
+
+    @property
+    def ok(self) -> bool:
+        return not self.failures
+
+
+def _sequential(fn: Callable, specs: Sequence[JobSpec]) -> Iterator[tuple[str, object]]:
+    for spec in specs:
+        yield execute(fn, spec)
+
+
+def worker_leak_limit_mb() -> int:
+    """Memory growth (MB, after a worker's first job) at which loky replaces a worker."""
+    try:
+        return max(100, int(os.environ.get("CROWDGEN_WORKER_LEAK_MB", WORKER_LEAK_MB)))
+    except ValueError:
+        return WORKER_LEAK_MB
+
+
+def _loky_worker_init(limit_bytes: int) -> None:
+    """Raise loky's leak limit in a worker (a private knob; ignored if it moved)."""
+    try:
+        from joblib.externals.loky import process_executor
+
+        if hasattr(process_executor, "_MAX_MEMORY_LEAK_SIZE"):
+            process_executor._MAX_MEMORY_LEAK_SIZE = limit_bytes
+    except ImportError:  # pragma: no cover
+        pass
+
+
+def _loky(fn: Callable, specs: Sequence[JobSpec], n_jobs: int) -> Iterator[tuple[str, object]]:
+    from joblib import Parallel, delayed, parallel_config
+
+    limit = worker_leak_limit_mb() * 1024 * 1024
+    with parallel_config(backend="loky", initializer=_loky_worker_init, initargs=(limit,)):
+        parallel = Parallel(n_jobs=n_jobs, return_as="generator_unordered")
+        yield from parallel(delayed(execute)(fn, spec) for spec in specs)
+
+
+def _worker_died_errors() -> tuple[type, ...]:
+    from concurrent.futures.process import BrokenProcessPool
+
+    from joblib.externals.loky.process_executor import TerminatedWorkerError
+
+    return (TerminatedWorkerError, BrokenProcessPool)
+
+
+def _dask_client(scheduler):
+    """A ``distributed.Client`` for an address (or the client/cluster given)."""
+    try:
+        from distributed import Client
+    except ImportError as exc:
+        raise CrowdgenError("--scheduler needs dask[distributed] (pip install 'crowdgen[dask]')") from exc
+    if hasattr(scheduler, "submit"):
+        return scheduler, False
+    address = getattr(scheduler, "scheduler_address", scheduler)
+    try:
+        return Client(address, timeout="15s"), True
+    except (OSError, TimeoutError, ValueError) as exc:
+        raise CrowdgenError(f"cannot connect to the Dask scheduler: {exc}", where=str(address),
+                            hint="start one with `dask scheduler` and workers with `dask worker ADDRESS`") from None
+
+
+def _dask(fn: Callable, specs: Sequence[JobSpec], scheduler) -> Iterator[tuple[str, object]]:
+    import uuid
+
+    from distributed import as_completed
+
+    client, own = _dask_client(scheduler)
+    tag = uuid.uuid4().hex[:8]
+    futures = {client.submit(execute, fn, spec, key=f"crowdgen-{spec.name}-{tag}", pure=False): spec.name
+               for spec in specs}
+    try:
+        for future in as_completed(list(futures)):
+            try:
+                yield future.result()
+            except Exception as exc:  # noqa: BLE001 - e.g. KilledWorker after repeated worker deaths
+                name = futures[future]
+                yield name, Failure(name, f"{type(exc).__name__}: {exc}".splitlines()[0][:500])
+    finally:
+        for future in futures:
+            future.cancel()
+        if own:
+            client.close()
+
+
+def run_jobs(specs: Iterable[JobSpec], job_fn: Callable | None = None, *, n_jobs: int = 1, scheduler=None,
+             cache: ResultCache | None = None, progress: bool = False, max_retries: int = 2,
+             log: Callable[[str], None] | None = None) -> RunReport:
+    """Run ``specs`` (unique names) with ``job_fn`` (default: synthesis) and return a report.
+
+    ``n_jobs > 1`` uses loky worker processes; ``scheduler`` (``tcp://host:port``, a
+    ``distributed.Client`` or a cluster) runs the jobs on Dask instead.
+    """
+    from tqdm import tqdm
+
+    fn = job_fn or synthesis_job
+    specs = list(specs)
+    if not 1 <= n_jobs <= MAX_JOBS:
+        raise CrowdgenError(f"--jobs must be between 1 and {MAX_JOBS}, got {n_jobs}")
+    names = [s.name for s in specs]
+    if len(set(names)) != len(names):
+        raise CrowdgenError("job names must be unique")
+    log = log or (lambda message: tqdm.write(message, file=sys.stderr))
+    report = RunReport(backend="dask" if scheduler is not None else ("loky" if n_jobs > 1 else "sequential"))
+    t0 = time.perf_counter()
+    keys = {s.name: job_key(s, fn) for s in specs}
+    todo = []
+    for spec in specs:
+        hit = None
+        if cache is not None:
+            before = len(cache.corrupt)
+            hit = cache.get(keys[spec.name])
+            if len(cache.corrupt) > before:
+                report.corrupt.append(spec.name)
+                log(f"crowdgen: cache entry of {spec.name} was corrupt (checksum); recomputing it")
+        if hit is None:
+            todo.append(spec)
+        else:
+            report.results[spec.name] = hit
+            report.cached.append(spec.name)
+    bar = tqdm(total=len(specs), initial=len(report.cached), desc="characters", unit="char",
+               disable=not progress, file=sys.stderr, dynamic_ncols=True)
+    remaining = {s.name: s for s in todo}
+    attempt = 0
+    try:
+        while remaining:
+            batch = list(remaining.values())
+            if scheduler is not None:
+                stream = _dask(fn, batch, scheduler)
+            elif n_jobs > 1 and len(batch) > 1:
+                stream = _loky(fn, batch, min(n_jobs, len(batch)))
+            else:
+                stream = _sequential(fn, batch)
+            try:
+                for name, outcome in stream:
+                    remaining.pop(name, None)
+                    if isinstance(outcome, Failure):
+                        report.failures[name] = outcome
+                        log(f"crowdgen: character {name} failed: {outcome.message}")
+                    else:
+                        report.results[name] = outcome
+                        report.computed.append(name)
+                        if cache is not None:
+                            cache.put(keys[name], outcome)
+                    bar.update(1)
+                    bar.set_postfix(failed=len(report.failures), refresh=False)
+                for name in remaining:  # a backend that returned without every result
+                    report.failures[name] = Failure(name, "no result came back from the worker")
+                remaining.clear()
+            except _worker_died_errors() as exc:
+                attempt += 1
+                report.retries += 1
+                if attempt > max_retries:
+                    for name in remaining:
+                        report.failures[name] = Failure(name, f"worker process died {attempt} times ({exc})")
+                        log(f"crowdgen: character {name} failed: its worker process died {attempt} times")
+                    break
+                log(f"crowdgen: a worker process died; retrying {len(remaining)} unfinished jobs "
+                    f"({attempt}/{max_retries})")
+    finally:
+        bar.close()
+    report.seconds = time.perf_counter() - t0
+    return report

@@ -1,0 +1,86 @@
+"""Recipe data: a scene template name, groups of characters, placement, caps.
+
+A :class:`Recipe` is what both the TOML form and the compact phrase form parse
+to; :func:`crowdgen.recipe.expand.expand` turns it into one job per character.
+"""
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass, field
+
+from crowdgen.errors import CrowdgenError
+
+#: Documented caps (docs/recipes.md): characters per group, per recipe, groups, optimizer steps.
+MAX_GROUP_COUNT = 200
+MAX_CHARACTERS = 200
+MAX_GROUPS = 64
+MAX_ITERATIONS = 2000
+DEFAULT_ITERATIONS = 60
+DEFAULT_LAMBDA = 0.5
+LAMBDA_RANGE = (0.0, 10.0)
+WEIGHT_RANGE = (0.0, 10.0)  # impression weights: 0 < w ≤ 10
+#: Two characters closer in identity than this fraction of the median distance between
+#: two random faces are too alike: the later one is resampled (crowdgen.jobs.variety).
+DEFAULT_VARIETY = 0.12
+MAX_RECIPE_BYTES = 256 * 1024
+MAX_PHRASE_CHARS = 4000
+NAME_RE = re.compile(r"[A-Za-z][A-Za-z0-9_-]{0,47}")
+
+
+class RecipeError(CrowdgenError):
+    """A recipe that cannot be used; knows the file, line, column and field at fault."""
+
+    def __init__(self, message: str, *, file: str | None = None, line: int | None = None,
+                 column: int | None = None, field: str | None = None, hint: str | None = None):
+        self.file, self.line, self.column, self.field = file, line, column, field
+        where = file or "<recipe>"
+        if line is not None:
+            where += f":{line}" + (f":{column}" if column is not None else "")
+        if field:
+            message = f"{field}: {message}"
+        super().__init__(message, where=where, hint=hint)
+
+
+@dataclass(frozen=True)
+class Placement:
+    """Where a group stands: named spawn points (in order) or a floor region."""
+
+    spawn: tuple[str, ...] = ()
+    region: tuple[float, float, float, float] | None = None  # x_min, z_min, x_max, z_max (metres)
+    spacing: float = 0.8  # minimum distance between characters placed in a region
+    facing: float | None = None  # yaw in degrees (0 faces +Z, the camera); default: the spawn's
+
+
+@dataclass(frozen=True)
+class Group:
+    """``count`` characters sharing a role and target impressions."""
+
+    name: str
+    count: int
+    role: str = "person"
+    impressions: dict[str, float] = field(default_factory=dict)  # type → weight
+    lam: float | None = None  # identity weight λ; None → the recipe's
+    max_iterations: int | None = None
+    face: str | None = None  # input face JSON (path as written in the recipe)
+    locked: tuple[tuple[str, float], ...] = ()  # (attribute, β) set and kept fixed by the optimizer
+    placement: Placement = field(default_factory=Placement)
+    line: int | None = None  # where the group was written (for messages)
+
+
+@dataclass(frozen=True)
+class Recipe:
+    """A scene recipe: template, groups and defaults."""
+
+    name: str
+    scene: str
+    groups: tuple[Group, ...]
+    lam: float = DEFAULT_LAMBDA
+    seed: int = 0  # extra salt; 0 → seeds depend on names only
+    max_iterations: int = DEFAULT_ITERATIONS
+    variety: float = DEFAULT_VARIETY
+    source: str | None = None  # file path, or None for a phrase
+    scene_line: int | None = None  # where the scene was named (for messages)
+
+    @property
+    def n_characters(self) -> int:
+        return sum(g.count for g in self.groups)

@@ -1,0 +1,164 @@
+"""Build report and glTF output of a crowd: ``report.md``, a contact sheet, cost curves,
+one ``.glb`` per character and one for the whole scene."""
+from __future__ import annotations
+
+import io
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from crowdgen.export.parts import write_atomic
+
+MAX_SHEET_COLUMNS = 6
+
+
+def _fmt_impressions(impressions: dict[str, float]) -> str:
+    return ", ".join(f"{t} {w:g}" for t, w in impressions.items()) or "none (kept face)"
+
+
+def _png(fig) -> bytes:
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=100, metadata={"Software": None})
+    return buffer.getvalue()
+
+
+def contact_sheet(entries: Sequence[dict], renders: Sequence[np.ndarray]) -> bytes:
+    """A grid of front renders, each titled with its name, targets and achieved scores."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    n = max(len(entries), 1)
+    cols = min(MAX_SHEET_COLUMNS, n)
+    rows = -(-n // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(2.6 * cols, 3.3 * rows), squeeze=False)
+    for ax in axes.ravel():
+        ax.axis("off")
+    for ax, e, img in zip(axes.ravel(), entries, renders):
+        ax.imshow(img)
+        targets = e["impressions"]
+        scores = " ".join(f"{t[:5]} {e['scores_before'].get(t, float('nan')):.2f}→{e['scores_after'].get(t, float('nan')):.2f}"
+                          for t in targets) or "no target"
+        ax.set_title(f"{e['name']}\n{_fmt_impressions(targets)}\n{scores}", fontsize=7)
+    fig.tight_layout()
+    data = _png(fig)
+    plt.close(fig)
+    return data
+
+
+def cost_curves(entries: Sequence[dict]) -> bytes:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for e in entries:
+        if e["cost_trace"]:
+            ax.plot(np.arange(len(e["cost_trace"])), e["cost_trace"], lw=1, label=e["name"])
+    ax.set_xlabel("iteration")
+    ax.set_ylabel("cost")
+    ax.set_title("optimization cost per character")
+    if ax.lines and len(entries) <= 12:
+        ax.legend(fontsize=6)
+    fig.tight_layout()
+    data = _png(fig)
+    plt.close(fig)
+    return data
+
+
+def render_fronts(model, entries: Sequence[dict], resolution: int = 224) -> list[np.ndarray]:
+    """Each entry's ``front`` image (the render its scores were read from), else a fresh render."""
+    missing = [e for e in entries if e.get("front") is None]
+    fresh = {}
+    if missing:
+        from crowdgen.render import FaceRenderer
+
+        with FaceRenderer(model, resolution) as renderer:
+            fresh = {id(e): renderer.render(e["vertices"], e["texture"]).image for e in missing}
+    return [e["front"] if e.get("front") is not None else fresh[id(e)] for e in entries]
+
+
+def write_report(folder: Path, model, entries: Sequence[dict], summary: dict, *, renders=None) -> list[Path]:
+    """``report.md``, ``contact_sheet.png`` and ``cost_curves.png`` in ``folder``.
+
+    ``entries``: one dict per character (name, group, role, impressions,
+    scores_before, scores_after, identity_distance, iterations, seconds, cost_trace,
+    vertices, texture, front (optional), cached, worker); ``summary``: run figures and failures.
+    """
+    folder = Path(folder)
+    sheet_note = None
+    if renders is None and entries:
+        try:
+            renders = render_fronts(model, entries)
+        except Exception as exc:  # noqa: BLE001 - the report must not cost the user the stage
+            sheet_note = f"contact sheet unavailable: the renderer failed ({type(exc).__name__}: {exc})"
+    written = [write_atomic(folder / "cost_curves.png", cost_curves(entries))]
+    if renders is not None and entries:
+        written.append(write_atomic(folder / "contact_sheet.png", contact_sheet(entries, renders)))
+    lines = [f"# Crowd build: {summary['recipe']} (scene {summary['scene']})", "",
+             f"- characters: {summary['n_ok']} of {summary['n_characters']} built"
+             f" ({summary['n_computed']} computed, {summary['n_cached']} from cache)",
+             f"- backend: {summary['backend']}, wall time {summary['seconds']:.1f} s"
+             f" (jobs {summary['run_seconds']:.1f} s, export {summary['export_seconds']:.1f} s)",
+             f"- stage: `{summary['stage']}` ({summary['usd_mode']} mode)", ""]
+    if summary.get("failures"):
+        lines += ["## Failed characters", ""] + [f"- **{n}**: {m}" for n, m in summary["failures"].items()] + [""]
+    if summary.get("variety"):
+        lines += ["## Variety", ""] + [f"- {v}" for v in summary["variety"]] + [""]
+    lines += ["## Characters", "", sheet_note or "![contact sheet](contact_sheet.png)", "",
+              "| name | role | targets | score before → after | identity distance | iterations | seconds | source |",
+              "|---|---|---|---|---|---|---|---|"]
+    for e in entries:
+        scores = "; ".join(f"{t} {e['scores_before'].get(t, 0):.2f} → {e['scores_after'].get(t, 0):.2f}"
+                           for t in e["impressions"]) or "—"
+        lines.append(f"| {e['name']} | {e['role']} | {_fmt_impressions(e['impressions'])} | {scores} | "
+                     f"{e['identity_distance']:.3f} | {e['iterations']} | {e['seconds']:.1f} | "
+                     f"{'cache' if e['cached'] else 'computed'} |")
+    lines += ["", "## Cost curves", "", "![cost curves](cost_curves.png)", ""]
+    peaks = [e["worker"].get("peak_rss_mb") for e in entries if e.get("worker")]
+    if peaks:
+        lines += [f"Peak memory of a worker process: {max(peaks):.0f} MB.", ""]
+    written.append(write_atomic(folder / "report.md", "\n".join(lines).encode()))
+    return written
+
+
+# ------------------------------------------------------------------ glTF
+def _box_trimesh(box):
+    import trimesh
+    from trimesh.visual.material import PBRMaterial
+
+    from crowdgen.export.parts import srgb_to_linear
+    from crowdgen.export.usd import box_mesh
+
+    corners, tris = box_mesh(box.size)
+    vertices = corners[tris].reshape(-1, 3)  # flat shading: own vertices per triangle
+    faces = np.arange(len(vertices)).reshape(-1, 3)
+    material = PBRMaterial(name=f"{box.name}_mat", baseColorFactor=np.append(srgb_to_linear(box.colour), 1.0),
+                           metallicFactor=0.0, roughnessFactor=0.8)
+    normals = np.repeat(np.cross(vertices[1::3] - vertices[0::3], vertices[2::3] - vertices[0::3]), 3, axis=0)
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    return trimesh.Trimesh(vertices=vertices, faces=faces, vertex_normals=normals,
+                           visual=trimesh.visual.TextureVisuals(material=material), process=False, validate=False)
+
+
+def scene_glb(characters, template=None) -> bytes:
+    """One GLB of the environment boxes and every character at its place."""
+    import trimesh
+
+    from crowdgen.export.gltf import _set_buffer_view_targets, part_mesh
+    from crowdgen.export.parts import part_name
+    from crowdgen.export.usd import box_matrix, character_matrix
+
+    scene = trimesh.Scene()
+    for box in getattr(template, "boxes", ()):
+        scene.add_geometry(_box_trimesh(box), node_name=box.name, geom_name=box.name,
+                           transform=box_matrix(box.center, box.yaw))
+    for ch in characters:
+        m = character_matrix(ch.position, ch.yaw)
+        for part in ch.parts:
+            name = part_name(part, ch.name)
+            scene.add_geometry(part_mesh(part, name), node_name=name, geom_name=name, transform=m)
+    return scene.export(file_type="glb", include_normals=True, tree_postprocessor=_set_buffer_view_targets)

@@ -1,0 +1,127 @@
+"""Jobs: cache, failures, retries, loky and Dask backends, variety, whole builds."""
+from __future__ import annotations
+
+import hashlib
+import json
+
+import numpy as np
+import pytest
+
+from crowdgen.jobs import BuildOptions, ResultCache, build
+from crowdgen.jobs.preview import make_preview_job
+from crowdgen.recipe import parse_text
+
+PHRASE = "office: 1 silly man, 1 smart woman, 1 confident boss, 2 passers-by"
+
+
+def options(tmp_path, **kw):
+    kw.setdefault("job_fn", make_preview_job())
+    return BuildOptions(cache_dir=tmp_path / "cache", glb=False, report=False, **kw)
+
+
+def stage_digests(out):
+    files = sorted(p for p in out.rglob("*") if p.is_file() and (p.suffix in (".usda", ".usdc", ".png")
+                                                                   or p.parent.name == "characters"))
+    files = [p for p in files if p.name not in ("contact_sheet.png", "cost_curves.png")]
+    return {str(p.relative_to(out)): hashlib.sha256(p.read_bytes()).hexdigest() for p in files}
+
+
+def test_rerun_hits_the_cache_and_gives_the_same_stage(tmp_path):
+    recipe = parse_text(PHRASE)
+    first = build(recipe, tmp_path / "a", options(tmp_path))
+    assert first.exit_code == 0 and len(first.computed) == 5 and first.cached == []
+    again = build(recipe, tmp_path / "b", options(tmp_path))
+    assert again.computed == [] and len(again.cached) == 5
+    assert stage_digests(tmp_path / "a") == stage_digests(tmp_path / "b")
+    manifest = json.loads((tmp_path / "b" / "build.json").read_text())
+    assert manifest["n_computed"] == 0 and "scene.usda" in manifest["files"]
+
+
+def test_corrupt_cache_entry_is_recomputed_and_reported(tmp_path):
+    recipe = parse_text("office: 2 guards")
+    build(recipe, tmp_path / "a", options(tmp_path))
+    entry = sorted((tmp_path / "cache").rglob("*.npz.ck"))[0]
+    entry.write_bytes(entry.read_bytes()[:-100])  # truncated
+    again = build(recipe, tmp_path / "b", options(tmp_path))
+    assert len(again.corrupt) == 1 and again.computed == again.corrupt and len(again.cached) == 1
+    assert stage_digests(tmp_path / "a") == stage_digests(tmp_path / "b")
+    assert ResultCache(tmp_path / "cache").get("0" * 64) is None
+
+
+def test_a_failing_job_does_not_stop_the_others(tmp_path):
+    from pxr import Usd
+
+    recipe = parse_text(PHRASE)
+    summary = build(recipe, tmp_path / "out", options(tmp_path, job_fn=make_preview_job(fail=["smart-woman-0"]),
+                                                        n_jobs=2))
+    assert summary.exit_code == 1 and list(summary.failures) == ["smart-woman-0"]
+    assert "injected failure" in summary.failures["smart-woman-0"]
+    stage = Usd.Stage.Open(str(summary.stage))
+    built = [p.GetName() for p in stage.GetPrimAtPath("/World/Characters").GetChildren()]
+    assert built == ["silly_man_0", "confident_boss_0", "passer_by_0", "passer_by_1"]
+    # the failure is not cached: a rerun without the fault computes only that character
+    rerun = build(recipe, tmp_path / "out", options(tmp_path, n_jobs=2))
+    assert rerun.exit_code == 0 and rerun.computed == ["smart-woman-0"]
+
+
+def test_killed_worker_is_retried(tmp_path):
+    recipe = parse_text("office: 4 guards")
+    fn = make_preview_job(crash_once=["guard-1"], marker_dir=str(tmp_path))
+    summary = build(recipe, tmp_path / "out", options(tmp_path, job_fn=fn, n_jobs=2))
+    assert summary.exit_code == 0 and summary.reports[0].retries == 1
+    assert (tmp_path / "guard-1.crashed").exists() and len(summary.computed) == 4
+
+
+def test_loky_and_dask_give_identical_stages(tmp_path):
+    distributed = pytest.importorskip("distributed")
+    recipe = parse_text(PHRASE)
+    seq = build(recipe, tmp_path / "seq", options(tmp_path / "1", fmt="usdc"))
+    # a slow first job: the parallel runs finish in another order than the recipe's
+    slow = make_preview_job(delay=0.6, slow=["silly-man-0"])
+    loky = build(recipe, tmp_path / "loky", options(tmp_path / "2", job_fn=slow, n_jobs=2, fmt="usdc"))
+    assert loky.reports[0].computed[0] != "silly-man-0"
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        dask = build(recipe, tmp_path / "dask", options(tmp_path / "3", job_fn=slow,
+                                                       scheduler=cluster.scheduler_address, fmt="usdc"))
+    assert loky.reports[0].backend == "loky" and dask.reports[0].backend == "dask"
+    assert len(dask.computed) == len(loky.computed) == 5
+    assert stage_digests(tmp_path / "seq") == stage_digests(tmp_path / "loky") == stage_digests(tmp_path / "dask")
+
+
+def test_variety_flags_identical_faces(tmp_path, model):
+    from crowdgen.face.sampling import random_face
+    from crowdgen.jobs.spec import CharacterResult
+    from crowdgen.jobs.variety import too_close
+
+    faces = [model.encode_face(random_face(model, s)) for s in range(3)]
+    res = [CharacterResult(t, np.zeros((1, 3)), np.zeros((1, 3), np.float32), {}, {}, 0.0, [], 0, 0.0)
+           for t in faces + [faces[1] + 0.01]]
+    assert too_close(["a", "b", "c", "d"], res, 0.12) == [("d", "b", pytest.approx(0.012, abs=1e-3))]
+    # two characters from the same input face file and no optimization cannot be told apart: reported
+    face = tmp_path / "face.json"
+    face.write_text(json.dumps({"face": random_face(model, 5).to_dict()}))
+    (tmp_path / "r.toml").write_text('scene = "office"\nmax_iterations = 0\n[[group]]\nname = "twin"\ncount = 2\n'
+                                     'face = "face.json"\n')
+    from crowdgen.recipe import load_recipe
+
+    summary = build(load_recipe(str(tmp_path / "r.toml")), tmp_path / "out", options(tmp_path))
+    assert any("twin-1 is still" in note for note in summary.variety)
+
+
+def test_full_build_writes_glb_and_report(tmp_path):
+    from crowdgen.export import validate_glb
+    from crowdgen.export.validate import validator_available
+    from crowdgen.export.usd import validate_usd
+
+    recipe = parse_text("street: 1 hostile man, 1 unconfident woman")
+    summary = build(recipe, tmp_path / "out", BuildOptions(job_fn=make_preview_job(), cache_dir=tmp_path / "c",
+                                                           fmt="usdz", usd_mode="blendshapes"))
+    out = tmp_path / "out"
+    assert validate_usd(summary.stage) == []
+    for name in ("report.md", "contact_sheet.png", "cost_curves.png", "scene.glb", "glb/hostile_man_0.glb"):
+        assert (out / name).is_file(), name
+    assert "hostile-man-0" in (out / "report.md").read_text()
+    assert not list(out.glob(".build-staging-*"))
+    if validator_available():
+        for glb in (out / "scene.glb", out / "glb" / "hostile_man_0.glb"):
+            assert validate_glb(glb)["numErrors"] == 0
