@@ -11,7 +11,9 @@ from crowdgen.errors import CrowdgenError
 COMMAND_MODULES = (
     "crowdgen.face.cli",
     "crowdgen.impression.cli",
+    "crowdgen.reconstruct.cli",
     "crowdgen.synthesis.cli",
+    "crowdgen.recipe.cli",
 )
 
 

@@ -1,0 +1,136 @@
+"""Per-impression normal priors over θ, for the optimiser's Prior-Move.
+
+Built by ``scripts/reconstruct_omi.py`` from the 3-D reconstructions of the 804 OMI
+training faces: for each of the 8 impression types, the faces in the top tercile of
+that type's combined rating give a mean and a diagonal standard deviation of θ
+(so of every region's v_r and t_r), plus the type-separating direction
+``mean(type) − mean(opposite type)``; the overall mean and sd are over all faces.
+
+The file ``crowdgen/data/impression_priors.npz`` is derived from One Million
+Impressions and is therefore **CC BY-NC-SA 4.0** (non-commercial, share-alike); see
+``impression_priors.LICENSE.txt``.  It is tied to the face model's θ basis: check
+:meth:`ImpressionPriors.compatible_with` after the face model is rebuilt.
+"""
+from __future__ import annotations
+
+import os
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from crowdgen.errors import AssetError, unknown_name
+from crowdgen.face.regions import REGIONS
+from crowdgen.impression.labels import IMPRESSION_TYPES, OPPOSITE
+from crowdgen.similarity.metric import DATA_DIR, load_checked_npz, model_fingerprint
+
+PRIORS_PATH = DATA_DIR / "impression_priors.npz"
+PRIORS_FORMAT = "crowdgen-impression-priors/1"
+LICENSE = ("CC BY-NC-SA 4.0: derived from the One Million Impressions data "
+           "(Peterson et al. 2022); non-commercial, share-alike")
+PARTS = ("v", "t")
+
+
+@dataclass(frozen=True)
+class ImpressionPriors:
+    """Diagonal Gaussian priors over θ per impression type (see the module docstring)."""
+
+    type_mean: np.ndarray      # (8, D)
+    type_sd: np.ndarray        # (8, D)
+    type_count: np.ndarray     # (8,)
+    overall_mean: np.ndarray   # (D,)
+    overall_sd: np.ndarray     # (D,)
+    directions: np.ndarray     # (8, D) mean(type) - mean(opposite)
+    n_components: int
+    meta: dict
+    types: tuple[str, ...] = IMPRESSION_TYPES
+
+    # ----------------------------------------------------------- indexing
+    def _type(self, name: str | None) -> int | None:
+        if name is None or name == "overall":
+            return None
+        if name not in self.types:
+            raise unknown_name("impression type", name, self.types)
+        return self.types.index(name)
+
+    def block(self, region: str, part: str = "v") -> slice:
+        """Slice of θ holding ``v_r`` (part "v") or ``t_r`` (part "t") of a region."""
+        if region not in REGIONS:
+            raise unknown_name("region", region, REGIONS)
+        if part not in PARTS:
+            raise unknown_name("θ part", part, PARTS)
+        m = self.n_components
+        start = (PARTS.index(part) * len(REGIONS) + REGIONS.index(region)) * m
+        return slice(start, start + m)
+
+    def mean(self, type: str | None = None, region: str | None = None, part: str = "v") -> np.ndarray:
+        """Mean θ of a type (None/"overall": all faces), or of one region's v_r / t_r."""
+        k = self._type(type)
+        vec = self.overall_mean if k is None else self.type_mean[k]
+        return vec.copy() if region is None else vec[self.block(region, part)].copy()
+
+    def sd(self, type: str | None = None, region: str | None = None, part: str = "v") -> np.ndarray:
+        k = self._type(type)
+        vec = self.overall_sd if k is None else self.type_sd[k]
+        return vec.copy() if region is None else vec[self.block(region, part)].copy()
+
+    def direction(self, type: str, region: str | None = None, part: str = "v") -> np.ndarray:
+        """mean(type) − mean(OPPOSITE[type]) in θ (or in one region block)."""
+        vec = self.directions[self._type(type)]
+        return vec.copy() if region is None else vec[self.block(region, part)].copy()
+
+    # ----------------------------------------------------------- sampling
+    def sample(self, type: str | None, region: str, rng: np.random.Generator, part: str = "both",
+               scale: float = 1.0):
+        """A draw of a region's coefficients from N(mean, (scale·sd)²) of the type.
+
+        ``part`` "v" or "t" → one (m,) array; "both" → ``(v_r, t_r)``.
+        """
+        if part == "both":
+            return tuple(self.sample(type, region, rng, p, scale) for p in PARTS)
+        mu, sd = self.mean(type, region, part), self.sd(type, region, part)
+        return mu + scale * sd * rng.standard_normal(mu.shape)
+
+    def sample_theta(self, type: str | None, rng: np.random.Generator, scale: float = 1.0) -> np.ndarray:
+        """A whole θ drawn from the type's diagonal Gaussian."""
+        mu, sd = self.mean(type), self.sd(type)
+        return mu + scale * sd * rng.standard_normal(mu.shape)
+
+    def log_density(self, theta: np.ndarray, type: str | None = None) -> float:
+        """Diagonal-Gaussian log density of θ under a type's prior (up to a constant)."""
+        mu, sd = self.mean(type), self.sd(type)
+        z = (np.asarray(theta, dtype=np.float64) - mu) / sd
+        return float(-0.5 * z @ z - np.log(sd).sum())
+
+    def compatible_with(self, model) -> bool:
+        """True if the priors were built on this face model's θ basis."""
+        return self.meta.get("theta_fingerprint") == model_fingerprint(model, theta_only=True)
+
+
+def load_priors(path: str | os.PathLike | None = None, model=None) -> ImpressionPriors:
+    """Read the shipped priors (or ``path``); :class:`AssetError` if missing, corrupt or edited.
+
+    With ``model``, warns when the priors were built on another θ basis.
+    """
+    path = Path(path) if path is not None else PRIORS_PATH
+    arrs, meta = load_checked_npz(path, PRIORS_FORMAT, "impression priors")
+    need = ("type_mean", "type_sd", "type_count", "overall_mean", "overall_sd", "directions")
+    missing = [k for k in need if k not in arrs]
+    if missing:
+        raise AssetError(f"impression priors lack {', '.join(missing)}", where=str(path))
+    types = tuple(meta.get("types", IMPRESSION_TYPES))
+    d = arrs["overall_mean"].shape[0]
+    m = int(meta.get("n_components", d // (2 * len(REGIONS))))
+    if arrs["type_mean"].shape != (len(types), d) or d != 2 * len(REGIONS) * m:
+        raise AssetError(f"impression priors have inconsistent shapes {arrs['type_mean'].shape}", where=str(path))
+    pri = ImpressionPriors(
+        *(np.asarray(arrs[k], dtype=np.float64) for k in need[:2]), np.asarray(arrs["type_count"]),
+        *(np.asarray(arrs[k], dtype=np.float64) for k in need[3:]), m, meta, types)
+    if model is not None and not pri.compatible_with(model):
+        warnings.warn(f"{path}: built on another face-model θ basis; rerun scripts/reconstruct_omi.py",
+                      stacklevel=2)
+    return pri
+
+
+__all__ = ["ImpressionPriors", "LICENSE", "OPPOSITE", "PRIORS_FORMAT", "PRIORS_PATH", "load_priors"]
