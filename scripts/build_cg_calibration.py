@@ -26,7 +26,8 @@ def main() -> None:
     for seed in range(N_FACES):
         face = random_face(model, seed)
         v, t = model.geometry(face), model.texture(face)
-        res = renderer.render(v, t, framing=frame_face(model, v))
+        # the appearance (hair, brows, …) is estimated from the arrays, as the optimiser's evaluator does
+        res = renderer.render(v, t, framing=frame_face(model, v, texture=t))
         feats = extract_features(res.image, landmarks68=res.landmarks)
         scores.append(imp.type_scores(feats))
         photo_p.append(imp.probabilities(feats))

@@ -4,6 +4,12 @@ For several macro faces (men and women, three ethnicity mixes, young to old),
 the frontal render at 512 px is given to dlib's HOG detector and 68-point
 predictor. For each landmark, the chosen vertex is the front-facing skin
 vertex whose projections lie nearest, summed over all faces, to the detections.
+The brow landmarks (17-26) are chosen among the vertices the brow attributes move
+fully (eyebrows region, falloff >= 0.75), the same vertices the brow hair strips are
+anchored to, so that a brow edit moves the drawn brow and its landmarks alike.
+The head is left-right symmetric, and so are the landmarks: each left/right pair of
+iBUG points is fitted jointly (a vertex and its mirror image) and midline points
+are taken on the midline.
 The agreement (mean pixel distance per landmark at 224 px) is stored as metadata.
 
 Usage: python scripts/fit_landmarks.py
@@ -15,13 +21,38 @@ from pathlib import Path
 
 import numpy as np
 
-from crowdgen.face import Face, Macro, load_face_model
+from crowdgen.face import REGIONS, Face, Macro, load_face_model
 from crowdgen.face.landmarks import FIVE_FROM_68, LANDMARK_FILE
 from crowdgen.impression import dlib_models
 from crowdgen.render import FaceRenderer, frame_face
 from crowdgen.render.renderer import vertex_normals
 
 RESOLUTION = 512
+
+
+#: iBUG-68 left/right pairs (the subject's right side first) and midline points.
+MIRROR_PAIRS = ([(i, 16 - i) for i in range(8)] + [(17 + i, 26 - i) for i in range(5)]
+                + [(36, 45), (37, 44), (38, 43), (39, 42), (40, 47), (41, 46), (31, 35), (32, 34),
+                   (48, 54), (49, 53), (50, 52), (59, 55), (58, 56), (60, 64), (61, 63), (67, 65)])
+MIDLINE = (8, 27, 28, 29, 30, 33, 51, 57, 62, 66)
+
+
+def symmetric_choice(model, cost: np.ndarray) -> np.ndarray:
+    """Landmark vertices from a (68, n) cost: pairs as a vertex and its mirror, midline on x = 0."""
+    from scipy.spatial import cKDTree  # noqa: PLC0415
+
+    v = model.v0
+    d, mirror = cKDTree(v).query(v * np.array([-1.0, 1.0, 1.0]))
+    has_mirror = d < 1e-3
+    chosen = cost.argmin(axis=1)
+    for i, j in MIRROR_PAIRS:
+        pair = np.where(has_mirror, cost[i] + cost[j, mirror], np.inf)
+        k = int(pair.argmin())
+        chosen[i], chosen[j] = k, int(mirror[k])
+    on_midline = np.abs(v[:, 0]) < 1e-3
+    for i in MIDLINE:
+        chosen[i] = int(np.where(on_midline, cost[i], np.inf).argmin())
+    return chosen
 
 
 def main() -> None:
@@ -52,13 +83,18 @@ def main() -> None:
     projected = np.stack(projected)  # (K, n, 2)
     detections = np.stack(detections)  # (K, 68, 2)
     dist = np.linalg.norm(projected[:, None, :, :] - detections[:, :, None, :], axis=3)  # (K, 68, n)
-    chosen = dist.mean(axis=0).argmin(axis=1)
+    cost = dist.mean(axis=0)  # (68, n)
+    brow_region = REGIONS.index("eyebrows")
+    moves_with_brows = (model.region == brow_region) & (model.arrays["falloff"][:, brow_region] >= 0.75)
+    cost[17:27, ~moves_with_brows] = np.inf
+    chosen = symmetric_choice(model, cost)
     residual = dist[:, np.arange(68), chosen].mean(axis=0) * 224 / RESOLUTION
     out = {
         "ibug68": chosen.tolist(),
         "five": chosen[list(FIVE_FROM_68)].tolist(),
         "meta": {
-            "method": "dlib 68-point predictor on frontal renders of the faces below; nearest visible skin vertex",
+            "method": "dlib 68-point predictor on frontal renders of the faces below; nearest visible skin vertex "
+                      "(brows 17-26: among the eyebrows-region vertices with falloff >= 0.75)",
             "faces": [f.macro.to_dict() for f in faces],
             "faces_detected": int(len(detections)),
             "mean_residual_px_at_224": float(residual.mean()),

@@ -40,10 +40,11 @@ def main() -> None:
     OUT.mkdir(parents=True, exist_ok=True)
     model = load_face_model()
     renderer = FaceRenderer(model, 256)
+    bare = FaceRenderer(model, 256, realism=False)  # the region map is drawn on the bare head
     base = Face(Macro(gender=0.5, age=0.5))
     v = model.geometry(base)
     region_texture = REGION_COLOURS[model.texel_map.region]
-    tiles = [label(renderer.render(v, region_texture, view=view).image, view)
+    tiles = [label(bare.render(v, region_texture, view=view).image, view)
              for view in ("front", "three_quarter", "profile")]
     legend = Image.new("RGB", (256, 272), "white")
     draw = ImageDraw.Draw(legend)
@@ -59,7 +60,8 @@ def main() -> None:
             for age in (0.5, 0.9):
                 macro = Macro(gender=g, age=age, african=eth[0], asian=eth[1], caucasian=eth[2])
                 face = Face(macro)
-                img = renderer.render(model.geometry(face), model.texture(face)).image
+                v = model.geometry(face)
+                img = renderer.render(v, model.texture(face), framing=frame_face(model, v, face=face)).image
                 faces.append(label(img, f"{'male' if g else 'female'} {name} {macro.age_years:.0f}y"))
     sheet(faces, 6).save(OUT / "base_faces.png")
 
@@ -67,7 +69,7 @@ def main() -> None:
              "chin-width-incr", "eyes-scale-incr", "tex-beard-shadow-more", "tex-lip-tint-more"]
     base = Face(Macro(gender=0.8, age=0.6, african=0.1, asian=0.2, caucasian=0.7))
     v0, t0 = model.geometry(base), model.texture(base)
-    framing = frame_face(model, v0)
+    framing = frame_face(model, v0, face=base)
     tiles = [label(renderer.render(v0, t0, framing=framing).image, "base")]
     for name in edits:
         face = Face(base.macro, attributes={name: 1.0})

@@ -235,7 +235,7 @@ def build_arrays(config: BuildConfig = BuildConfig(), progress=None) -> tuple[di
         texel_pos, texel_nz, tmap.region, texel_w, np.stack([rows, cols], 1), anchors, lip_texel, config.texture_size
     )
     detail = (0.015 * texture.smooth_noise(config.texture_size, 0.6, 5)[rows, cols]
-              + 0.012 * texture.smooth_noise(config.texture_size, 4.0, 6)[rows, cols]).astype(np.float32)
+              + 0.006 * texture.smooth_noise(config.texture_size, 4.0, 6)[rows, cols]).astype(np.float32)
 
     eye_tris = topo.triangle_part == 1
     eye_tri_v = topo.triangles[eye_tris]

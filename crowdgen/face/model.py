@@ -15,14 +15,16 @@ import hashlib
 import json
 import os
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import cached_property
 from pathlib import Path
 
 import numpy as np
 
 from crowdgen.errors import AssetError, ValueRangeError, unknown_name
+from crowdgen.face import brows as brows_mod
 from crowdgen.face import build as build_mod
+from crowdgen.face import hair as hair_mod
 from crowdgen.face import texture as tex
 from crowdgen.face.catalogue import BETA_RANGE, AttributeSpec, texture_attributes
 from crowdgen.face.macro import Macro, macro_weights
@@ -31,19 +33,86 @@ from crowdgen.face.regions import REGIONS
 
 @dataclass(frozen=True)
 class Face:
-    """A parametric face: macro identity, skin tone and attribute values β."""
+    """A parametric face: macro identity, skin tone, attribute values β and a hair style."""
 
     macro: Macro = field(default_factory=Macro)
     skin_tone: float = 0.5  # 0 lightest … 1 darkest within the ethnicity mix
     attributes: dict[str, float] = field(default_factory=dict)
+    hair: str = "auto"  # "auto" (from gender, age and a seed) or one of crowdgen.face.hair.HAIR_STYLES
+
+    def __post_init__(self):
+        hair_mod.check_style(self.hair)
 
     def to_dict(self) -> dict:
-        return {"macro": self.macro.to_dict(), "skin_tone": self.skin_tone, "attributes": dict(self.attributes)}
+        out = {"macro": self.macro.to_dict(), "skin_tone": self.skin_tone, "attributes": dict(self.attributes)}
+        if self.hair != "auto":  # omitted when automatic, so existing face files and hashes are unchanged
+            out["hair"] = self.hair
+        return out
 
     @classmethod
     def from_dict(cls, data: dict) -> "Face":
         return cls(Macro.from_dict(data.get("macro", {})), float(data.get("skin_tone", 0.5)),
-                   {str(k): float(v) for k, v in data.get("attributes", {}).items()})
+                   {str(k): float(v) for k, v in data.get("attributes", {}).items()},
+                   str(data.get("hair", "auto")))
+
+
+#: Iris colours (sRGB) an appearance draws from.
+IRIS_COLOURS = {
+    "dark brown": (0.16, 0.09, 0.05), "brown": (0.30, 0.18, 0.09), "hazel": (0.38, 0.30, 0.14),
+    "green": (0.30, 0.36, 0.22), "blue": (0.30, 0.42, 0.55), "grey": (0.42, 0.45, 0.47),
+}
+
+
+@dataclass(frozen=True)
+class Appearance:
+    """What a render adds to the parametric face: hair, brows, eye colour and the identity cues
+    (gender, age, ethnicity, tone) the skin detail is drawn for. Fixed per character; hashable."""
+
+    gender: float
+    age_years: float
+    ethnicity: tuple[float, float, float]
+    skin_tone: float
+    hair: str  # a resolved style (never "auto")
+    hair_colour: tuple[float, float, float]
+    iris_colour: tuple[float, float, float]
+    brows: brows_mod.BrowParams
+    seed: int
+
+    @classmethod
+    def create(cls, gender: float, age_years: float, ethnicity, skin_tone: float, hair: str = "auto",
+               seed: int | None = None) -> "Appearance":
+        eth = np.asarray(ethnicity, dtype=np.float64)
+        eth = eth / max(eth.sum(), 1e-9)
+        key = (round(float(gender), 2), round(float(age_years), 1), tuple(np.round(eth, 2)), round(float(skin_tone), 2))
+        if seed is None:
+            seed = int.from_bytes(hashlib.sha256(repr(key).encode()).digest()[:4], "little")
+        style = hair_mod.check_style(hair)
+        if style == "auto":
+            style = hair_mod.choose_style(gender, age_years, seed)
+        colour = hair_mod.hair_colour(eth, skin_tone, age_years, seed)
+        rng = np.random.default_rng(seed + 5)
+        names = list(IRIS_COLOURS)
+        light = eth[2] * (1.0 - 0.6 * skin_tone)
+        p = (np.array([0.58, 0.34, 0.06, 0.01, 0.005, 0.005]) * (1 - light)
+             + np.array([0.08, 0.22, 0.18, 0.14, 0.28, 0.10]) * light)
+        iris = IRIS_COLOURS[names[int(rng.choice(len(names), p=p / p.sum()))]]
+        # brows grey later and less than the hair: half the greying of the head hair
+        young = np.asarray(hair_mod.hair_colour(eth, skin_tone, min(age_years, 40.0), seed))
+        brows = brows_mod.default_brows(gender, age_years, 0.5 * (young + np.asarray(colour)), seed)
+        return cls(float(gender), float(age_years), tuple(float(e) for e in eth), float(skin_tone), style,
+                   colour, iris, brows, int(seed))
+
+    def with_hair(self, style: str) -> "Appearance":
+        style = hair_mod.check_style(style)
+        if style == "auto":
+            style = hair_mod.choose_style(self.gender, self.age_years, self.seed)
+        return replace(self, hair=style)
+
+
+def appearance_for(face: Face) -> Appearance:
+    """The appearance of a parametric face (deterministic in its identity and hair style)."""
+    m = face.macro
+    return Appearance.create(m.gender, m.age_years, m.ethnicity, face.skin_tone, face.hair)
 
 
 class FaceModel:
@@ -228,6 +297,46 @@ class FaceModel:
                 idx, _, basis, sd = self._tex_blocks[r]
                 table[i, half + r * m : half + (r + 1) * m] = (dt[idx].ravel() @ basis) / sd
         return table
+
+    # ----------------------------------------------------------- appearance
+    @cached_property
+    def _identity_regressor(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Ridge map from skin vertices to (gender, age in years, 3 ethnicity shares), fitted on
+        seeded macro faces; used to give a render an appearance when only θ is known."""
+        rng = np.random.default_rng(11)
+        sel = np.flatnonzero(self.part == 0)[::3]
+        rows, targets = [], []
+        for _ in range(300):
+            eth = rng.dirichlet((0.7, 0.7, 0.7))
+            macro = Macro(gender=float(rng.uniform()), age=float(rng.uniform(0.3, 1.0)), african=float(eth[0]),
+                          asian=float(eth[1]), caucasian=float(eth[2]), muscle=float(rng.uniform(0.3, 0.7)),
+                          weight=float(rng.uniform(0.3, 0.7)))
+            rows.append(self.macro_geometry(macro)[sel].ravel())
+            targets.append([macro.gender, macro.age_years / 100.0, *macro.ethnicity])
+        x, y = np.asarray(rows), np.asarray(targets)
+        mu, ymu = x.mean(axis=0), y.mean(axis=0)
+        u, s, vt = np.linalg.svd(x - mu, full_matrices=False)
+        alpha = 1e-3 * s[0] ** 2
+        coef = vt.T @ ((s / (s**2 + alpha))[:, None] * (u.T @ (y - ymu)))
+        return sel, mu, coef, ymu
+
+    def estimate_identity(self, vertices: np.ndarray) -> tuple[float, float, np.ndarray]:
+        """(gender 0…1, age in years, ethnicity shares) that best explain a head's shape."""
+        sel, mu, coef, ymu = self._identity_regressor
+        g, age, *eth = (np.asarray(vertices)[sel].ravel() - mu) @ coef + ymu
+        eth = np.clip(np.asarray(eth), 0.0, None) + 1e-3
+        return float(np.clip(g, 0, 1)), float(np.clip(age * 100.0, 1.0, 90.0)), eth / eth.sum()
+
+    def estimate_appearance(self, vertices: np.ndarray, texture: np.ndarray | None = None) -> Appearance:
+        """An appearance for a face known only by its arrays (θ): identity from the head shape,
+        skin tone from the mean albedo. Rounded, so nearby faces of one optimisation agree."""
+        gender, age, eth = self.estimate_identity(vertices)
+        tone = 0.5
+        if texture is not None:
+            light, dark = tex.skin_colour(eth, 0.0), tex.skin_colour(eth, 1.0)
+            mean = np.median(np.asarray(texture), axis=0)
+            tone = float(np.clip((mean - light) @ (dark - light) / max((dark - light) @ (dark - light), 1e-9), 0, 1))
+        return Appearance.create(round(gender), round(age / 5.0) * 5.0, np.round(eth, 1) + 1e-3, round(tone, 1))
 
     # ------------------------------------------------------------ utilities
     def texture_image(self, texture: np.ndarray) -> np.ndarray:

@@ -56,6 +56,26 @@ LAYER_COLOURS = {
 }
 LAYER_NAMES = tuple(TEXTURE_LAYERS)
 
+#: The default brow centre line on the neutral head (decimetres): from the inner end at
+#: |x| = BROW_INNER_X to the tail at BROW_OUTER_X, BROW_INNER_Y / BROW_OUTER_Y above the
+#: eye centres plus an arch. Placed so that dlib's 68-point detector finds the brows of
+#: a render where it finds them on the OMI photographs (mean brow landmarks relative to
+#: the eyes, in units of the inter-ocular distance): about 7 mm below the middle of the
+#: MakeHuman eyebrows region. Shared by the brow texture layers below and the brow hair
+#: strips of :mod:`crowdgen.face.brows` (which are anchored to the eyebrows region, so
+#: brow edits move them fully).
+BROW_INNER_X = 0.115
+BROW_OUTER_X = 0.585
+BROW_INNER_Y = 0.115
+BROW_OUTER_Y = 0.075
+BROW_ARCH = 0.075
+
+
+def brow_centre_y(t: np.ndarray, arch: float = BROW_ARCH) -> np.ndarray:
+    """Height of the brow centre line above the eye centres at t ∈ [0, 1] (inner → outer)."""
+    t = np.clip(np.asarray(t, dtype=np.float64), 0.0, 1.0)
+    return BROW_INNER_Y + (BROW_OUTER_Y - BROW_INNER_Y) * t + arch * np.sin(np.pi * t**0.85)
+
 
 @dataclass(frozen=True)
 class TexelMap:
@@ -193,11 +213,11 @@ def layer_fields(
     def in_region(name: str) -> np.ndarray:
         return (region == REGIONS.index(name)) * region_weight
 
-    # Eyebrow band: a gently arched curve above each eye, thick inside, thin outside.
-    t = (ax - (eye_x - 1.05 * er)) / (2.55 * er)  # 0 at the inner end, 1 at the outer end
-    along = _smoothstep(t / 0.12) * _smoothstep((1.0 - t) / 0.2)
-    centre_y = eye_y + 1.45 * er + 0.32 * er * np.sin(np.pi * np.clip(t, 0, 1) * 0.9) - 0.25 * er * t
-    half_thick = er * (0.30 - 0.14 * np.clip(t, 0, 1))
+    # Eyebrow band under the brow hairs: the shared centre line, thick inside, thin outside.
+    t = (ax - BROW_INNER_X) / (BROW_OUTER_X - BROW_INNER_X)  # 0 at the inner end, 1 at the outer end
+    along = _smoothstep((t + 0.04) / 0.1) * _smoothstep((1.02 - t) / 0.2)
+    centre_y = eye_y + brow_centre_y(t)
+    half_thick = 0.045 - 0.025 * np.clip(t, 0, 1)
     across = np.abs(y - centre_y) / half_thick
     hairs = 0.75 + 0.25 * np.clip(noise(0.7, 11), -2, 2) / 2
     brow_core = along * _smoothstep((1.15 - across) / 0.5) * front
@@ -287,9 +307,10 @@ def baseline_strengths(gender: float, age_years: float) -> np.ndarray:
     male = float(gender)
     older = float(np.clip((age_years - 30.0) / 40.0, 0.0, 1.0))
     base = {
-        "brow-darkness": 0.55 + 0.15 * male,
-        "brow-density": 0.3,
-        "brow-thickness": 0.25 + 0.25 * male,
+        # the brow hairs are strips (crowdgen.face.brows); the layers tint the skin under them
+        "brow-darkness": 0.30 + 0.10 * male,
+        "brow-density": 0.2,
+        "brow-thickness": 0.10 + 0.10 * male,
         "lip-tint": 0.45 + 0.2 * (1 - male),
         "lip-darkness": 0.2,
         "moustache-shadow": 0.55 * male * adult,

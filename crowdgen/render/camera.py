@@ -9,7 +9,7 @@ and can be kept fixed while the face is edited.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -19,6 +19,13 @@ class Framing:
     centre: np.ndarray  # (2,) x, y of the image centre in model units
     half_size: float  # half the image side in model units
     pivot: np.ndarray  # (3,) centre of rotation for ¾ and profile views
+    appearance: object = None  # the character's Appearance (hair, brows, …), fixed with the camera
+
+    def shifted(self, dx_px: float, dy_px: float, resolution: int) -> "Framing":
+        """The same shot moved by (dx, dy) pixels (x right, y down): for jittered renders."""
+        scale = 2.0 * self.half_size / resolution
+        centre = self.centre + np.array([-dx_px * scale, dy_px * scale])
+        return replace(self, centre=centre)
 
     def camera_pose(self, distance: float = 20.0) -> np.ndarray:
         pose = np.eye(4)
@@ -34,24 +41,36 @@ class Framing:
 
 
 def frame_points(eye_left: np.ndarray, eye_right: np.ndarray, mouth_left: np.ndarray, mouth_right: np.ndarray,
-                 pivot: np.ndarray) -> Framing:
+                 pivot: np.ndarray, appearance=None) -> Framing:
     eye_avg = (eye_left + eye_right) / 2
     mouth_avg = (mouth_left + mouth_right) / 2
     eye_to_eye = np.linalg.norm((eye_right - eye_left)[:2])
     eye_to_mouth = (mouth_avg - eye_avg)[:2]
     half = max(2.0 * eye_to_eye, 1.8 * np.linalg.norm(eye_to_mouth))
     centre = eye_avg[:2] + 0.1 * eye_to_mouth
-    return Framing(centre=centre, half_size=float(half), pivot=pivot)
+    return Framing(centre=centre, half_size=float(half), pivot=pivot, appearance=appearance)
 
 
-def frame_face(model, vertices: np.ndarray) -> Framing:
-    """FFHQ-style framing of a face from its eyeballs and mouth corners."""
+def frame_face(model, vertices: np.ndarray, texture: np.ndarray | None = None, appearance=None,
+               face=None) -> Framing:
+    """FFHQ-style framing of a face from its eyeballs and mouth corners.
+
+    The framing also fixes the character's appearance (hair, brows, eye colour): the
+    given ``appearance``, that of ``face`` (a :class:`~crowdgen.face.Face`), or one
+    estimated from the head (and ``texture`` for the skin tone)."""
     a = model.arrays
     eyes = [vertices[a["eye_left_vertices"]].mean(axis=0), vertices[a["eye_right_vertices"]].mean(axis=0)]
     mouth = vertices[a["mouth_corner_vertices"]]
     skin = vertices[model.part == 0]
     pivot = np.array([0.0, (eyes[0][1] + mouth[0][1]) / 2, skin[:, 2].min() * 0.5 + skin[:, 2].max() * 0.5])
-    return frame_points(eyes[0], eyes[1], mouth[0], mouth[1], pivot)
+    if appearance is None:
+        if face is not None:
+            from crowdgen.face.model import appearance_for  # noqa: PLC0415
+
+            appearance = appearance_for(face)
+        elif hasattr(model, "estimate_appearance"):
+            appearance = model.estimate_appearance(vertices, texture)
+    return frame_points(eyes[0], eyes[1], mouth[0], mouth[1], pivot, appearance)
 
 
 def rotate_about(vertices: np.ndarray, pivot: np.ndarray, yaw_degrees: float) -> np.ndarray:

@@ -7,6 +7,15 @@ albedo texture. The flat shader works on gamma-encoded values, so the colour
 passed is ``E^(1/2.2)``: for a 2.2-gamma albedo ``a``, ``(a_lin · E)^(1/2.2) =
 a · E^(1/2.2)`` exactly.
 
+With ``realism=True`` (the default) a render also has what makes it read as a
+photographed person (``crowdgen.render.realism``): hair (an anchored cap or
+curtain, ``crowdgen.face.hair``), brow hair strips anchored to the brow ridge
+(``crowdgen.face.brows``), skin detail, lash lines and age cues over the albedo,
+an iris with a catchlight, ambient occlusion and a soft specular term. They
+come from the character's :class:`~crowdgen.face.model.Appearance`: given, kept
+in the :class:`~crowdgen.render.camera.Framing` (fixed per face, like the camera
+and light), or estimated from the head. ``realism=False`` renders the bare head.
+
 pyrender runs on OSMesa (CPU) by default and on EGL when ``PYOPENGL_PLATFORM=egl``
 (a GPU machine); the platform must be chosen before OpenGL is imported, so this
 module sets ``PYOPENGL_PLATFORM`` when it is unset.
@@ -26,13 +35,20 @@ if not hasattr(np, "infty"):  # pyrender 0.1.45 still uses the alias removed in 
     np.infty = np.inf
 
 from crowdgen.errors import ValueRangeError  # noqa: E402
-from crowdgen.face.model import FaceModel  # noqa: E402
+from crowdgen.face import brows as brows_mod  # noqa: E402
+from crowdgen.face import hair as hair_mod  # noqa: E402
+from crowdgen.face.model import Appearance, FaceModel  # noqa: E402
 from crowdgen.face.topology import split_by_uv  # noqa: E402
 from crowdgen.render import camera as cam  # noqa: E402
+from crowdgen.render import realism  # noqa: E402
 from crowdgen.render.sh import DEFAULT_SH, as_rgb_coefficients, shade  # noqa: E402
 
 GAMMA = 2.2
 BACKGROUND = (0.5, 0.5, 0.5)
+#: Plain, light-neutral backdrop of the realistic renders (sRGB).
+REALISTIC_BACKGROUND = (0.62, 0.62, 0.60)
+#: The parts of the realistic look; ``FaceRenderer.layers`` can switch them off one by one (ablations).
+REALISM_LAYERS = ("hair", "brows", "skin", "eyes", "occlusion", "specular")
 TEETH_COLOUR = (0.55, 0.50, 0.46)  # seen only in the shadow between the lips
 MAX_RESOLUTION = 2048
 VIEWS = {"front": 0.0, "three_quarter": 35.0, "profile": 90.0}
@@ -66,7 +82,8 @@ def _close_if_alive(ref) -> None:
 class FaceRenderer:
     """One reusable offscreen renderer for faces of one :class:`FaceModel`."""
 
-    def __init__(self, model: FaceModel, resolution: int = 224, sh=DEFAULT_SH, background=BACKGROUND):
+    def __init__(self, model: FaceModel, resolution: int = 224, sh=DEFAULT_SH, background=None,
+                 realism: bool = True):
         if not isinstance(resolution, int) or not 16 <= resolution <= MAX_RESOLUTION:
             raise ValueRangeError(f"render resolution must be an integer in [16, {MAX_RESOLUTION}], got {resolution!r}")
         import pyrender
@@ -74,7 +91,11 @@ class FaceRenderer:
         self._pyrender = pyrender
         self.model = model
         self.resolution = resolution
+        self.realism = bool(realism)
+        self.layers = set(REALISM_LAYERS)
         self.sh = as_rgb_coefficients(sh)
+        if background is None:
+            background = REALISTIC_BACKGROUND if self.realism else BACKGROUND
         self.background = np.asarray(background, dtype=np.float64)
         self._renderer = pyrender.OffscreenRenderer(resolution, resolution)
         atexit.register(_close_if_alive, weakref.ref(self))  # release GL before interpreter teardown
@@ -89,6 +110,7 @@ class FaceRenderer:
             self._parts[name] = (src, uv.astype(np.float32), tris.astype(np.uint32))
         self._eye_texture = pyrender.Texture(source=model.arrays["eye_texture"], source_channels="RGB")
         self._all_triangles = model.triangles
+        self._textures: dict = {}
 
     def close(self) -> None:
         if self._renderer is not None:
@@ -108,13 +130,30 @@ class FaceRenderer:
             except Exception:
                 pass
 
-    def _primitive(self, name, vertices, normals, shading, material):
+    def _primitive(self, name, vertices, normals, colour_linear, material):
         src, uv, tris = self._parts[name]
-        colour = np.concatenate([shading[src] ** (1 / GAMMA), np.ones((len(src), 1))], axis=1)
+        colour = np.concatenate([colour_linear[src] ** (1 / GAMMA), np.ones((len(src), 1))], axis=1)
         return self._pyrender.Primitive(
             positions=vertices[src].astype(np.float32), normals=normals[src].astype(np.float32),
             texcoord_0=uv, color_0=colour.astype(np.float32), indices=tris, material=material,
         )
+
+    def _texture(self, key, image, channels):
+        """A pyrender texture per (kind, appearance), reused between renders."""
+        tex = self._textures.get(key)
+        if tex is None:
+            if len(self._textures) > 64:
+                self._textures.clear()
+            tex = self._textures[key] = self._pyrender.Texture(source=image, source_channels=channels)
+        return tex
+
+    def appearance_of(self, vertices: np.ndarray, texture: np.ndarray, framing: cam.Framing | None,
+                      appearance: Appearance | None = None) -> Appearance:
+        if appearance is not None:
+            return appearance
+        if framing is not None and framing.appearance is not None:
+            return framing.appearance
+        return self.model.estimate_appearance(vertices, texture)
 
     def render(
         self,
@@ -124,41 +163,148 @@ class FaceRenderer:
         view: str | float = "front",
         framing: cam.Framing | None = None,
         sh=None,
+        appearance: Appearance | None = None,
     ) -> RenderResult:
-        """Render a face given its vertices (n, 3) and head-texel albedo (P, 3)."""
+        """Render a face given its vertices (n, 3) and head-texel albedo (P, 3).
+
+        ``appearance`` (hair, brows, eye colour, identity cues) defaults to the
+        framing's, else it is estimated from the head (``FaceModel.estimate_appearance``).
+        """
+        return self.render_many(vertices, texture, [(0.0, 0.0, sh)], view=view, framing=framing,
+                                appearance=appearance)[0]
+
+    def render_many(self, vertices: np.ndarray, texture: np.ndarray, shots, *, view: str | float = "front",
+                    framing: cam.Framing | None = None, appearance: Appearance | None = None) -> list[RenderResult]:
+        """Several renders of one face, one per shot ``(dx_px, dy_px, sh)``: the camera moved by
+        (dx, dy) pixels and lit by ``sh`` (None: the renderer's light). The mesh, textures and
+        appearance are prepared once; shots with the same light reuse the uploaded meshes."""
         pyrender = self._pyrender
         if isinstance(view, str) and view not in VIEWS:
             raise ValueRangeError(f"unknown view {view!r}; use one of {', '.join(VIEWS)}")
         yaw = VIEWS[view] if isinstance(view, str) else float(view)
-        framing = framing or cam.frame_face(self.model, vertices)
+        framing = framing or cam.frame_face(self.model, vertices, texture=texture, appearance=appearance)
         posed = cam.rotate_about(vertices, framing.pivot, yaw)
         normals = vertex_normals(posed, self._all_triangles)
-        shading = shade(normals, self.sh if sh is None else sh)
-
-        albedo = self.model.texture_image(texture)
-        skin_mat = pyrender.MetallicRoughnessMaterial(
-            baseColorTexture=pyrender.Texture(source=albedo, source_channels="RGB"), baseColorFactor=(1.0, 1.0, 1.0, 1.0)
-        )
-        eye_mat = pyrender.MetallicRoughnessMaterial(baseColorTexture=self._eye_texture, baseColorFactor=(1.0, 1.0, 1.0, 1.0))
-        teeth_mat = pyrender.MetallicRoughnessMaterial(baseColorFactor=(*TEETH_COLOUR, 1.0))
-        mesh = pyrender.Mesh([
-            self._primitive("skin", posed, normals, shading, skin_mat),
-            self._primitive("eyes", posed, normals, shading, eye_mat),
-            self._primitive("teeth", posed, normals, shading, teeth_mat),
-        ])
-        scene = pyrender.Scene(bg_color=(*self.background, 1.0), ambient_light=(0, 0, 0))
-        scene.add(mesh)
-        camera = pyrender.OrthographicCamera(xmag=framing.half_size, ymag=framing.half_size, znear=0.01, zfar=100.0)
-        scene.add(camera, pose=framing.camera_pose())
-        flags = pyrender.RenderFlags.FLAT
-        colour, depth = self._renderer.render(scene, flags=flags)
-        image = np.ascontiguousarray(colour[..., :3])
-        landmarks = landmarks5 = None
         lm = self.model.landmarks
-        if lm is not None:
-            landmarks = framing.project(posed[lm.ibug68], self.resolution)
-            landmarks5 = framing.project(posed[lm.five], self.resolution)
-        return RenderResult(image=image, landmarks=landmarks, landmarks5=landmarks5, mask=depth > 0)
+        prepared = None
+        if self.realism:
+            app = self.appearance_of(vertices, texture, framing, appearance)
+            prepared = self._prepare(vertices, posed, normals, texture, app, framing, yaw)
+        else:
+            albedo_tex = pyrender.Texture(source=self.model.texture_image(texture), source_channels="RGB")
+        meshes_by_light: dict = {}
+        results = []
+        for dx, dy, sh in shots:
+            sh = self.sh if sh is None else as_rgb_coefficients(sh)
+            key = sh.tobytes()
+            meshes = meshes_by_light.get(key)
+            if meshes is None:
+                irradiance = shade(normals, sh)
+                if prepared is not None:
+                    meshes = [pyrender.Mesh([p]) for p in self._realistic_primitives(prepared, normals, irradiance, sh)]
+                else:
+                    skin_mat = pyrender.MetallicRoughnessMaterial(baseColorTexture=albedo_tex,
+                                                                  baseColorFactor=(1.0, 1.0, 1.0, 1.0))
+                    eye_mat = pyrender.MetallicRoughnessMaterial(baseColorTexture=self._eye_texture,
+                                                                 baseColorFactor=(1.0, 1.0, 1.0, 1.0))
+                    teeth_mat = pyrender.MetallicRoughnessMaterial(baseColorFactor=(*TEETH_COLOUR, 1.0))
+                    meshes = [pyrender.Mesh([
+                        self._primitive("skin", posed, normals, irradiance, skin_mat),
+                        self._primitive("eyes", posed, normals, irradiance, eye_mat),
+                        self._primitive("teeth", posed, normals, irradiance, teeth_mat),
+                    ])]
+                meshes_by_light[key] = meshes
+            shot = framing.shifted(dx, dy, self.resolution) if (dx or dy) else framing
+            scene = pyrender.Scene(bg_color=(*self.background, 1.0), ambient_light=(0, 0, 0))
+            for mesh in meshes:
+                scene.add(mesh)
+            camera = pyrender.OrthographicCamera(xmag=shot.half_size, ymag=shot.half_size, znear=0.01, zfar=100.0)
+            scene.add(camera, pose=shot.camera_pose())
+            colour, depth = self._renderer.render(scene, flags=pyrender.RenderFlags.FLAT)
+            image = np.ascontiguousarray(colour[..., :3])
+            landmarks = landmarks5 = None
+            if lm is not None:
+                landmarks = shot.project(posed[lm.ibug68], self.resolution)
+                landmarks5 = shot.project(posed[lm.five], self.resolution)
+            results.append(RenderResult(image=image, landmarks=landmarks, landmarks5=landmarks5, mask=depth > 0))
+        return results
+
+    def _prepare(self, vertices, posed, normals, texture, app, framing, yaw) -> dict:
+        """Everything of a realistic render that does not depend on the light."""
+        pyrender = self._pyrender
+        model = self.model
+        on = self.layers
+        if "occlusion" in on:
+            ao, hair_ao = realism.occlusion(model, app.hair if "hair" in on else "bald")
+        else:
+            ao, hair_ao = np.ones(len(vertices)), None
+        albedo_t = np.asarray(texture, dtype=np.float64)
+        if "skin" in on:
+            albedo_t = realism.skin_overlay(model, app).apply(albedo_t)
+        prep = {"app": app, "posed": posed, "ao": ao,
+                "mean_lin": float(np.clip(albedo_t.mean(axis=0), 0.05, 1.0).mean()) ** GAMMA,
+                "spec": realism.blinn(normals) * realism.shininess(model) * ("specular" in on)}
+        prep["skin_tex"] = pyrender.Texture(source=model.texture_image(albedo_t), source_channels="RGB")
+        prep["eye_tex"] = (self._texture(("eye", app.iris_colour), realism.eye_texture(model, app), "RGB")
+                           if "eyes" in on else self._eye_texture)
+        hair = hair_mod.build_hair(model, app.hair, app.seed, app.hair_colour) if "hair" in on else None
+        if hair is not None:
+            hp = cam.rotate_about(hair.place(vertices), framing.pivot, yaw)
+            prep["hair"] = hair
+            prep["hair_pos"] = hp
+            prep["hair_normals"] = vertex_normals(hp, hair.triangles)
+            h_ao = hair_ao if hair_ao is not None and len(hair_ao) == len(hp) else np.ones(len(hp))
+            base = float(np.mean(app.hair_colour)) ** GAMMA
+            tangent = cam.rotate_about(hair.tangent, np.zeros(3), yaw)
+            prep["hair_ao"] = h_ao
+            prep["hair_sheen"] = realism.hair_sheen(tangent) * 0.035 / max(base, 0.02) * h_ao
+            prep["hair_tex"] = self._texture(("hair", app.hair, app.seed, app.hair_colour), hair.texture, "RGB")
+        if "brows" in on:
+            brows = brows_mod.build_brows(model, app.brows, app.seed)
+            bp = cam.rotate_about(brows.place(vertices), framing.pivot, yaw)
+            prep["brows"] = brows
+            prep["brow_pos"] = bp
+            prep["brow_normals"] = vertex_normals(bp, brows.triangles)
+            prep["brow_tex"] = self._texture(("brows", app.brows, app.seed), brows.texture, "RGBA")
+        return prep
+
+    def _realistic_primitives(self, prep: dict, normals, irradiance, sh) -> list:
+        pyrender = self._pyrender
+        posed, ao = prep["posed"], prep["ao"]
+        light = irradiance * ao[:, None] ** 1.3 + (prep["spec"] / prep["mean_lin"])[:, None] * float(
+            sh[:, 0].mean() / DEFAULT_SH[0])
+        white = (1.0, 1.0, 1.0, 1.0)
+        skin_mat = pyrender.MetallicRoughnessMaterial(baseColorTexture=prep["skin_tex"], baseColorFactor=white)
+        eye_mat = pyrender.MetallicRoughnessMaterial(baseColorTexture=prep["eye_tex"], baseColorFactor=white)
+        teeth_mat = pyrender.MetallicRoughnessMaterial(baseColorFactor=(*TEETH_COLOUR, 1.0))
+        prims = [
+            self._primitive("skin", posed, normals, light, skin_mat),
+            self._primitive("eyes", posed, normals, irradiance * (0.55 + 0.45 * ao[:, None]), eye_mat),
+            self._primitive("teeth", posed, normals, irradiance * ao[:, None] ** 2, teeth_mat),
+        ]
+        if "hair" in prep:
+            hair, hp, hn = prep["hair"], prep["hair_pos"], prep["hair_normals"]
+            h_light = shade(hn, sh) * (0.35 + 0.65 * prep["hair_ao"][:, None]) + prep["hair_sheen"][:, None]
+            colour = np.concatenate([h_light ** (1 / GAMMA), np.ones((len(hp), 1))], axis=1)
+            mat = pyrender.MetallicRoughnessMaterial(baseColorTexture=prep["hair_tex"], baseColorFactor=white,
+                                                     doubleSided=True)
+            prims.append(pyrender.Primitive(positions=hp.astype(np.float32), normals=hn.astype(np.float32),
+                                            texcoord_0=hair.uv, color_0=colour.astype(np.float32),
+                                            indices=hair.triangles.astype(np.uint32), material=mat))
+        if "brows" in prep:
+            brows, bp = prep["brows"], prep["brow_pos"]
+            b_light = np.einsum("nk,nkd->nd", brows.anchor_weight, light[brows.anchor_index])
+            colour = np.concatenate([b_light ** (1 / GAMMA), np.ones((len(bp), 1))], axis=1)
+            # alpha < 1 in the factor marks the material transparent: pyrender 0.1.45 never flags
+            # RGBA textures as such, and transparent meshes must be drawn after the skin
+            mat = pyrender.MetallicRoughnessMaterial(baseColorTexture=prep["brow_tex"],
+                                                     baseColorFactor=(1.0, 1.0, 1.0, 0.999), alphaMode="BLEND",
+                                                     doubleSided=True)
+            prims.append(pyrender.Primitive(positions=bp.astype(np.float32),
+                                            normals=prep["brow_normals"].astype(np.float32),
+                                            texcoord_0=brows.uv, color_0=colour.astype(np.float32),
+                                            indices=brows.triangles.astype(np.uint32), material=mat))
+        return prims
 
     def render_theta(self, theta: np.ndarray, **kwargs) -> RenderResult:
         vertices, texture = self.model.decode(theta)

@@ -1,0 +1,345 @@
+"""What turns the parametric head into a render that reads as a photographed face.
+
+Per character (an :class:`~crowdgen.face.model.Appearance`, fixed for a whole
+optimisation) and cached:
+
+* **skin overlay** on the head texels: hair painted on the scalp and fading at the
+  hairline, the lash line on the lid margins, fine skin detail (pores, mottling)
+  and age cues (crow's feet, under-eye and neck lines, uneven tint and spots for
+  older faces). Applied to the albedo T of the face model as
+  ``T' = (T · M) (1 − A) + C A``; T itself, the optimiser's variable, is untouched;
+* **eye texture**: sclera, an iris with fibres and a dark limbal ring, pupil, the
+  catchlight of the key light and the shadow the upper lid casts on the eyeball;
+* **ambient occlusion** of the neutral head with its hair, per vertex (depth maps
+  from 48 directions), so eye sockets, nostrils, the mouth line, the ears and the
+  hairline darken as they do under a soft light.
+
+Per render only cheap array work remains: placing the anchored hair and brow
+strips, shading (SH diffuse × occlusion + a soft specular), composing the albedo.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+from scipy import ndimage
+from scipy.spatial import cKDTree
+
+from crowdgen.face import brows as brows_mod
+from crowdgen.face import hair as hair_mod
+from crowdgen.face.model import Appearance
+from crowdgen.face.regions import REGIONS
+from crowdgen.face.texture import rasterize_uv, smooth_noise
+
+EYE_TEXTURE_SIZE = 512
+AO_DIRECTIONS = 48
+AO_RESOLUTION = 192
+#: Direction of the key light implied by the default SH light (x right, y up, z to the viewer).
+KEY_LIGHT = np.array([0.06, 0.47, 0.88]) / np.linalg.norm([0.06, 0.47, 0.88])
+
+
+def _smoothstep(x):
+    x = np.clip(x, 0.0, 1.0)
+    return x * x * (3 - 2 * x)
+
+
+# --------------------------------------------------------------- texel geometry
+@dataclass(frozen=True)
+class TexelGeometry:
+    pos: np.ndarray  # (P, 3) texel positions on the neutral head
+    normal: np.ndarray  # (P, 3)
+    rows: np.ndarray
+    cols: np.ndarray
+
+
+@lru_cache(maxsize=4)
+def _texel_geometry(key: int, model) -> TexelGeometry:
+    from crowdgen.face.topology import vertex_normals  # noqa: PLC0415
+
+    tm = model.texel_map
+    skin_tris = model.triangles[model.triangle_part == 0]
+    corners = skin_tris[tm.triangle]
+    pos = np.einsum("pk,pkd->pd", tm.bary, model.v0[corners])
+    normals = vertex_normals(model.v0, skin_tris)
+    nrm = np.einsum("pk,pkd->pd", tm.bary, normals[corners])
+    nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-9)
+    rows, cols = np.divmod(tm.flat_index, tm.size)
+    return TexelGeometry(pos, nrm, rows, cols)
+
+
+def texel_geometry(model) -> TexelGeometry:
+    return _texel_geometry(id(model), model)
+
+
+@lru_cache(maxsize=4)
+def _lid_margins(key: int, model) -> tuple[np.ndarray, np.ndarray]:
+    """Points along the upper and lower lid margins of both eyes (neutral head).
+
+    MakeHuman places its eyelash helper cards on the lid margins; their roots (the
+    card vertices nearest the skin) trace the margins, densified along each lid."""
+    from crowdgen.face import assets  # noqa: PLC0415
+
+    mesh = assets.load_base_mesh()
+    groups = assets.vertex_groups()
+    skin = cKDTree(model.v0[model.part == 0])
+    out = []
+    for suffix in ("2", "1"):  # 2: upper lashes, 1: lower lashes
+        pts = []
+        for side in ("l", "r"):
+            lv = mesh.vertices[groups[f"helper-{side}-eyelashes-{suffix}"]]
+            d, _ = skin.query(lv)
+            root = lv[d <= np.percentile(d, 40)]
+            root = root[np.argsort(root[:, 0])]
+            fine = np.linspace(0, len(root) - 1, 8 * len(root))
+            pts.append(np.stack([np.interp(fine, np.arange(len(root)), root[:, k]) for k in range(3)], axis=1))
+        out.append(np.concatenate(pts))
+    return out[0], out[1]
+
+
+# ----------------------------------------------------------------- skin overlay
+@dataclass(frozen=True)
+class SkinOverlay:
+    multiply: np.ndarray  # (P, 1) detail and age lines
+    alpha: np.ndarray  # (P, 1) opacity of the painted colour
+    colour: np.ndarray  # (P, 3)
+
+    def apply(self, texture: np.ndarray) -> np.ndarray:
+        return (texture * self.multiply) * (1.0 - self.alpha) + self.colour * self.alpha
+
+
+def _field(size: int, sigma: float, seed: int, geo: TexelGeometry) -> np.ndarray:
+    return smooth_noise(size, sigma, seed)[geo.rows, geo.cols]
+
+
+@lru_cache(maxsize=4)
+def _static_fields(key: int, model) -> dict:
+    """Fields of the skin overlay that do not depend on the character (cached per model)."""
+    geo = texel_geometry(model)
+    size = model.texture_size
+    pos = geo.pos
+    x, y, z = pos[:, 0], pos[:, 1], pos[:, 2]
+    ax = np.abs(x)
+    eyes = model.arrays["anchor_eyes"]
+    eye_y, eye_x = float(eyes[:, 1].mean()), float(np.abs(eyes[:, 0]).mean())
+    dx, dy = ax - eye_x, y - eye_y
+    crow = np.exp(-0.5 * ((dx - 0.24) / 0.07) ** 2) * (0.5 + 0.5 * np.cos(np.arctan2(dy, dx + 0.05) * 9.0)) ** 4
+    crow *= np.exp(-0.5 * (dy / 0.09) ** 2) * (dx > 0.12)
+    under = np.exp(-0.5 * ((dy + 0.155) / 0.014) ** 2) * np.exp(-0.5 * ((dx + 0.01) / 0.13) ** 2)
+    neck = (0.5 + 0.5 * np.cos((y - 6.0) / 0.09 * 2 * np.pi)) ** 6 * _smoothstep((6.05 - y) / 0.2) * (z > 0.2)
+    upper, lower = _lid_margins(key, model)
+    return {
+        "pores": _field(size, 0.55, 71, geo), "mottle": _field(size, 3.0, 72, geo),
+        "blotch": _field(size, 9.0, 73, geo), "spots": _field(size, 0.9, 74, geo),
+        "front": _smoothstep(geo.normal[:, 2] / 0.6), "crow": crow, "under": under, "neck": neck,
+        "lid_upper": cKDTree(upper).query(pos)[0], "lid_lower": cKDTree(lower).query(pos)[0],
+        "lash_span": (ax > eye_x - 0.22) & (ax < eye_x + 0.26),
+    }
+
+
+@lru_cache(maxsize=16)
+def _overlay_cached(key: int, model, app: Appearance) -> SkinOverlay:
+    f = _static_fields(key, model)
+    pos = texel_geometry(model).pos
+    male = float(np.clip(app.gender, 0, 1))
+    older = float(np.clip((app.age_years - 30.0) / 45.0, 0.0, 1.0))
+    # fine detail: pores and mottling (multiplicative, mean 1); age lines and spots
+    multiply = 1.0 + 0.012 * f["pores"] + 0.008 * f["mottle"] + (0.004 + 0.02 * older) * f["blotch"]
+    multiply = multiply * (1.0 - older * (0.10 * f["crow"] + 0.10 * f["under"] + 0.07 * f["neck"]))
+    multiply = multiply * (1.0 - np.clip(f["spots"] - 1.9, 0, None) * older * 0.07 * f["front"])
+    # scalp hair and hairline
+    alpha = hair_mod.scalp_overlay(model, app.hair, app.seed, app.hair_colour, pos)
+    colour = np.tile(np.asarray(app.hair_colour) * 0.85, (len(pos), 1))
+    # lash line: dark along the upper lid margin (a little past the outer corner), faint below
+    lash_w = 0.011 + 0.004 * (1 - male)
+    lash = np.exp(-0.5 * (f["lid_upper"] / lash_w) ** 2) * (0.80 + 0.12 * (1 - male))
+    lash = np.maximum(lash, np.exp(-0.5 * (f["lid_lower"] / 0.008) ** 2) * 0.35) * f["lash_span"]
+    blend = lash / np.maximum(alpha + lash, 1e-9)
+    colour = colour * (1 - blend[:, None]) + np.array([0.05, 0.04, 0.035]) * blend[:, None]
+    alpha = 1.0 - (1.0 - alpha) * (1.0 - lash)
+    return SkinOverlay(multiply[:, None].astype(np.float32), alpha[:, None].astype(np.float32),
+                       colour.astype(np.float32))
+
+
+def skin_overlay(model, app: Appearance) -> SkinOverlay:
+    return _overlay_cached(id(model), model, app)
+
+
+# ------------------------------------------------------------------ eye texture
+@lru_cache(maxsize=4)
+def _eye_directions(key: int, model) -> tuple[np.ndarray, np.ndarray]:
+    """Texels of the eye texture and the direction of each from its eyeball's centre."""
+    sel = model.triangle_part == 1
+    tri_v = model.triangles[sel]
+    tri_uv = model.uvs[model.triangle_uv[sel]]
+    box = model.arrays["eye_uv_box"].astype(np.float64)
+    local = (tri_uv - box[:2]) / (box[2:] - box[:2])
+    flat, tri, bary = rasterize_uv(local, EYE_TEXTURE_SIZE)
+    v0 = model.v0
+    eyes = model.arrays["anchor_eyes"]
+    centre = np.where((v0[tri_v[tri, 0], 0] > 0)[:, None], eyes[0], eyes[1])
+    pos = np.einsum("pk,pkd->pd", bary, v0[tri_v[tri]]) - centre
+    return flat, pos / np.linalg.norm(pos, axis=1, keepdims=True)
+
+
+@lru_cache(maxsize=32)
+def _eye_texture_cached(key: int, model, iris_colour: tuple, seed: int) -> np.ndarray:
+    size = EYE_TEXTURE_SIZE
+    flat, d = _eye_directions(key, model)
+    angle = np.degrees(np.arccos(np.clip(d[:, 2], -1, 1)))
+    around = np.arctan2(d[:, 1], d[:, 0])
+    rng = np.random.default_rng(seed + 41)
+    iris = np.asarray(iris_colour)
+    r_iris, r_pupil = 23.5, 7.5  # 11.7 mm iris and a 4 mm pupil on MakeHuman's 15 mm eyeball
+    rad = np.clip(angle / r_iris, 0, 1)
+    fibres = 1.0 + 0.22 * np.sin(around * 37 + rng.uniform(0, 6)) * np.sin(around * 11 + 3 * rad) + 0.1 * np.sin(rad * 30)
+    collarette = 1.0 + 0.35 * np.exp(-0.5 * ((rad - 0.5) / 0.08) ** 2)
+    iris_rgb = iris[None] * (fibres * collarette)[:, None] * (0.75 + 0.35 * rad)[:, None]
+    sclera = np.array([0.80, 0.76, 0.72])
+    pink = np.array([0.80, 0.62, 0.58])
+    corner = _smoothstep((np.abs(d[:, 0]) - 0.45) / 0.4)[:, None]
+    sclera_rgb = sclera * (1 - 0.5 * corner) + pink * 0.5 * corner
+    edge = _smoothstep((angle - (r_iris - 1.2)) / 2.4)[:, None]
+    colour = iris_rgb * (1 - edge) + sclera_rgb * edge
+    limbal = np.exp(-0.5 * ((angle - r_iris) / 1.6) ** 2)[:, None]
+    colour = colour * (1 - 0.65 * limbal)
+    pupil = _smoothstep((r_pupil + 0.8 - angle) / 1.6)[:, None]
+    colour = colour * (1 - pupil) + np.array([0.02, 0.02, 0.025]) * pupil
+    # the upper lid's shadow on the eyeball, and darker corners
+    lid = _smoothstep((d[:, 1] + 0.05) / 0.45)[:, None]
+    colour = colour * (1 - 0.5 * lid) * (1 - 0.3 * corner)
+    # catchlight: the key light mirrored by the cornea, toward the half vector
+    h = KEY_LIGHT + np.array([0.0, 0.0, 1.0])
+    h /= np.linalg.norm(h)
+    spot = np.exp(-0.5 * (np.degrees(np.arccos(np.clip(d @ h, -1, 1))) / 2.4) ** 2)[:, None]
+    colour = colour * (1 - 0.9 * spot) + 0.97 * spot
+    image = np.empty((size * size, 3))
+    image[:] = sclera * 0.8
+    image[flat] = colour
+    img = image.reshape(size, size, 3)
+    return (np.clip(img, 0, 1) * 255 + 0.5).astype(np.uint8)
+
+
+def eye_texture(model, app: Appearance) -> np.ndarray:
+    return _eye_texture_cached(id(model), model, tuple(app.iris_colour), 0)
+
+
+# ----------------------------------------------------------- ambient occlusion
+def _sphere_directions(n: int) -> np.ndarray:
+    i = np.arange(n) + 0.5
+    phi = np.arccos(1 - 2 * i / n)
+    theta = np.pi * (1 + 5**0.5) * i
+    return np.stack([np.cos(theta) * np.sin(phi), np.cos(phi), np.sin(theta) * np.sin(phi)], axis=1)
+
+
+def ambient_occlusion(points: np.ndarray, normals: np.ndarray, triangles: np.ndarray,
+                      n_directions: int = AO_DIRECTIONS, resolution: int = AO_RESOLUTION) -> np.ndarray:
+    """Cosine-weighted visibility of each point over the sphere of directions, from depth
+    maps of the mesh (orthographic, one per direction), in [0, 1]."""
+    import pyrender  # noqa: PLC0415
+
+    dirs = _sphere_directions(n_directions)
+    centre = 0.5 * (points.min(axis=0) + points.max(axis=0))
+    radius = float(np.linalg.norm(points - centre, axis=1).max()) * 1.02
+    mesh = pyrender.Mesh([pyrender.Primitive(positions=points.astype(np.float32), indices=triangles.astype(np.uint32),
+                                             material=pyrender.MetallicRoughnessMaterial(doubleSided=True))])
+    renderer = pyrender.OffscreenRenderer(resolution, resolution)
+    vis = np.zeros(len(points))
+    wsum = np.zeros(len(points))
+    try:
+        for d in dirs:
+            z = d
+            up = np.array([0.0, 1.0, 0.0]) if abs(z[1]) < 0.9 else np.array([1.0, 0.0, 0.0])
+            xa = np.cross(up, z)
+            xa /= np.linalg.norm(xa)
+            ya = np.cross(z, xa)
+            pose = np.eye(4)
+            pose[:3, 0], pose[:3, 1], pose[:3, 2] = xa, ya, z
+            pose[:3, 3] = centre + z * (radius + 1.0)
+            scene = pyrender.Scene()
+            scene.add(mesh)
+            scene.add(pyrender.OrthographicCamera(xmag=radius, ymag=radius, znear=0.05, zfar=2 * radius + 2.0), pose=pose)
+            raw = renderer.render(scene, flags=pyrender.RenderFlags.DEPTH_ONLY)
+            # pyrender linearises depth as if the camera were perspective; undo that for ortho
+            near, far_plane = 0.05, 2 * radius + 2.0
+            depth = np.where(raw > 0, near + far_plane - near * far_plane / np.where(raw > 0, raw, 1.0), 0.0)
+            rel = points - pose[:3, 3]
+            px = (rel @ xa / radius * 0.5 + 0.5) * resolution
+            py = (0.5 - rel @ ya / radius * 0.5) * resolution
+            dist = -(rel @ z)
+            ix = np.clip(px.astype(int), 0, resolution - 1)
+            iy = np.clip(py.astype(int), 0, resolution - 1)
+            # the farthest surface in a 3×3 neighbourhood: a point is not hidden by its own pixel's slope
+            far = ndimage.grey_dilation(depth, size=(3, 3))
+            seen = (depth[iy, ix] == 0) | (dist <= far[iy, ix] + 0.01)
+            cosw = np.clip(normals @ d, 0.0, None)
+            vis += seen * cosw
+            wsum += cosw
+    finally:
+        renderer.delete()
+    return np.clip(vis / np.maximum(wsum, 1e-9), 0.0, 1.0)
+
+
+@lru_cache(maxsize=8)
+def _ao_cached(key: int, model, style: str) -> tuple[np.ndarray, np.ndarray | None]:
+    from crowdgen.render.renderer import vertex_normals  # noqa: PLC0415
+
+    v = model.v0
+    tris = [model.triangles]
+    pts = [v]
+    hair = hair_mod.build_hair(model, style, 0, (0.1, 0.1, 0.1)) if style != "auto" else None
+    if hair is not None:
+        tris.append(hair.triangles + len(v))
+        pts.append(hair.positions)
+    points = np.concatenate(pts)
+    triangles = np.concatenate(tris)
+    normals = np.concatenate([vertex_normals(v, model.triangles)] +
+                             ([vertex_normals(hair.positions, hair.triangles)] if hair is not None else []))
+    ao = ambient_occlusion(points, normals, triangles)
+    ao = ao / np.percentile(ao[: len(v)][model.part == 0], 95)
+    ao = np.clip(ao, 0, 1)
+    return ao[: len(v)], (ao[len(v):] if hair is not None else None)
+
+
+def occlusion(model, style: str) -> tuple[np.ndarray, np.ndarray | None]:
+    """(head-vertex AO (n,), hair-vertex AO or None) for a hair style, cached."""
+    return _ao_cached(id(model), model, style)
+
+
+# ------------------------------------------------------------------ specular
+@lru_cache(maxsize=4)
+def _shininess(key: int, model) -> np.ndarray:
+    """Per-vertex specular strength: oilier T-zone, glossy lips, dull neck and ears."""
+    v = model.v0
+    eyes = model.arrays["anchor_eyes"]
+    eye_y = float(eyes[:, 1].mean())
+    x, y, z = v[:, 0], v[:, 1], v[:, 2]
+    s = 0.045 * np.ones(len(v))
+    s += 0.05 * np.exp(-0.5 * (x / 0.22) ** 2) * _smoothstep((y - (eye_y + 0.25)) / 0.2) * (y < eye_y + 1.0)  # forehead
+    s += 0.06 * np.exp(-0.5 * (x / 0.12) ** 2) * np.exp(-0.5 * ((y - (eye_y - 0.35)) / 0.3) ** 2)  # nose
+    s += 0.03 * np.exp(-0.5 * ((np.abs(x) - 0.42) / 0.15) ** 2) * np.exp(-0.5 * ((y - (eye_y - 0.35)) / 0.2) ** 2)
+    mouth = REGIONS.index("mouth")
+    s[model.region == mouth] += 0.04
+    s[y < eye_y - 1.15] *= 0.5
+    s[np.abs(x) > 0.7] *= 0.4
+    s[model.part == 1] = 0.0  # the catchlight is in the eye texture
+    s[model.part == 2] = 0.0
+    return s
+
+
+def shininess(model) -> np.ndarray:
+    return _shininess(id(model), model)
+
+
+def blinn(normals: np.ndarray, light: np.ndarray = KEY_LIGHT, power: float = 18.0) -> np.ndarray:
+    h = light + np.array([0.0, 0.0, 1.0])
+    h /= np.linalg.norm(h)
+    return np.clip(normals @ h, 0.0, 1.0) ** power
+
+
+def hair_sheen(tangents: np.ndarray, light: np.ndarray = KEY_LIGHT, power: float = 40.0) -> np.ndarray:
+    """Kajiya–Kay highlight of hair with comb direction ``tangents`` (a band across the strands)."""
+    h = light + np.array([0.0, 0.0, 1.0])
+    h /= np.linalg.norm(h)
+    th = np.clip(tangents @ h, -1, 1)
+    return np.sqrt(np.clip(1 - th * th, 0, 1)) ** power

@@ -1,0 +1,128 @@
+"""Fast tests of render realism: hair, brow strips, appearance, jitter averaging, export."""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from crowdgen.errors import CrowdgenError
+from crowdgen.face import Face, Macro
+from crowdgen.face.model import Appearance, appearance_for
+from crowdgen.render import frame_face
+
+WOMAN = Face(Macro(gender=0.0, age=0.6, african=0.15, asian=0.15, caucasian=0.7), hair="long")
+MAN = Face(Macro(gender=1.0, age=0.6, african=0.15, asian=0.7, caucasian=0.15), hair="crop")
+
+
+def _render(renderer, model, face, attributes=None, layers=None, framing=None):
+    f = dataclasses.replace(face, attributes=attributes or {})
+    v, t = model.geometry(f), model.texture(f)
+    saved = set(renderer.layers)
+    if layers is not None:
+        renderer.layers = set(layers)
+    try:
+        return renderer.render(v, t, framing=framing or frame_face(model, model.geometry(face), face=face))
+    finally:
+        renderer.layers = saved
+
+
+def test_face_hair_field_round_trips_and_is_checked():
+    assert Face().hair == "auto" and "hair" not in Face().to_dict()  # old face files and hashes unchanged
+    assert Face.from_dict(WOMAN.to_dict()) == WOMAN
+    with pytest.raises(CrowdgenError, match="hair style"):
+        Face(hair="mohawk")
+
+
+def test_appearance_is_deterministic_and_follows_gender(model):
+    assert appearance_for(WOMAN) == appearance_for(WOMAN)
+    auto_w = appearance_for(dataclasses.replace(WOMAN, hair="auto"))
+    auto_m = appearance_for(dataclasses.replace(MAN, hair="auto"))
+    assert auto_w.hair in ("long", "bob") and auto_m.hair in ("crop", "side_part", "buzz", "bald")
+    assert auto_w.brows.thickness < auto_m.brows.thickness
+    # θ-only faces get an appearance from the head shape
+    est_w = model.estimate_appearance(model.geometry(WOMAN), model.texture(WOMAN))
+    est_m = model.estimate_appearance(model.geometry(MAN), model.texture(MAN))
+    assert isinstance(est_w, Appearance) and est_w.gender < 0.5 < est_m.gender
+
+
+def test_hair_is_in_the_render_and_the_export(model, renderer, tmp_path):
+    with_hair = _render(renderer, model, WOMAN)
+    without = _render(renderer, model, WOMAN, layers=set(renderer.layers) - {"hair"})
+    changed = np.abs(with_hair.image.astype(int) - without.image.astype(int)).sum(axis=2) > 30
+    assert changed.mean() > 0.08  # the hair frames the face
+    assert with_hair.mask.sum() > without.mask.sum()
+    # the face itself is not covered: landmarks stay on unchanged pixels
+    lm = np.round(with_hair.landmarks[17:68]).astype(int)
+    assert changed[lm[:, 1], lm[:, 0]].mean() < 0.1
+
+    from crowdgen.export import export_glb, face_parts, validate_glb
+    from crowdgen.export.validate import validator_available
+
+    v, t = model.geometry(WOMAN), model.texture(WOMAN)
+    parts = face_parts(model, v, t, appearance=appearance_for(WOMAN))
+    names = [p.name for p in parts]
+    assert names == ["skin", "eyes", "teeth", "hair"]
+    hair = parts[-1]
+    assert hair.positions[:, 1].max() > parts[0].positions[:, 1].max()  # above the scalp
+    np.testing.assert_allclose(np.linalg.norm(hair.normals, axis=1), 1.0, atol=1e-6)
+    assert [p.name for p in face_parts(model, v, t)] == ["skin", "eyes", "teeth"]  # bare export unchanged
+    if validator_available():
+        report = validate_glb(export_glb(parts, tmp_path / "hair.glb"))
+        assert report["numErrors"] == 0, report["messages"]
+
+
+def _brow_centroids(renderer, model, face, attributes, framing):
+    """Image-space centroid (x, y) of each brow's hair pixels (render minus render without brows)."""
+    on = _render(renderer, model, face, attributes, framing=framing)
+    off = _render(renderer, model, face, attributes, layers=set(renderer.layers) - {"brows"}, framing=framing)
+    dark = (off.image.astype(int) - on.image.astype(int)).sum(axis=2) > 40
+    ys, xs = np.nonzero(dark)
+    mid = renderer.resolution / 2
+    inner = np.abs(xs - mid) < np.percentile(np.abs(xs - mid), 30)
+    return np.array([ys.mean(), ys[inner].mean()]), on.landmarks
+
+
+def test_brow_attributes_move_brow_pixels_and_brow_landmarks(model, renderer):
+    framing = frame_face(model, model.geometry(MAN), face=MAN)
+    base, lm0 = _brow_centroids(renderer, model, MAN, {}, framing)
+    down, lm_down = _brow_centroids(renderer, model, MAN, {"eyebrows-trans-down": 1.0}, framing)
+    assert down[0] > base[0] + 1.0  # image y grows downward: the drawn brows moved down
+    assert lm_down[17:27, 1].mean() > lm0[17:27, 1].mean() + 0.5  # and so did landmarks 17-26
+    vee, lm_vee = _brow_centroids(renderer, model, MAN, {"eyebrows-angle-down": 1.0}, framing)
+    assert vee[1] > base[1] + 0.5  # inner ends lowered in the render …
+    assert lm_vee[[21, 22], 1].mean() > lm0[[21, 22], 1].mean()  # … and in the landmarks
+    assert lm_vee[[17, 26], 1].mean() < lm0[[17, 26], 1].mean()  # the tails rise (MakeHuman's target)
+
+
+def test_jitter_averaging_reduces_score_noise(model, renderer):
+    from crowdgen.impression import load_default_model
+    from crowdgen.synthesis.evaluator import FaceEvaluator
+
+    v, t = model.geometry(MAN), model.texture(MAN)
+    framing = frame_face(model, v, face=MAN)
+    imp = load_default_model()
+    rng = np.random.default_rng(1)
+    offsets = [(float(rng.uniform(-1.5, 1.5)), float(rng.uniform(-1.5, 1.5))) for _ in range(3)]
+    noise = {}
+    for k in (1, 4):
+        cps = []
+        for dx, dy in offsets:
+            ev = FaceEvaluator(model, imp, renderer, framing.shifted(dx, dy, renderer.resolution), jitter=k)
+            cps.append(1.0 - ev.evaluate_arrays(v, t).probabilities)
+        noise[k] = float(np.std(cps, axis=0, ddof=1).mean())
+    assert noise[4] < 0.05 and noise[4] < noise[1] + 1e-9
+    with pytest.raises(ValueError):
+        FaceEvaluator(model, imp, renderer, jitter=0)
+
+
+def test_realistic_render_is_deterministic(model, renderer):
+    a = _render(renderer, model, WOMAN).image
+    b = _render(renderer, model, WOMAN).image
+    assert np.array_equal(a, b)
+    from crowdgen.face.hair import build_hair
+
+    app = appearance_for(MAN)
+    h1 = build_hair(model, app.hair, app.seed, app.hair_colour)
+    assert h1 is build_hair(model, app.hair, app.seed, app.hair_colour)
+    np.testing.assert_allclose(h1.place(model.v0), h1.positions, atol=1e-9)  # anchors reproduce the mesh
