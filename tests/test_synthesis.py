@@ -111,7 +111,7 @@ def test_synthesis_result_has_the_documented_fields(short_run):
     assert all(0.0 <= p <= 1.0 for p in record["scores_after"].values())
     assert short_run.renders["front"].shape == (224, 224, 3)
     # the best state is returned: its cost is the lowest seen
-    assert record["best_cost"] <= min(record["cost_trace"]) + 1e-12
+    assert record["best_cost"] <= min(record["cost_trace"]) + 1e-6  # the trace is rounded to 6 decimals
 
 
 def test_bad_synthesis_arguments_are_refused():

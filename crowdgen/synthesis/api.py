@@ -19,7 +19,7 @@ import numpy as np
 
 from crowdgen.errors import CrowdgenError, ValueRangeError
 from crowdgen.face import Face, load_face_model
-from crowdgen.face.model import FaceModel
+from crowdgen.face.model import FaceModel, appearance_for
 from crowdgen.impression import IMPRESSION_TYPES, load_default_model
 from crowdgen.synthesis.edits import DEFAULT_EDITS, edit_statistics, read_edits
 from crowdgen.synthesis.evaluator import Evaluation, FaceEvaluator
@@ -48,6 +48,7 @@ class SynthesisResult:
     config: SynthesisConfig
     descriptor: np.ndarray
     details: dict = field(default_factory=dict)
+    appearance: object = None  # crowdgen.face.model.Appearance used for renders and export
 
     def to_json(self) -> dict:
         return {
@@ -160,7 +161,9 @@ def synthesize(face, impressions, lam: float = 0.5, seed: int = 0, locked: dict[
 
     impression_model = load_default_model()
     evaluator = FaceEvaluator(model, impression_model, _renderer(config.render_resolution))
-    evaluator.fix_framing(theta_input)
+    # hair, brows and identity cues of the character stay fixed for the whole run
+    appearance = appearance_for(input_face) if input_face is not None else None
+    evaluator.fix_framing(theta_input, appearance=appearance)
     v_in, t_in = evaluator.decode(theta_input)
     eval_input = evaluator.evaluate_arrays(v_in, t_in)
     similarity = _similarity(eval_input.descriptor)
@@ -242,4 +245,5 @@ def synthesize(face, impressions, lam: float = 0.5, seed: int = 0, locked: dict[
         identity_distance=float(identity_distance(eval_best.descriptor, eval_input.descriptor)),
         iterations=iteration + 1, seconds=time.perf_counter() - t_start, input_face=input_face, locked=locked,
         config=config, descriptor=eval_best.descriptor, details=details,
+        appearance=evaluator.framing.appearance,
     )

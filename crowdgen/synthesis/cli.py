@@ -64,7 +64,7 @@ def write_synthesis_outputs(result, out: Path, stem: str = "face") -> list[Path]
     try:
         for view, image in result.renders.items():
             Image.fromarray(image).save(staging / f"{view}.png")
-        parts = face_parts(model, result.vertices, result.texture)
+        parts = face_parts(model, result.vertices, result.texture, appearance=result.appearance)
         export_glb(parts, staging / f"{stem}.glb", name_prefix=stem)
         _write_usd(parts, staging / f"{stem}.usda", stem, result)
         record = result.to_json()
