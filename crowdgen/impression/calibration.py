@@ -36,7 +36,7 @@ class CGCalibration:
 
     def probabilities(self, type_scores: np.ndarray) -> np.ndarray:
         z = (np.asarray(type_scores, dtype=np.float64) - self.median) / self.scale
-        return 1.0 / (1.0 + np.exp(-1.702 * z))
+        return 1.0 / (1.0 + np.exp(-1.702 * np.clip(z, -40.0, 40.0)))  # clipped: no overflow far out
 
 
 @lru_cache(maxsize=1)
