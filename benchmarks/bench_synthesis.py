@@ -57,7 +57,8 @@ def main() -> None:
             # follows from its trace (the stop rule does not change the chain)
             dd = synthesize(face, impression, seed=seed, config=SynthesisConfig(
                 max_iterations=args.budget, min_iterations=args.budget))
-            stop_at = next(i for i in range(len(dd.cost_trace)) if should_stop(dd.cost_trace[: i + 1], i, default))
+            stop_at = next((i for i in range(len(dd.cost_trace)) if should_stop(dd.cost_trace[: i + 1], i, default)),
+                           len(dd.cost_trace) - 1)
             setup = dd.seconds - sum(dd.details["timings"][k] for k in ("decode_s", "render_s", "features_s", "sampler_s"))
             dd_stop_seconds = setup + (dd.seconds - setup) * (stop_at + 1) / dd.iterations
             base = synthesize(face, impression, seed=seed, config=SynthesisConfig(

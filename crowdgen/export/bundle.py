@@ -11,7 +11,7 @@ import numpy as np
 from PIL import Image
 
 from crowdgen.errors import CrowdgenError
-from crowdgen.face.model import Face, FaceModel
+from crowdgen.face.model import Face, FaceModel, appearance_for
 from crowdgen.face.regions import REGIONS
 
 VIEW_FILES = {"front": "front.png", "three_quarter": "three_quarter.png", "profile": "profile.png"}
@@ -45,7 +45,8 @@ def write_face_outputs(model: FaceModel, face: Face, out: Path, *, seed: int | N
     out = prepare_output_dir(out)
     vertices, albedo = model.geometry(face), model.texture(face)
     theta = model.encode(vertices, albedo)
-    framing = frame_face(model, vertices)
+    appearance = appearance_for(face)  # hair, brows, eye colour of this character
+    framing = frame_face(model, vertices, texture=albedo, appearance=appearance)
     staging = Path(tempfile.mkdtemp(prefix=".staging-", dir=out))
     try:
         with FaceRenderer(model, resolution) as renderer:
@@ -54,7 +55,7 @@ def write_face_outputs(model: FaceModel, face: Face, out: Path, *, seed: int | N
                 result = renderer.render(vertices, albedo, view=view, framing=framing)
                 Image.fromarray(result.image).save(staging / name)
                 front = front or result
-        parts = face_parts(model, vertices, albedo)
+        parts = face_parts(model, vertices, albedo, appearance=appearance)
         export_obj(parts, staging, stem)
         export_glb(parts, staging / f"{stem}.glb")
         record = {
