@@ -26,7 +26,6 @@ from crowdgen.body.skeleton import quaternions
 from crowdgen.errors import CrowdgenError
 from crowdgen.export.parts import srgb_to_linear, write_atomic
 
-ROUGHNESS = 0.6
 
 
 def _matrices(m: np.ndarray):
@@ -36,32 +35,10 @@ def _matrices(m: np.ndarray):
 
 
 def _material(stage, path: str, colour, texture: str | None):
-    """A UsdPreviewSurface with a base colour, or a texture read through ``st``."""
-    from pxr import Gf, Sdf, UsdShade
+    """A UsdPreviewSurface with a base colour, or a texture read through ``st`` (the stage writer's)."""
+    from crowdgen.export.usd import _define_material
 
-    material = UsdShade.Material.Define(stage, path)
-    surface = UsdShade.Shader.Define(stage, f"{path}/Surface")
-    surface.CreateIdAttr("UsdPreviewSurface")
-    surface.CreateInput("roughness", Sdf.ValueTypeNames.Float).Set(ROUGHNESS)
-    surface.CreateInput("metallic", Sdf.ValueTypeNames.Float).Set(0.0)
-    diffuse = surface.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f)
-    if texture is None:
-        diffuse.Set(Gf.Vec3f(*(float(c) for c in srgb_to_linear(colour))))
-    else:
-        reader = UsdShade.Shader.Define(stage, f"{path}/StReader")
-        reader.CreateIdAttr("UsdPrimvarReader_float2")
-        reader.CreateInput("varname", Sdf.ValueTypeNames.String).Set("st")
-        reader.CreateOutput("result", Sdf.ValueTypeNames.Float2)
-        image = UsdShade.Shader.Define(stage, f"{path}/Texture")
-        image.CreateIdAttr("UsdUVTexture")
-        image.CreateInput("file", Sdf.ValueTypeNames.Asset).Set(Sdf.AssetPath(texture))
-        image.CreateInput("sourceColorSpace", Sdf.ValueTypeNames.Token).Set("sRGB")
-        image.CreateInput("st", Sdf.ValueTypeNames.Float2).ConnectToSource(reader.ConnectableAPI(), "result")
-        image.CreateOutput("rgb", Sdf.ValueTypeNames.Float3)
-        diffuse.ConnectToSource(image.ConnectableAPI(), "rgb")
-    surface.CreateOutput("surface", Sdf.ValueTypeNames.Token)
-    material.CreateSurfaceOutput().ConnectToSource(surface.ConnectableAPI(), "surface")
-    return material
+    return _define_material(stage, path, texture, colour)
 
 
 def write_skeleton(stage, path: str, body):
