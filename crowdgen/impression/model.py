@@ -12,8 +12,6 @@ JSON metadata string and a SHA-256 over both, checked on load.  Never pickle.
 """
 from __future__ import annotations
 
-import hashlib
-import io
 import json
 import os
 import zipfile
@@ -23,6 +21,7 @@ from typing import Sequence
 
 import numpy as np
 
+from crowdgen.checked_npz import digest, save_checked_npz
 from crowdgen.errors import AssetError
 from crowdgen.impression.features import DESCRIPTOR_DIM, FaceFeatures
 from crowdgen.impression.geometry import GEOMETRY_FEATURE_NAMES
@@ -216,22 +215,10 @@ class ImpressionModel:
         return arrs
 
     def save(self, path: str | os.PathLike) -> Path:
-        """Write the model as a deterministic ``.npz`` (same model → same bytes)."""
+        """Write the model as a deterministic checked ``.npz`` (same model → same bytes)."""
         arrs = self._arrays()
-        arrs["sha256"] = np.array(_digest(arrs))
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(path.name + ".tmp")
-        with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED) as zf:
-            for name in sorted(arrs):
-                buf = io.BytesIO()
-                np.lib.format.write_array(buf, np.asarray(arrs[name], order="C"), allow_pickle=False)
-                info = zipfile.ZipInfo(name + ".npy", date_time=(1980, 1, 1, 0, 0, 0))
-                info.compress_type = zipfile.ZIP_DEFLATED
-                info.external_attr = 0o644 << 16
-                zf.writestr(info, buf.getvalue())
-        os.replace(tmp, path)
-        return path
+        meta = json.loads(str(arrs.pop("meta")))
+        return save_checked_npz(path, arrs, meta)
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "ImpressionModel":
@@ -249,19 +236,10 @@ class ImpressionModel:
         except Exception as exc:  # zip/CRC/format/JSON errors all mean a damaged file
             raise AssetError(f"corrupt or truncated impression model ({type(exc).__name__}: {exc})",
                              where=str(path)) from exc
-        if stored != _digest(arrs):
+        if stored != digest(arrs):
             raise AssetError("impression model failed its SHA-256 check (corrupt file)", where=str(path))
         missing = [k for k in _ARRAYS if k not in arrs]
         if meta.get("format") != FORMAT or missing:
             raise AssetError(f"not a {FORMAT} file", where=str(path))
         types = tuple(meta.get("types", IMPRESSION_TYPES))
         return cls(**{k: arrs[k] for k in _ARRAYS}, meta=meta, types=types)
-
-
-def _digest(arrs: dict[str, np.ndarray]) -> str:
-    h = hashlib.sha256()
-    for name in sorted(arrs):
-        a = np.asarray(arrs[name], order="C")
-        h.update(f"{name}|{a.dtype.str}|{a.shape}|".encode())
-        h.update(a.tobytes())
-    return h.hexdigest()

@@ -15,76 +15,18 @@ model's arrays, used by the shipped data files that depend on one model build.
 from __future__ import annotations
 
 import hashlib
-import io
-import json
 import os
-import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from crowdgen.checked_npz import load_checked_npz, save_checked_npz  # noqa: F401 (re-exported)
 from crowdgen.errors import AssetError, ValueRangeError
 
 DATA_DIR = Path(__file__).resolve().parents[1] / "data"
 REFERENCE_PATH = DATA_DIR / "similarity_reference.npz"
 REFERENCE_FORMAT = "crowdgen-similarity-reference/1"
-
-
-# --------------------------------------------------------------------------- checked npz
-def _digest(arrays: dict[str, np.ndarray]) -> str:
-    h = hashlib.sha256()
-    for name in sorted(arrays):
-        a = np.asarray(arrays[name], order="C")
-        h.update(f"{name}|{a.dtype.str}|{a.shape}|".encode())
-        h.update(a.tobytes())
-    return h.hexdigest()
-
-
-def save_checked_npz(path: str | os.PathLike, arrays: dict[str, np.ndarray], meta: dict) -> Path:
-    """Write arrays + ``meta`` (JSON) + SHA-256 as a deterministic ``.npz`` (same input → same bytes)."""
-    arrs = {k: np.asarray(v) for k, v in arrays.items()}
-    if "meta" in arrs or "sha256" in arrs:
-        raise ValueError("'meta' and 'sha256' are reserved array names")
-    arrs["meta"] = np.array(json.dumps(meta, sort_keys=True))
-    arrs["sha256"] = np.array(_digest(arrs))
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
-    with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED) as zf:
-        for name in sorted(arrs):
-            if arrs[name].dtype == object:
-                raise ValueError(f"array {name!r} has dtype object (would need pickle)")
-            buf = io.BytesIO()
-            np.lib.format.write_array(buf, np.asarray(arrs[name], order="C"), allow_pickle=False)
-            info = zipfile.ZipInfo(name + ".npy", date_time=(1980, 1, 1, 0, 0, 0))
-            info.compress_type = zipfile.ZIP_DEFLATED
-            info.external_attr = 0o644 << 16
-            zf.writestr(info, buf.getvalue())
-    os.replace(tmp, path)
-    return path
-
-
-def load_checked_npz(path: str | os.PathLike, fmt: str | None = None, what: str = "data file"
-                     ) -> tuple[dict[str, np.ndarray], dict]:
-    """(arrays, meta) of a file written by :func:`save_checked_npz`; :class:`AssetError` if
-    missing, truncated, edited (checksum) or of another ``meta["format"]``."""
-    path = Path(path)
-    if not path.is_file():
-        raise AssetError(f"{what} not found", where=str(path))
-    try:
-        with np.load(path, allow_pickle=False) as npz:
-            arrs = {k: npz[k] for k in npz.files}
-        stored = str(arrs.pop("sha256"))
-        meta = json.loads(str(arrs["meta"]))
-    except Exception as exc:  # zip / CRC / format / JSON errors all mean a damaged file
-        raise AssetError(f"corrupt or truncated {what} ({type(exc).__name__})", where=str(path)) from exc
-    if stored != _digest(arrs):
-        raise AssetError(f"{what} failed its SHA-256 check (corrupt or edited file)", where=str(path))
-    arrs.pop("meta")
-    if fmt is not None and meta.get("format") != fmt:
-        raise AssetError(f"not a {fmt} file (format {meta.get('format')!r})", where=str(path))
-    return arrs, meta
 
 
 def model_fingerprint(model, theta_only: bool = False) -> str:
