@@ -112,8 +112,8 @@ def function_id(fn: Callable) -> str:
 
 @functools.lru_cache(maxsize=1)
 def model_versions() -> dict[str, str]:
-    """Versions of the models a result depends on: face model build, impression model,
-    synthesis code (when installed) and the crowdgen version."""
+    """Versions of what a result depends on: face model build, impression model, the
+    synthesis, render and impression code, the shipped data files and the crowdgen version."""
     import crowdgen
     from crowdgen.face.model import default_model_path
     from crowdgen.impression import DEFAULT_MODEL_PATH
@@ -121,12 +121,21 @@ def model_versions() -> dict[str, str]:
     versions = {"crowdgen": crowdgen.__version__, "face_model": default_model_path().name,
                 "impression_model": _file_digest(DEFAULT_MODEL_PATH) if DEFAULT_MODEL_PATH.is_file() else "none",
                 "job_format": str(JOB_FORMAT)}
-    synth = Path(crowdgen.__file__).parent / "synthesis"
-    if synth.is_dir():
-        digest = hashlib.sha256()
-        for p in sorted(synth.glob("*.py")):
-            digest.update(p.name.encode() + p.read_bytes())
-        versions["synthesis"] = digest.hexdigest()[:16]
+    root = Path(crowdgen.__file__).parent
+    # what a character's face and scores depend on besides the face model: the optimizer,
+    # the renderer, the scoring code and every shipped data file (edits, priors, calibration,
+    # similarity reference, landmarks)
+    for name, files in (
+        ("synthesis", sorted((root / "synthesis").glob("*.py"))),
+        ("render", sorted((root / "render").glob("*.py"))),
+        ("impression", sorted((root / "impression").glob("*.py"))),
+        ("data", sorted(p for p in (root / "data").iterdir() if p.is_file() and p.suffix != ".py")),
+    ):
+        if files:
+            digest = hashlib.sha256()
+            for p in files:
+                digest.update(p.name.encode() + p.read_bytes())
+            versions[name] = digest.hexdigest()[:16]
     return versions
 
 
