@@ -5,8 +5,9 @@ bounded: the total β of an attribute never leaves [−1, 1]). Moves:
 
 * **Region-Move** (probability α): a region r from the per-type edit statistics,
   an attribute a of r uniformly, β ~ U(−1, 1): ``θ' = θ + (β_a' − β_a) Δθ_a``.
-* **Prior-Move** (1 − α): region r as above, its block (v_r, t_r) drawn from the
-  target type's normal prior fitted on reconstructed annotated faces.
+* **Prior-Move** (1 − α): region r as above, its geometry block v_r drawn from the
+  target type's normal prior fitted on reconstructed annotated faces (t_r is kept:
+  the photo-derived texture priors paste photo hair and background into faces).
 
 Acceptance is Metropolis, ``min(1, exp(−(C' − C)/t))``; t starts at ``t0`` and
 drops by ``t_step`` every ``t_every`` iterations down to ``t_min``; the run stops
@@ -28,7 +29,10 @@ from crowdgen.face.regions import REGIONS
 
 @dataclass(frozen=True)
 class SynthesisConfig:
-    alpha: float = 0.8  # probability of Region-Move (else Prior-Move)
+    # Probability of Region-Move (else Prior-Move). The paper uses 0.8; the default is 1.0
+    # until the OMI priors are fixed: their geometry draws (scalp and contour fitted from
+    # 2-D landmarks only) tore the hair and skin of the results grid (docs/optimizer.md).
+    alpha: float = 1.0
     region_smoothing: float = 0.05  # share of uniform region choice mixed in, so no region is never tried
     # The paper's schedule: t0 = 1, −0.05 every 10 iterations. Its shape is kept, scaled by
     # t_scale: our costs change by ~0.01–0.1 between neighbouring faces, and at t ≈ 1 the
@@ -150,11 +154,12 @@ class MoveSampler:
             return None
         r = int(rng.choice(len(p), p=p / p.sum()))
         t = self.types[int(rng.choice(len(self.types), p=self.type_p))]
-        v_r, t_r = self.priors.sample(t, REGIONS[r], rng)
+        # Only the geometry block is drawn. The texture priors come from photo textures
+        # sampled onto reconstructed heads; drawn into a region they pasted hair and
+        # background strands onto faces, which the classifier then rewarded.
+        v_r = self.priors.sample(t, REGIONS[r], rng, part="v")
         theta2 = theta.copy()
-        half = len(self.region_probs) * self.m
         theta2[r * self.m:(r + 1) * self.m] = v_r
-        theta2[half + r * self.m: half + (r + 1) * self.m] = t_r
         betas2 = betas.copy()
-        betas2[self.region_of == r] = 0.0  # the region was replaced: its attribute totals restart
-        return Proposal(theta2, betas2, (r,), "prior")
+        betas2[(self.region_of == r) & ~self.is_texture] = 0.0  # the region's shape was replaced
+        return Proposal(theta2, betas2, (), "prior")
