@@ -44,6 +44,7 @@ from crowdgen.face import Face, Macro, load_face_model  # noqa: E402
 from crowdgen.impression import IMPRESSION_TYPES, extract_features, load_default_model  # noqa: E402
 from crowdgen.impression.calibration import load_calibration  # noqa: E402
 from crowdgen.render import FaceRenderer, frame_face  # noqa: E402
+from crowdgen.synthesis.evaluator import jittered_light  # noqa: E402
 
 OMI_DIR = ROOT.parent / "shared" / "data" / "omi"
 DOC = ROOT / "docs" / "impressions.md"
@@ -83,17 +84,6 @@ EDITS = [
 ACCEPTANCE = ("mouth corners up", "inner brows lowered", "smile expression", "brows level", "surprise expression",
               "eyes wide open", "strong jaw", "weak chin")
 REQUIRED_TYPES = ("smart", "silly", "confident", "unconfident")
-
-
-def jittered_light(sh: np.ndarray, yaw_deg: float, pitch_deg: float, gain: float) -> np.ndarray:
-    out = np.array(sh, dtype=np.float64, copy=True)
-    a, b = np.radians(yaw_deg), np.radians(pitch_deg)
-    for c in range(out.shape[0]):
-        y, z, x = out[c, 1:4]
-        x, z = x * np.cos(a) + z * np.sin(a), -x * np.sin(a) + z * np.cos(a)
-        y, z = y * np.cos(b) + z * np.sin(b), -y * np.sin(b) + z * np.cos(b)
-        out[c, 1:4] = (y, z, x)
-    return out * gain
 
 
 def shifted(framing, dx: float, dy: float, resolution: int):

@@ -14,14 +14,13 @@ from __future__ import annotations
 
 import json
 import os
-import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Sequence
 
 import numpy as np
 
-from crowdgen.checked_npz import digest, save_checked_npz
+from crowdgen.checked_npz import load_checked_npz, save_checked_npz
 from crowdgen.errors import AssetError
 from crowdgen.impression.features import DESCRIPTOR_DIM, FaceFeatures
 from crowdgen.impression.geometry import GEOMETRY_FEATURE_NAMES
@@ -223,21 +222,7 @@ class ImpressionModel:
     @classmethod
     def load(cls, path: str | os.PathLike) -> "ImpressionModel":
         """Read a model written by :meth:`save`; :class:`AssetError` if missing or corrupt."""
-        path = Path(path)
-        if not path.is_file():
-            raise AssetError("impression model file not found", where=str(path))
-        if not zipfile.is_zipfile(path):
-            raise AssetError("not an impression model (.npz) file, or truncated", where=str(path))
-        try:
-            with np.load(path, allow_pickle=False) as npz:
-                arrs = {k: npz[k] for k in npz.files}
-            stored = str(arrs.pop("sha256"))
-            meta = json.loads(str(arrs["meta"]))
-        except Exception as exc:  # zip/CRC/format/JSON errors all mean a damaged file
-            raise AssetError(f"corrupt or truncated impression model ({type(exc).__name__}: {exc})",
-                             where=str(path)) from exc
-        if stored != digest(arrs):
-            raise AssetError("impression model failed its SHA-256 check (corrupt file)", where=str(path))
+        arrs, meta = load_checked_npz(path, what="impression model")
         missing = [k for k in _ARRAYS if k not in arrs]
         if meta.get("format") != FORMAT or missing:
             raise AssetError(f"not a {FORMAT} file", where=str(path))
