@@ -77,3 +77,15 @@ def test_attribute_changes_the_render_locally(renderer, model, face_arrays):
 def test_bad_resolution_is_refused(model):
     with pytest.raises(ValueRangeError):
         FaceRenderer(model, 5)
+
+
+def test_repeated_renders_reuse_compiled_shaders(renderer, face_arrays):
+    # pyrender keyed its shader cache by a ctypes pointer that never compares equal, so every
+    # render compiled new programs and leaked ~1-5 MB (crowdgen.render.gl_fixes)
+    vertices, texture = face_arrays
+    renderer.render(vertices, texture)
+    cache = renderer._renderer._renderer._program_cache._program_cache
+    size = len(cache)
+    for k in range(3):
+        renderer.render(vertices + 1e-3 * k, texture)
+    assert len(cache) == size

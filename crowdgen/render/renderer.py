@@ -88,6 +88,9 @@ class FaceRenderer:
             raise ValueRangeError(f"render resolution must be an integer in [16, {MAX_RESOLUTION}], got {resolution!r}")
         import pyrender
 
+        from crowdgen.render import gl_fixes
+
+        gl_fixes.install()  # else pyrender compiles (and leaks) shader programs on every render
         self._pyrender = pyrender
         self.model = model
         self.resolution = resolution
