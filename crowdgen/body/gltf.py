@@ -2,7 +2,9 @@
 
 Layout: one node per joint (TRS of the body's pose; the skin's
 ``inverseBindMatrices`` hold the rest pose), one root-level node per part
-(``{prefix}_{part}``) with its mesh and the skin. Each primitive has
+(``{prefix}_{part}``) with its mesh and the skin ``{prefix}_rig``; in a scene
+(:class:`GltfBuilder` with several bodies) a node ``{prefix}`` above each root
+joint places the character. Each primitive has
 POSITION, NORMAL, JOINTS_0 (unsigned byte/short), WEIGHTS_0 (float, rows sum
 to 1) and, for textured parts, TEXCOORD_0 and an embedded PNG.
 """
@@ -83,66 +85,127 @@ def _png(image: np.ndarray) -> bytes:
     return out.getvalue()
 
 
+class GltfBuilder:
+    """A glTF document assembled from skinned bodies and plain meshes (one binary buffer).
+
+    A body adds one node per joint (pose TRS; the skin's ``inverseBindMatrices`` hold the
+    rest pose) and one root-level node per part with its mesh and the skin (skinned mesh
+    nodes stay at the root: glTF ignores their parents' transforms). A placement
+    ``transform`` becomes a node ``{prefix}`` above the body's root joint.
+    """
+
+    def __init__(self):
+        self.buf = _Buffer()
+        self.nodes: list[dict] = []
+        self.scene_nodes: list[int] = []
+        self.meshes: list[dict] = []
+        self.materials: list[dict] = []
+        self.textures: list[dict] = []
+        self.images: list[dict] = []
+        self.skins: list[dict] = []
+
+    def _material(self, name: str, colour, texture: np.ndarray | None = None) -> int:
+        material = {"name": name, "pbrMetallicRoughness": {
+            "baseColorFactor": np.append(srgb_to_linear(colour), 1.0).tolist(),
+            "metallicFactor": 0.0, "roughnessFactor": ROUGHNESS}}
+        if texture is not None:
+            self.images.append({"bufferView": self.buf.view(_png(texture)), "mimeType": "image/png", "name": name})
+            self.textures.append({"sampler": 0, "source": len(self.images) - 1})
+            material["pbrMetallicRoughness"]["baseColorTexture"] = {"index": len(self.textures) - 1}
+        self.materials.append(material)
+        return len(self.materials) - 1
+
+    def _primitive(self, positions, normals, triangles, material: int, uv=None, joints=None, weights=None) -> dict:
+        buf = self.buf
+        attributes = {
+            "POSITION": buf.accessor(np.asarray(positions, np.float32), _FLOAT, _ARRAY_BUFFER, bounds=True),
+            "NORMAL": buf.accessor(np.asarray(normals, np.float32), _FLOAT, _ARRAY_BUFFER),
+        }
+        if uv is not None:
+            flipped = np.column_stack([uv[:, 0], 1.0 - uv[:, 1]]).astype(np.float32)  # glTF v runs down
+            attributes["TEXCOORD_0"] = buf.accessor(flipped, _FLOAT, _ARRAY_BUFFER)
+        if joints is not None:
+            jtype, jdtype = (_UBYTE, np.uint8) if joints.max(initial=0) < 256 else (_USHORT, np.uint16)
+            attributes["JOINTS_0"] = buf.accessor(joints.astype(jdtype), jtype, _ARRAY_BUFFER)
+            attributes["WEIGHTS_0"] = buf.accessor(normalised_weights(weights), _FLOAT, _ARRAY_BUFFER)
+        indices = np.asarray(triangles).astype(np.uint16 if len(positions) < 65536 else np.uint32).ravel()
+        return {"attributes": attributes, "material": material, "mode": 4,
+                "indices": buf.accessor(indices, _USHORT if indices.dtype == np.uint16 else _UINT,
+                                        _ELEMENT_ARRAY_BUFFER)}
+
+    def add_body(self, body, name_prefix: str | None = None, transform: np.ndarray | None = None) -> None:
+        """A skinned body; ``transform`` (4×4, column vectors) places it."""
+        skin = body.gltf_skin()
+        n_joints = len(skin["joints"])
+        base = len(self.nodes)
+        children: dict[int, list[int]] = {}
+        for j, p in enumerate(skin["parents"]):
+            children.setdefault(p, []).append(base + j)
+        for j, name in enumerate(skin["joints"]):
+            node = {"name": name, "translation": skin["translations"][j].tolist(),
+                    "rotation": skin["rotations"][j].tolist()}
+            if j in children:
+                node["children"] = children[j]
+            self.nodes.append(node)
+        roots = children[-1]
+        if transform is not None:
+            self.nodes.append({"name": name_prefix or "body", "children": roots, **_trs(transform)})
+            self.scene_nodes.append(len(self.nodes) - 1)
+        else:
+            self.scene_nodes += roots
+        ibm = np.swapaxes(skin["inverse_bind"], 1, 2).reshape(n_joints, 16).astype(np.float32)  # column-major
+        self.skins.append({"name": f"{name_prefix or 'body'}_rig", "joints": list(range(base, base + n_joints)),
+                           "skeleton": roots[0], "inverseBindMatrices": self.buf.accessor(ibm, _FLOAT)})
+        for part, joints, weights in zip(body.parts, body.joints, body.weights):
+            name = part_name(part, name_prefix)
+            textured = part.texture is not None
+            material = self._material(name, part.base_colour, part.texture)
+            primitive = self._primitive(part.positions, part.normals, part.triangles, material,
+                                        part.uv if textured else None, joints, weights)
+            self.meshes.append({"name": name, "primitives": [primitive]})
+            self.nodes.append({"name": name, "mesh": len(self.meshes) - 1, "skin": len(self.skins) - 1})
+            self.scene_nodes.append(len(self.nodes) - 1)
+
+    def add_mesh(self, name: str, positions, normals, triangles, colour, transform: np.ndarray | None = None,
+                 uv: np.ndarray | None = None, texture: np.ndarray | None = None) -> None:
+        """A plain (unskinned) mesh with one colour, or a texture read through ``uv``."""
+        primitive = self._primitive(positions, normals, triangles, self._material(name, colour, texture),
+                                    uv if texture is not None else None)
+        self.meshes.append({"name": name, "primitives": [primitive]})
+        node = {"name": name, "mesh": len(self.meshes) - 1}
+        if transform is not None:
+            node.update(_trs(transform))
+        self.nodes.append(node)
+        self.scene_nodes.append(len(self.nodes) - 1)
+
+    def document(self, scene_name: str = "scene", generator: str = "crowdgen.body") -> tuple[dict, bytes]:
+        doc = {"asset": {"version": "2.0", "generator": generator}, "scene": 0,
+               "scenes": [{"name": scene_name, "nodes": self.scene_nodes}], "nodes": self.nodes,
+               "meshes": self.meshes, "materials": self.materials, "accessors": self.buf.accessors,
+               "bufferViews": self.buf.views}
+        if self.skins:
+            doc["skins"] = self.skins
+        if self.images:
+            doc.update(images=self.images, textures=self.textures,
+                       samplers=[{"magFilter": 9729, "minFilter": 9987, "wrapS": 33071, "wrapT": 33071}])
+        binary = self.buf.bytes()
+        doc["buffers"] = [{"byteLength": len(binary)}]
+        return doc, binary
+
+
+def _trs(m: np.ndarray) -> dict:
+    """glTF node translation/rotation of a rigid 4×4 (column vectors)."""
+    from crowdgen.body.skeleton import quaternions
+
+    m = np.asarray(m, dtype=np.float64)
+    return {"translation": m[:3, 3].tolist(), "rotation": quaternions(m[:3, :3]).tolist()}
+
+
 def body_gltf(body, name_prefix: str | None = None) -> tuple[dict, bytes]:
     """The glTF JSON document and binary chunk of a :class:`crowdgen.body.Body`."""
-    buf = _Buffer()
-    skin = body.gltf_skin()
-    n_joints = len(skin["joints"])
-    children: dict[int, list[int]] = {}
-    for j, p in enumerate(skin["parents"]):
-        children.setdefault(p, []).append(j)
-    nodes = []
-    for j, name in enumerate(skin["joints"]):
-        node = {"name": name, "translation": skin["translations"][j].tolist(), "rotation": skin["rotations"][j].tolist()}
-        if j in children:
-            node["children"] = children[j]
-        nodes.append(node)
-    ibm = np.swapaxes(skin["inverse_bind"], 1, 2).reshape(n_joints, 16).astype(np.float32)  # column-major
-    skins = [{"name": f"{name_prefix or 'body'}_skin", "joints": list(range(n_joints)), "skeleton": 0,
-              "inverseBindMatrices": buf.accessor(ibm, _FLOAT)}]
-    joint_type, joint_dtype = (_UBYTE, np.uint8) if n_joints <= 256 else (_USHORT, np.uint16)
-
-    meshes, materials, textures, images = [], [], [], []
-    mesh_nodes = []
-    for part, joints, weights in zip(body.parts, body.joints, body.weights):
-        name = part_name(part, name_prefix)
-        material = {"name": name, "pbrMetallicRoughness": {
-            "baseColorFactor": np.append(srgb_to_linear(part.base_colour), 1.0).tolist(),
-            "metallicFactor": 0.0, "roughnessFactor": ROUGHNESS}}
-        attributes = {
-            "POSITION": buf.accessor(part.positions.astype(np.float32), _FLOAT, _ARRAY_BUFFER, bounds=True),
-            "NORMAL": buf.accessor(part.normals.astype(np.float32), _FLOAT, _ARRAY_BUFFER),
-        }
-        if part.texture is not None:
-            uv = np.column_stack([part.uv[:, 0], 1.0 - part.uv[:, 1]]).astype(np.float32)  # glTF v runs down
-            attributes["TEXCOORD_0"] = buf.accessor(uv, _FLOAT, _ARRAY_BUFFER)
-            images.append({"bufferView": buf.view(_png(part.texture)), "mimeType": "image/png", "name": name})
-            textures.append({"sampler": 0, "source": len(images) - 1})
-            material["pbrMetallicRoughness"]["baseColorTexture"] = {"index": len(textures) - 1}
-        attributes["JOINTS_0"] = buf.accessor(joints.astype(joint_dtype), joint_type, _ARRAY_BUFFER)
-        attributes["WEIGHTS_0"] = buf.accessor(normalised_weights(weights), _FLOAT, _ARRAY_BUFFER)
-        indices = part.triangles.astype(np.uint16 if part.n_vertices < 65536 else np.uint32).ravel()
-        primitive = {"attributes": attributes, "material": len(materials), "mode": 4,
-                     "indices": buf.accessor(indices, _USHORT if indices.dtype == np.uint16 else _UINT,
-                                             _ELEMENT_ARRAY_BUFFER)}
-        materials.append(material)
-        meshes.append({"name": name, "primitives": [primitive]})
-        nodes.append({"name": name, "mesh": len(meshes) - 1, "skin": 0})
-        mesh_nodes.append(len(nodes) - 1)
-
-    doc = {
-        "asset": {"version": "2.0", "generator": "crowdgen.body"},
-        "scene": 0,
-        "scenes": [{"name": name_prefix or "body", "nodes": [0] + mesh_nodes}],
-        "nodes": nodes, "meshes": meshes, "materials": materials, "skins": skins,
-        "accessors": buf.accessors, "bufferViews": buf.views,
-    }
-    if images:
-        doc.update(images=images, textures=textures,
-                   samplers=[{"magFilter": 9729, "minFilter": 9987, "wrapS": 33071, "wrapT": 33071}])
-    binary = buf.bytes()
-    doc["buffers"] = [{"byteLength": len(binary)}]
-    return doc, binary
+    builder = GltfBuilder()
+    builder.add_body(body, name_prefix)
+    return builder.document(name_prefix or "body")
 
 
 def glb_bytes(doc: dict, binary: bytes) -> bytes:

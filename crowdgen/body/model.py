@@ -360,6 +360,24 @@ class Body:
                 "inverse_bind": skel_mod.rigid_inverse(self.skeleton.bind),
                 "translations": local[:, :3, 3].copy(), "rotations": skel_mod.quaternions(local[:, :3, :3])}
 
+    def without_head(self) -> "Body":
+        """The body below the neck seam: skin without the head's triangles (the seam
+        ring stays, so a separate head mesh meets it), no eyes or teeth. Used where the
+        head is a shared blend-shape mesh (``--usd-mode blendshapes``)."""
+        i = self.part_index("skin")
+        skin = self.parts[i]
+        on_head = self.head_rows("skin") >= 0
+        keep = ~on_head[skin.triangles].all(axis=1)
+        used, tri = np.unique(skin.triangles[keep], return_inverse=True)
+        cut = replace(skin, positions=_frozen(skin.positions[used]), normals=_frozen(skin.normals[used]),
+                      uv=_frozen(skin.uv[used]), triangles=_frozen(tri.reshape(-1, 3), np.int64))
+        drop = {self.part_index("eyes"), self.part_index("teeth")}
+        rows = [k for k in range(len(self.parts)) if k not in drop]
+        pick = lambda seq, new: tuple(new if k == i else seq[k] for k in rows)  # noqa: E731
+        return replace(self, parts=pick(self.parts, cut), sources=pick(self.sources, _frozen(self.sources[i][used])),
+                       joints=pick(self.joints, _frozen(self.joints[i][used])),
+                       weights=pick(self.weights, _frozen(self.weights[i][used])))
+
     def posed_parts(self) -> list[MeshPart]:
         """The parts deformed into the skeleton's pose (linear blend skinning)."""
         mats = self.skeleton.skinning_matrices()

@@ -41,47 +41,78 @@ def _material(stage, path: str, colour, texture: str | None):
     return _define_material(stage, path, texture, colour)
 
 
-def write_skeleton(stage, path: str, body):
-    """The Skeleton (rest = bind pose) and, for a non-rest pose, its SkelAnimation."""
-    from pxr import Sdf, UsdSkel, Vt
+def write_skeleton(stage, path: str, body, *, skel_name: str = "Skel", anim_name: str = "Pose",
+                   blend_shapes: tuple[list[str], np.ndarray] | None = None):
+    """The Skeleton (rest = bind pose) at ``<path>/<skel_name>`` and, for a non-rest pose
+    or when ``blend_shapes`` = (names, weights) is given, its SkelAnimation
+    ``<path>/<anim_name>`` (blend-shape weights authored as default and at time 0, the
+    form Blender's importer reads as shape-key values)."""
+    from pxr import UsdSkel, Vt
 
     sk = body.skeleton
     joints = sk.path_names()
-    skel = UsdSkel.Skeleton.Define(stage, f"{path}/Skel")
+    skel = UsdSkel.Skeleton.Define(stage, f"{path}/{skel_name}")
     skel.CreateJointsAttr(joints)
     skel.CreateJointNamesAttr(list(sk.joints))
     skel.CreateBindTransformsAttr(_matrices(sk.bind))
     skel.CreateRestTransformsAttr(_matrices(sk.rest_local))
-    if body.params.pose != "rest":
-        anim = UsdSkel.Animation.Define(stage, f"{path}/Pose")
-        anim.CreateJointsAttr(joints)
-        q = quaternions(sk.local[:, :3, :3])  # x, y, z, w: the memory order of GfQuatf
-        anim.CreateTranslationsAttr(Vt.Vec3fArray.FromNumpy(sk.local[:, :3, 3].astype(np.float32)))
-        anim.CreateRotationsAttr(Vt.QuatfArray.FromNumpy(q.astype(np.float32)))
-        anim.CreateScalesAttr(Vt.Vec3hArray.FromNumpy(np.ones((len(joints), 3), dtype=np.float16)))
-        UsdSkel.BindingAPI.Apply(skel.GetPrim()).CreateAnimationSourceRel().SetTargets([Sdf.Path(f"{path}/Pose")])
+    if body.params.pose != "rest" or blend_shapes is not None:
+        anim = UsdSkel.Animation.Define(stage, f"{path}/{anim_name}")
+        if body.params.pose != "rest":
+            anim.CreateJointsAttr(joints)
+            q = quaternions(sk.local[:, :3, :3])  # x, y, z, w: the memory order of GfQuatf
+            anim.CreateTranslationsAttr(Vt.Vec3fArray.FromNumpy(sk.local[:, :3, 3].astype(np.float32)))
+            anim.CreateRotationsAttr(Vt.QuatfArray.FromNumpy(q.astype(np.float32)))
+            anim.CreateScalesAttr(Vt.Vec3hArray.FromNumpy(np.ones((len(joints), 3), dtype=np.float16)))
+        if blend_shapes is not None:
+            names, weights = blend_shapes
+            anim.CreateBlendShapesAttr(list(names))
+            values = Vt.FloatArray.FromNumpy(np.asarray(weights, dtype=np.float32))
+            attr = anim.CreateBlendShapeWeightsAttr()
+            attr.Set(values)
+            attr.Set(values, 0.0)
+        UsdSkel.BindingAPI.Apply(skel.GetPrim()).CreateAnimationSourceRel().SetTargets([anim.GetPath()])
     return skel
 
 
+def prim_names(name: str | None) -> dict[str, str]:
+    """Child prim names of a body at a SkelRoot: ``Skel``, ``Pose``, ``<part>``,
+    ``Looks/<part>`` for a standalone body; ``<name>_skel``, ``<name>_pose``,
+    ``<name>_<part>``, ``Looks/<name>_<part>_mat`` for a character of a crowd (names
+    that survive importers which merge an Xform into its mesh, such as Blender's)."""
+    if name is None:
+        return {"skel": "Skel", "anim": "Pose", "mesh": "{part}", "material": "Looks/{part}"}
+    return {"skel": f"{name}_skel", "anim": f"{name}_pose", "mesh": f"{name}_{{part}}",
+            "material": f"Looks/{name}_{{part}}_mat"}
+
+
 def write_body_usd(stage, prim_path: str, body, material_paths: Mapping[str, str] | None = None,
-                   texture_paths: Mapping[str, str] | None = None):
+                   texture_paths: Mapping[str, str] | None = None, *, name: str | None = None,
+                   blend_shapes: tuple[list[str], np.ndarray] | None = None, extent_body=None,
+                   skel_name: str | None = None):
     """Author ``body`` at ``prim_path`` (see the module docstring); returns the SkelRoot.
 
     ``material_paths`` maps part names to existing Material prims to bind (shared
     looks of a crowd); parts without one get a material under ``<prim>/Looks``,
     textured when ``texture_paths`` gives the part an image asset path (relative
-    to the layer). Caller sets the stage's up axis (Y) and metersPerUnit (1).
+    to the layer). ``name`` names the children after a character (:func:`prim_names`);
+    ``blend_shapes`` (names, weights) go on the SkelAnimation; ``extent_body`` (default
+    ``body``) gives the SkelRoot's extentsHint; ``skel_name`` overrides the Skeleton's
+    name (a skeleton that a referenced asset defines). Caller sets the stage's up axis (Y)
+    and metersPerUnit (1).
     """
     from pxr import Gf, Sdf, UsdGeom, UsdShade, UsdSkel, Vt
 
     material_paths = dict(material_paths or {})
     texture_paths = dict(texture_paths or {})
+    names = prim_names(name)
+    names["skel"] = skel_name or names["skel"]
     root = UsdSkel.Root.Define(stage, prim_path)
-    skel = write_skeleton(stage, prim_path, body)
-    lows, highs = [], []
+    skel = write_skeleton(stage, prim_path, body, skel_name=names["skel"], anim_name=names["anim"],
+                          blend_shapes=blend_shapes)
     for part, joints, weights in zip(body.parts, body.joints, body.weights):
         name = part.name
-        mesh = UsdGeom.Mesh.Define(stage, f"{prim_path}/{name}")
+        mesh = UsdGeom.Mesh.Define(stage, f"{prim_path}/{names['mesh'].format(part=name)}")
         points = part.positions.astype(np.float32)
         mesh.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(points))
         mesh.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(len(part.triangles), 3, dtype=np.int32)))
@@ -89,9 +120,8 @@ def write_body_usd(stage, prim_path: str, body, material_paths: Mapping[str, str
         mesh.CreateNormalsAttr(Vt.Vec3fArray.FromNumpy(part.normals.astype(np.float32)))
         mesh.SetNormalsInterpolation(UsdGeom.Tokens.vertex)
         mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
-        lows.append(points.min(axis=0))
-        highs.append(points.max(axis=0))
-        mesh.CreateExtentAttr(Vt.Vec3fArray([Gf.Vec3f(*map(float, lows[-1])), Gf.Vec3f(*map(float, highs[-1]))]))
+        mesh.CreateExtentAttr(Vt.Vec3fArray([Gf.Vec3f(*map(float, points.min(axis=0))),
+                                             Gf.Vec3f(*map(float, points.max(axis=0)))]))
         texture = texture_paths.get(name) if part.texture is not None else None
         if texture is not None:
             st = UsdGeom.PrimvarsAPI(mesh).CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray,
@@ -108,15 +138,20 @@ def write_body_usd(stage, prim_path: str, body, material_paths: Mapping[str, str
             if not material:
                 raise CrowdgenError(f"no Material prim at {material_paths[name]}")
         else:
-            material = _material(stage, f"{prim_path}/Looks/{name}", part.base_colour, texture)
+            material = _material(stage, f"{prim_path}/{names['material'].format(part=name)}", part.base_colour,
+                                 texture)
         UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim()).Bind(material)
-    if body.params.pose != "rest":  # the model's extent covers the posed (skinned) body
-        posed = np.concatenate([p.positions for p in body.posed_parts()])
-        lows, highs = [posed.min(axis=0)], [posed.max(axis=0)]
-    lo, hi = np.min(lows, axis=0), np.max(highs, axis=0)
+    lo, hi = posed_bounds(extent_body or body)
     UsdGeom.ModelAPI(root.GetPrim()).SetExtentsHint(Vt.Vec3fArray([Gf.Vec3f(*map(float, lo)),
                                                                     Gf.Vec3f(*map(float, hi))]))
     return root
+
+
+def posed_bounds(body) -> tuple[np.ndarray, np.ndarray]:
+    """(lo, hi) corners of the body in its pose (the skinned parts; the rest mesh for ``rest``)."""
+    parts = body.posed_parts() if body.params.pose != "rest" else body.parts
+    points = np.concatenate([p.positions for p in parts])
+    return points.min(axis=0), points.max(axis=0)
 
 
 def write_blend_shapes(stage, prim_path: str, body, shapes) -> list[str]:

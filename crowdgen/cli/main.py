@@ -52,6 +52,10 @@ def main(argv: list[str] | None = None) -> int:
 
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
+    except OSError as exc:  # disk full, permissions, read-only file system: the machine's state, not a bug
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"crowdgen: error: {where}{exc.strerror or exc}", file=sys.stderr)
+        return 2
     return int(code or 0)
 
 

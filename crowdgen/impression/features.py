@@ -23,6 +23,8 @@ from crowdgen.impression.dlib_torch import descriptors
 from crowdgen.impression.geometry import geometry_features
 
 DESCRIPTOR_DIM = 128
+#: Largest photo read (pixels; documented in docs/reliability.md): a bigger one is refused before decoding.
+MAX_IMAGE_PIXELS = 40_000_000
 #: Bump when extraction changes, so cached features are recomputed.
 EXTRACTOR_VERSION = "dlib20-hog1-chip150p025-v1"
 
@@ -48,10 +50,14 @@ def load_image(path: str | os.PathLike) -> np.ndarray:
 
     try:
         with Image.open(path) as im:
+            if im.width * im.height > MAX_IMAGE_PIXELS:
+                raise ImageError(f"image is {im.width}×{im.height} pixels, above the cap of "
+                                 f"{MAX_IMAGE_PIXELS // 1_000_000} megapixels", where=str(path),
+                                 hint="scale the photo down; faces are read at a few hundred pixels")
             return np.ascontiguousarray(np.asarray(im.convert("RGB"), dtype=np.uint8))
     except FileNotFoundError as exc:
         raise ImageError("file not found", where=str(path)) from exc
-    except (UnidentifiedImageError, OSError, ValueError, SyntaxError) as exc:
+    except (UnidentifiedImageError, OSError, ValueError, SyntaxError, Image.DecompressionBombError) as exc:
         raise ImageError(f"cannot read image ({type(exc).__name__})", where=str(path)) from exc
 
 

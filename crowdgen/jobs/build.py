@@ -33,6 +33,7 @@ from crowdgen.jobs.variety import too_close
 
 MAX_VARIETY_ROUNDS = 3
 MANIFEST = "build.json"
+STAGING_PREFIX = ".build-staging-"  # + pid + random: ".build-staging-1234-k3j4h5g6"
 
 
 @dataclass
@@ -108,21 +109,72 @@ def _output_dir(out: Path) -> Path:
     return prepare_output_dir(out)
 
 
+def _remove_stale_staging(out: Path) -> None:
+    """Remove staging folders left by builds that were killed (their process is gone)."""
+    for folder in out.glob(STAGING_PREFIX + "*"):
+        pid = folder.name[len(STAGING_PREFIX):].split("-")[0]
+        if not pid.isdigit() or int(pid) == os.getpid():
+            continue
+        try:
+            os.kill(int(pid), 0)
+        except ProcessLookupError:
+            shutil.rmtree(folder, ignore_errors=True)
+        except OSError:
+            pass
+
+
 def _publish(staging: Path, out: Path) -> list[str]:
-    """Move every staged file into ``out``; remove files of the previous build not rewritten."""
+    """Move every staged file into ``out``; remove files of the previous build not rewritten.
+
+    All or nothing: a file that would land outside ``out`` (a symlinked folder) is refused
+    before anything moves; the previous build's files are kept as hard links in the staging
+    folder until every new file is in place, and put back if a move fails (or is interrupted).
+    """
+    root = out.resolve()
+
+    def inside(rel: str) -> bool:
+        parts = Path(rel).parts
+        return bool(parts) and ".." not in parts and not Path(rel).is_absolute() and \
+            (out / rel).parent.resolve().is_relative_to(root)
+
     new = sorted(str(p.relative_to(staging)) for p in staging.rglob("*") if p.is_file())
     old = []
     try:
         old = json.loads((out / MANIFEST).read_text()).get("files", [])
     except (OSError, ValueError, AttributeError):
         pass
-    for rel in new:
-        target = out / rel
-        target.parent.mkdir(parents=True, exist_ok=True)
-        os.replace(staging / rel, target)
+    outside = [rel for rel in new if not inside(rel)]
+    if outside:
+        raise CrowdgenError(f"output file {outside[0]!r} would be written outside the output directory "
+                            f"(a symlinked folder or file in it)", where=str(out))
+    backup = staging / ".previous"
+    done: list[tuple[str, bool]] = []  # (file, whether an earlier version was kept in backup)
+    try:
+        for rel in new:
+            target = out / rel
+            target.parent.mkdir(parents=True, exist_ok=True)
+            kept = os.path.lexists(target) and not target.is_dir()
+            if kept:
+                (backup / rel).parent.mkdir(parents=True, exist_ok=True)
+                try:
+                    os.link(target, backup / rel, follow_symlinks=False)
+                except OSError:  # no hard links here: a copy
+                    shutil.copy2(target, backup / rel, follow_symlinks=False)
+            os.replace(staging / rel, target)
+            done.append((rel, kept))
+    except BaseException:
+        for rel, kept in reversed(done):  # put the previous build back
+            try:
+                if kept:
+                    os.replace(backup / rel, out / rel)
+                else:
+                    (out / rel).unlink(missing_ok=True)
+            except OSError:
+                pass
+        raise
     keep = set(new)
     for rel in old:
-        if isinstance(rel, str) and rel not in keep and ".." not in Path(rel).parts and not Path(rel).is_absolute():
+        if isinstance(rel, str) and rel not in keep and inside(rel):
             (out / rel).unlink(missing_ok=True)
     return new
 
@@ -186,7 +238,11 @@ def build(recipe, out: str | os.PathLike, options: BuildOptions | None = None, *
 
     built = [j for j in jobs if j.name in results]
     characters, entries = [], []
-    staging = Path(tempfile.mkdtemp(prefix=".build-staging-", dir=out))
+    _remove_stale_staging(out)
+    try:
+        staging = Path(tempfile.mkdtemp(prefix=f"{STAGING_PREFIX}{os.getpid()}-", dir=out))
+    except OSError as exc:
+        raise CrowdgenError(f"cannot write into the output directory: {exc.strerror or exc}", where=str(out)) from exc
     try:
         (staging / "characters").mkdir()
         for j in built:
@@ -235,6 +291,11 @@ def build(recipe, out: str | os.PathLike, options: BuildOptions | None = None, *
         files = sorted(str(p.relative_to(staging)) for p in staging.rglob("*") if p.is_file()) + [MANIFEST]
         (staging / MANIFEST).write_text(json.dumps({**manifest, "files": files}, indent=1) + "\n")
         _publish(staging, out)
+    except OSError as exc:  # disk full, read-only or unwritable output: nothing of this build is left
+        raise CrowdgenError(f"cannot write the build: {exc.strerror or exc}"
+                            + (f" ({exc.filename})" if exc.filename else ""), where=str(out),
+                            hint="the previous build in this folder, if any, is unchanged; finished characters "
+                                 "are cached, so rerunning after freeing space redoes only the export") from exc
     finally:
         shutil.rmtree(staging, ignore_errors=True)
     return BuildSummary(out=out, stage=out / stage.name, names=[j.name for j in jobs],

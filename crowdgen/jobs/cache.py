@@ -4,7 +4,8 @@ An entry is one file ``<dir>/<key[:2]>/<key>.npz.ck``: a 64-hex SHA-256 of the
 payload, a newline, then an uncompressed ``.npz`` (arrays plus a JSON meta array,
 no pickles). Entries are written to a temporary file and renamed into place, so
 an interrupted build leaves only whole entries; one whose checksum does not match
-(corrupt, truncated) is reported, deleted and recomputed — never used.
+(corrupt, truncated) or whose arrays are not those of a character (names, kinds, shapes,
+finite values) is reported, deleted and recomputed — never used.
 """
 from __future__ import annotations
 
@@ -13,6 +14,7 @@ import io
 import json
 import os
 import secrets
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -26,6 +28,25 @@ def default_cache_dir() -> Path:
     from crowdgen.face.build import cache_dir
 
     return cache_dir() / "characters"
+
+
+#: What a well-formed entry holds: array name → (dtype kind, number of dimensions, size of the last axis).
+_SHAPES = {"theta": ("f", 1, None), "vertices": ("f", 2, 3), "texture": ("f", 2, 3), "descriptor": ("f", 1, None),
+           "front": ("u", 3, 3)}
+
+
+def _check_arrays(arrays: dict) -> None:
+    """Raise ValueError unless the arrays have the kinds and shapes of a character result, all finite."""
+    for name, (kind, ndim, last) in _SHAPES.items():
+        if name not in arrays:
+            if name in ("descriptor", "front"):
+                continue
+            raise ValueError(f"entry lacks {name}")
+        a = arrays[name]
+        if a.dtype.kind != kind or a.ndim != ndim or (last is not None and a.shape[-1] != last) or a.size == 0:
+            raise ValueError(f"entry array {name} has dtype {a.dtype} and shape {a.shape}")
+        if kind == "f" and not np.isfinite(a).all():
+            raise ValueError(f"entry array {name} is not finite")
 
 
 class ResultCache:
@@ -55,9 +76,10 @@ class ResultCache:
             with np.load(io.BytesIO(payload), allow_pickle=False) as npz:
                 arrays = {k: npz[k] for k in npz.files}
             meta = json.loads(arrays.pop("meta").tobytes())
+            _check_arrays(arrays)
             return CharacterResult(theta=arrays["theta"], vertices=arrays["vertices"], texture=arrays["texture"],
                                    descriptor=arrays.get("descriptor"), front=arrays.get("front"), **meta)
-        except (ValueError, KeyError, TypeError, OSError, UnicodeDecodeError, EOFError):
+        except (ValueError, KeyError, TypeError, OSError, UnicodeDecodeError, EOFError, zipfile.BadZipFile):
             self.corrupt.append(key)
             path.unlink(missing_ok=True)
             return None

@@ -3,6 +3,8 @@
 * Every job's key is looked up in the :class:`~crowdgen.jobs.cache.ResultCache`
   first; a finished job is stored the moment it comes back, so an interrupted
   run resumes with every finished character kept.
+* A cache entry that cannot be written (disk full, read-only folder) is reported
+  once; the run goes on with the results kept in memory.
 * A job that raises becomes a :class:`~crowdgen.jobs.spec.Failure` naming its
   character; the other jobs go on.
 * A worker that dies (killed, out of memory) breaks the loky pool: the unfinished
@@ -40,6 +42,7 @@ class RunReport:
     cached: list[str] = field(default_factory=list)
     corrupt: list[str] = field(default_factory=list)  # cache entries found corrupt and recomputed
     retries: int = 0  # pool restarts after a worker died
+    cache_write_error: str | None = None  # why results stopped being cached (disk full, read-only), if they did
     seconds: float = 0.0
     backend: str = "sequential"
 
@@ -172,8 +175,9 @@ def run_jobs(specs: Iterable[JobSpec], job_fn: Callable | None = None, *, n_jobs
             batch = list(remaining.values())
             if scheduler is not None:
                 stream = _dask(fn, batch, scheduler)
-            elif n_jobs > 1 and len(batch) > 1:
-                stream = _loky(fn, batch, min(n_jobs, len(batch)))
+            elif n_jobs > 1:  # even one job runs in a worker (joblib runs n_jobs=1 in-process), so a job
+                # that kills its process (out of memory, a crash) cannot take the whole build with it
+                stream = _loky(fn, batch, min(n_jobs, max(len(batch), 2)))
             else:
                 stream = _sequential(fn, batch)
             try:
@@ -185,8 +189,13 @@ def run_jobs(specs: Iterable[JobSpec], job_fn: Callable | None = None, *, n_jobs
                     else:
                         report.results[name] = outcome
                         report.computed.append(name)
-                        if cache is not None:
-                            cache.put(keys[name], outcome)
+                        if cache is not None and not report.cache_write_error:
+                            try:
+                                cache.put(keys[name], outcome)
+                            except OSError as exc:  # disk full, read-only: keep the result, stop caching
+                                report.cache_write_error = f"{exc.strerror or exc} ({cache.folder})"
+                                log(f"crowdgen: warning: cannot write to the character cache: "
+                                    f"{report.cache_write_error}; going on without caching")
                     bar.update(1)
                     bar.set_postfix(failed=len(report.failures), refresh=False)
                 for name in remaining:  # a backend that returned without every result

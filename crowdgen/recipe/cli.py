@@ -1,9 +1,12 @@
 """CLI: ``crowdgen recipe check|roles`` and ``crowdgen build``."""
 from __future__ import annotations
 
+import argparse
 import json
 import signal
 import sys
+
+from crowdgen.errors import CrowdgenError
 
 
 def _load(args):
@@ -48,11 +51,25 @@ def cmd_build(args) -> int:
     from crowdgen.jobs import BuildOptions, build
     from crowdgen.recipe import load_recipe
 
+    from crowdgen.jobs.runner import MAX_JOBS
+    from crowdgen.recipe.schema import MAX_ITERATIONS
+
+    if not 1 <= args.jobs <= MAX_JOBS:
+        raise CrowdgenError(f"--jobs must be between 1 and {MAX_JOBS}, got {args.jobs}")
+    if args.max_iterations is not None and not 0 <= args.max_iterations <= MAX_ITERATIONS:
+        raise CrowdgenError(f"--max-iterations must be in [0, {MAX_ITERATIONS}], got {args.max_iterations}")
     recipe = load_recipe(args.recipe, allow_outside=args.allow_outside)
+    job_fn = None
+    if args.job == "preview":
+        from crowdgen.jobs.preview import make_preview_job
+
+        if not 0 <= args.preview_delay <= 60:
+            raise CrowdgenError(f"--preview-delay must be in [0, 60] seconds, got {args.preview_delay}")
+        job_fn = make_preview_job(delay=args.preview_delay)
     options = BuildOptions(n_jobs=args.jobs, scheduler=args.scheduler, fmt=args.format, usd_mode=args.usd_mode,
                            max_iterations=args.max_iterations, cache_dir=args.cache, use_cache=not args.no_cache,
                            glb=not args.no_glb, report=not args.no_report, progress=not args.quiet,
-                           allow_outside=args.allow_outside)
+                           allow_outside=args.allow_outside, job_fn=job_fn)
     previous = signal.signal(signal.SIGTERM, _terminate)
     try:
         summary = build(recipe, args.out, options)
@@ -98,4 +115,9 @@ def register(sub) -> None:
     b.add_argument("--quiet", action="store_true", help="no progress bar")
     b.add_argument("--allow-outside", action="store_true",
                    help="let paths in the recipe point outside its folder and the project")
+    b.add_argument("--job", default="synthesis", choices=("synthesis", "preview"),
+                   help="synthesis: optimize every face (default); preview: a fast stand-in that nudges each "
+                        "input face without scoring it (layout checks, tests; cached apart from synthesis)")
+    # fault-injection knob for the reliability tests (docs/reliability.md): each preview job sleeps this long
+    b.add_argument("--preview-delay", type=float, default=0.0, help=argparse.SUPPRESS)
     b.set_defaults(func=cmd_build)

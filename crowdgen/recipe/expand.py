@@ -49,7 +49,13 @@ def character_seed(recipe: Recipe, group: str, index: int) -> int:
 
 def _region_points(region, n: int, spacing: float, taken: list, seed: int, what: str) -> list[np.ndarray]:
     """``n`` seeded floor points (x, z) in ``region`` at least ``spacing`` from each other and ``taken``."""
+    from crowdgen.recipe.schema import MAX_REGION_POINTS
+
     x0, z0, x1, z1 = region
+    cells = (max(x1 - x0, 0.0) / spacing + 1) * (max(z1 - z0, 0.0) / spacing + 1)
+    if cells > MAX_REGION_POINTS:
+        raise RecipeError(f"{what}: the region holds about {cells:.3g} places at spacing {spacing:g} m, above the "
+                          f"cap of {MAX_REGION_POINTS:,}", hint="use a smaller region or a larger spacing")
     xs, zs = np.arange(x0 + spacing / 2, x1, spacing), np.arange(z0 + spacing / 2, z1, spacing)
     grid = np.stack(np.meshgrid(xs, zs), -1).reshape(-1, 2)
     rng = np.random.default_rng(seed)
@@ -156,11 +162,25 @@ def input_face(job: CharacterJob, model, seed: int | None = None):
     from crowdgen.recipe.roles import BY_NAME
 
     if job.face_file:
+        from crowdgen.recipe.schema import MAX_FACE_BYTES
+
         try:
-            data = json.loads(open(job.face_file, encoding="utf-8").read(1 << 22))
+            with open(job.face_file, "rb") as fh:
+                raw = fh.read(MAX_FACE_BYTES + 1)
+            if len(raw) > MAX_FACE_BYTES:
+                raise CrowdgenError(f"input face file is larger than {MAX_FACE_BYTES} bytes", where=job.face_file)
+            data = json.loads(raw.decode("utf-8"))
+            if not isinstance(data, dict):
+                raise TypeError(f"expected a JSON object, got {type(data).__name__}")
             face = Face.from_dict(data.get("face", data))
-        except (OSError, ValueError, TypeError, AttributeError) as exc:
-            raise CrowdgenError(f"cannot read input face: {exc}", where=job.face_file) from None
+            if not 0.0 <= face.skin_tone <= 1.0:  # also refuses NaN
+                raise CrowdgenError(f"skin_tone must be in [0, 1], got {face.skin_tone}", where=job.face_file)
+        except CrowdgenError:
+            raise
+        except (OSError, ValueError, TypeError, AttributeError, KeyError, OverflowError, RecursionError) as exc:
+            message = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc).splitlines()[0][:200]
+            raise CrowdgenError(f"cannot read input face: {message}", where=job.face_file,
+                                hint="an input face is the face.json of `crowdgen face random`") from None
         for name, beta in face.attributes.items():
             model.check_beta(name, beta)
         return face

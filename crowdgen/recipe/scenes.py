@@ -95,6 +95,9 @@ def parse_scene(data: dict, name: str, where: str, path: Path | None = None) -> 
         if key not in allowed:
             raise unknown_name("scene key", key, allowed, where=where)
     boxes, spawns = [], []
+    for key in ("box", "spawn"):
+        if not isinstance(data.get(key, []), list):
+            raise CrowdgenError(f"{key} must be written as [[{key}]] tables", where=where)
     for i, b in enumerate(data.get("box", [])[:MAX_BOXES + 1]):
         w = f"{where} box[{i}]"
         if not isinstance(b, dict):

@@ -24,6 +24,9 @@ WEIGHT_RANGE = (0.0, 10.0)  # impression weights: 0 < w ≤ 10
 DEFAULT_VARIETY = 0.12
 MAX_RECIPE_BYTES = 256 * 1024
 MAX_PHRASE_CHARS = 4000
+#: Candidate places (grid points) a placement region may hold: area / spacing² (a 100 m square at 0.1 m).
+MAX_REGION_POINTS = 1_000_000
+MAX_FACE_BYTES = 4 * 1024 * 1024  # an input face file (face.json of `crowdgen face random`: ~15 KB)
 NAME_RE = re.compile(r"[A-Za-z][A-Za-z0-9_-]{0,47}")
 
 
