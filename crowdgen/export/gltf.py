@@ -67,3 +67,52 @@ def glb_bytes(parts: Sequence[MeshPart], name_prefix: str | None = None) -> byte
 def export_glb(parts: Sequence[MeshPart], path: str | os.PathLike, *, name_prefix: str | None = None) -> Path:
     """Write ``parts`` to a GLB file (metres, Y up, +Z forward), atomically."""
     return write_atomic(Path(path), glb_bytes(parts, name_prefix))
+
+
+# ------------------------------------------------------------------ crowd scenes
+def box_part(size) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A flat-shaded box centred at 0: (24, 3) positions, (24, 3) face normals, (12, 3) triangles."""
+    from crowdgen.export.usd import box_mesh
+
+    corners, tris = box_mesh(size)
+    positions = corners[tris.ravel()]
+    a, b, c = positions[0::3], positions[1::3], positions[2::3]
+    n = np.cross(b - a, c - a)
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    # the 36 corner copies → 24 unique (two triangles per face share their diagonal)
+    key = np.round(np.concatenate([positions, np.repeat(n, 3, axis=0)], axis=1), 9)
+    uniq, inverse = np.unique(key, axis=0, return_inverse=True)
+    return uniq[:, :3], uniq[:, 3:], inverse.reshape(-1, 3)
+
+
+def character_glb_bytes(ch) -> bytes:
+    """``glb/<name>.glb`` of a stage character: its skinned body (or its head parts)."""
+    from crowdgen.body.gltf import body_gltf, glb_bytes as pack
+
+    if ch.body is None:
+        return glb_bytes(ch.parts, ch.name)
+    return pack(*body_gltf(ch.body, ch.name))
+
+
+def scene_glb_bytes(characters, template=None) -> bytes:
+    """``scene.glb``: the template's boxes (flat-shaded, one PBR colour each) and every
+    character at its place (the stage's transforms), bodies with their skins."""
+    from crowdgen.body.gltf import GltfBuilder, glb_bytes as pack
+    from crowdgen.export.usd import box_matrix
+
+    builder = GltfBuilder()
+    for box in getattr(template, "boxes", ()):
+        positions, normals, tris = box_part(box.size)
+        builder.add_mesh(box.name, positions, normals, tris, box.colour, box_matrix(box.center, box.yaw))
+    for ch in characters:
+        if ch.body is not None:
+            builder.add_body(ch.body, ch.name, ch.matrix)
+        else:
+            for part in ch.parts:
+                builder.add_mesh(part_name(part, ch.name), part.positions, part.normals, part.triangles,
+                                 part.base_colour, ch.matrix, part.uv, part.texture)
+    return pack(*builder.document(getattr(template, "name", None) or "scene", generator="crowdgen"))
+
+
+def write_character_glb(ch, path: str | os.PathLike) -> Path:
+    return write_atomic(Path(path), character_glb_bytes(ch))

@@ -33,13 +33,17 @@ FORMATS = ("usda", "usdc", "usdz")
 MODES = ("mesh", "blendshapes")
 #: Keys of the ``crowdgen`` customData dictionary on a character prim (stable).
 CUSTOM_DATA_KEYS = ("impressions", "seed", "scores", "identityDistance", "lambda", "theta",
-                    "group", "role", "iterations")
-#: A character Xform sits this far above its spawn point: the hm08 head is modelled at
-#: 0.58–0.85 m above the origin, the body's feet about 0.86 m below it.
+                    "group", "role", "iterations", "body")
+#: A head-only character Xform sits this far above its spawn point: the hm08 head is
+#: modelled at 0.58–0.85 m above the origin, the body's feet about 0.86 m below it.
+#: (A character with a body stands on its spawn point: its soles are at y = 0.)
 HEAD_ORIGIN_HEIGHT = 0.86
 ROUGHNESS = 0.6
 HEAD_ASSET_STEM = "head"
+BODY_ASSET_STEM = "body"
 TEXTURE_DIR = "textures"
+#: Parts whose material (and texture) one crowd shares; every other part's is per character.
+SHARED_PARTS = ("eyes", "teeth")
 
 
 def _pxr():
@@ -324,13 +328,30 @@ class StageCharacter:
     yaw: float = 0.0  # degrees about +Y; 0 faces +Z
     custom_data: dict = field(default_factory=dict)
     theta: np.ndarray | None = None  # needed in blend-shape mode
+    body: object | None = None  # a crowdgen.body.Body; then ``parts`` are the body's parts
+
+    @property
+    def matrix(self) -> np.ndarray:
+        """The character's placement (a body stands on its point, a bare head is lifted)."""
+        return character_matrix(self.position, self.yaw, 0.0 if self.body is not None else HEAD_ORIGIN_HEIGHT)
+
+    def bounds(self) -> np.ndarray:
+        """(2, 3) local corners of the character as it stands (posed body, or the head parts)."""
+        if self.body is not None:
+            from crowdgen.body.usd import posed_bounds
+
+            return np.array(posed_bounds(self.body))
+        lo = np.min([p.positions.min(0) for p in self.parts], axis=0)
+        hi = np.max([p.positions.max(0) for p in self.parts], axis=0)
+        return np.array([lo, hi])
 
 
-def character_matrix(position: Sequence[float], yaw: float) -> np.ndarray:
-    """4×4 column-vector transform of a character: rotate about Y, then translate."""
+def character_matrix(position: Sequence[float], yaw: float, lift: float = HEAD_ORIGIN_HEIGHT) -> np.ndarray:
+    """4×4 column-vector transform of a character: rotate about Y, then translate
+    (``lift`` metres above ``position``)."""
     c, s = math.cos(math.radians(yaw)), math.sin(math.radians(yaw))
     m = np.array([[c, 0, s, 0], [0, 1, 0, 0], [-s, 0, c, 0], [0, 0, 0, 1.0]])
-    m[:3, 3] = np.asarray(position, dtype=np.float64) + (0.0, HEAD_ORIGIN_HEIGHT, 0.0)
+    m[:3, 3] = np.asarray(position, dtype=np.float64) + (0.0, lift, 0.0)
     return m
 
 
@@ -343,9 +364,7 @@ def box_mesh(size: Sequence[float]) -> tuple[np.ndarray, np.ndarray]:
 
 
 def box_matrix(center: Sequence[float], yaw: float) -> np.ndarray:
-    m = character_matrix(center, yaw)
-    m[1, 3] -= HEAD_ORIGIN_HEIGHT
-    return m
+    return character_matrix(center, yaw, 0.0)
 
 
 def _gf_matrix(m: np.ndarray):
@@ -408,10 +427,10 @@ def _author_camera(stage, points: np.ndarray, focal: float = 35.0, aperture: flo
 
 
 def _shared_textures(characters: Sequence[StageCharacter]) -> tuple[dict[str, str], dict[str, bytes]]:
-    """The non-skin textures (eyes), identical for every character, written once."""
+    """The textures of :data:`SHARED_PARTS` (eyes), identical for every character, written once."""
     paths, files = {}, {}
     for part in characters[0].parts if characters else ():
-        if part.texture is not None and part.name != "skin":
+        if part.texture is not None and part.name in SHARED_PARTS:
             rel = f"{TEXTURE_DIR}/shared_{part.name}.png"
             paths[part.name], files[rel] = rel, png_bytes(part.texture)
     return paths, files
@@ -420,14 +439,16 @@ def _shared_textures(characters: Sequence[StageCharacter]) -> tuple[dict[str, st
 def write_scene_usd(characters: Sequence[StageCharacter], out_dir: str | os.PathLike, *, template=None,
                     fmt: str = "usda", mode: str = "mesh", model=None, stem: str = "scene",
                     custom_data: dict | None = None) -> list[Path]:
-    """The crowd stage ``out_dir/<stem>.<fmt>`` with its textures (and head asset).
+    """The crowd stage ``out_dir/<stem>.<fmt>`` with its textures (and shared asset).
 
     ``characters`` are authored in the order given (callers pass recipe order, not
-    completion order). ``mode="blendshapes"`` needs ``model`` and each character's
-    ``theta``: every character then references ``head.usdc`` and carries its own
-    blend-shape weights and skin texture.
+    completion order). A character with a ``body`` is a UsdSkel character standing on
+    its spawn point; one without is a bare head (the earlier layout). ``mode="blendshapes"``
+    needs ``model`` and each character's ``theta``: every character then references the
+    shared asset (``body.usdc``: the rig and the head with the face blend shapes; for bare
+    heads ``head.usdc``) and carries its own blend-shape weights and skin texture.
     """
-    _, Kind, _, Usd, UsdGeom, *_ = _pxr()
+    _, Kind, _, Usd, UsdGeom, _, UsdSkel, *_ = _pxr()
     check_format(fmt)
     if mode not in MODES:
         from crowdgen.errors import unknown_name
@@ -436,18 +457,23 @@ def write_scene_usd(characters: Sequence[StageCharacter], out_dir: str | os.Path
     names = [c.name for c in characters]
     if len(set(names)) != len(names):
         raise CrowdgenError("character names in a stage must be unique")
+    with_body = {c.body is not None for c in characters}
+    if len(with_body) > 1:
+        raise CrowdgenError("either every character of a stage has a body or none has")
+    with_body = with_body == {True}
     shared_paths, files = _shared_textures(characters)
     texture_paths = {}
     for ch in characters:
         texture_paths[ch.name], char_files = _texture_files(ch.parts, ch.name, shared_paths)
         files.update(char_files)
     layers = {}
-    head = None
+    asset = None
     if mode == "blendshapes":
         if model is None:
             raise CrowdgenError("blend-shape mode needs the face model")
-        head = HeadAsset(model)
-        layers[HEAD_ASSET_STEM] = head.stage()
+        asset = BodyAsset(model) if with_body else HeadAsset(model)
+        layers[BODY_ASSET_STEM if with_body else HEAD_ASSET_STEM] = asset.stage()
+    asset_path = f"./{BODY_ASSET_STEM if with_body else HEAD_ASSET_STEM}.usdc"
 
     def author(root_path: Path):
         stage = _new_stage(root_path)
@@ -458,33 +484,43 @@ def write_scene_usd(characters: Sequence[StageCharacter], out_dir: str | os.Path
         UsdGeom.Scope.Define(stage, "/World/Looks")
         shared_materials = {}
         for part in characters[0].parts if characters else ():
-            if part.name != "skin":
+            if part.name in SHARED_PARTS:
                 shared_materials[part.name] = _define_material(
                     stage, f"/World/Looks/shared_{part.name}_mat", shared_paths.get(part.name), part.base_colour)
         for ch in characters:
             root = f"/World/Characters/{ch.name}"
-            xf = UsdGeom.Xform.Define(stage, root)
+            xf = (UsdSkel.Root if with_body else UsdGeom.Xform).Define(stage, root)
             prim = xf.GetPrim()
             Usd.ModelAPI(prim).SetKind(Kind.Tokens.component)
-            m = character_matrix(ch.position, ch.yaw)
+            m = ch.matrix
             xf.AddTranslateOp().Set(tuple(float(x) for x in m[:3, 3]))
             xf.AddRotateYOp().Set(float(ch.yaw))
             _set_custom_data(prim, ch.custom_data)
-            if head is None:
-                _author_character_meshes(stage, root, ch.name, ch.parts, texture_paths[ch.name], shared_materials)
+            if asset is not None:
+                asset.author_instance(stage, root, ch, texture_paths[ch.name], shared_materials, asset_path)
+            elif with_body:
+                _author_body(stage, root, ch, texture_paths[ch.name], shared_materials)
             else:
-                head.author_instance(stage, root, ch, texture_paths[ch.name], shared_materials,
-                                     f"./{HEAD_ASSET_STEM}.usdc")
-            lo = np.min([p.positions.min(0) for p in ch.parts], axis=0)
-            hi = np.max([p.positions.max(0) for p in ch.parts], axis=0)
-            points.append(np.array([lo, hi]) @ m[:3, :3].T + m[:3, 3])
-        if head is not None:
+                _author_character_meshes(stage, root, ch.name, ch.parts, texture_paths[ch.name], shared_materials)
+            points.append(ch.bounds() @ m[:3, :3].T + m[:3, 3])
+        if asset is not None:
             stage.SetStartTimeCode(0)
             stage.SetEndTimeCode(0)
         _author_camera(stage, np.concatenate(points) if points else np.zeros((1, 3)))
         return stage
 
     return _save_stage(author, Path(out_dir), stem, fmt, files, layers)
+
+
+def _author_body(stage, root: str, ch: StageCharacter, textures: dict[str, str], shared_materials: dict) -> None:
+    """Mesh mode: the character's whole body as UsdSkel under its SkelRoot ``root``
+    (``<name>_skel``, ``<name>_pose``, ``<name>_<part>`` meshes, ``Looks/<name>_<part>_mat``)."""
+    from crowdgen.body.usd import write_body_usd
+
+    UsdGeom = _pxr()[4]
+    UsdGeom.Scope.Define(stage, f"{root}/Looks")
+    write_body_usd(stage, root, ch.body, {p: str(m.GetPath()) for p, m in shared_materials.items()}, textures,
+                   name=ch.name)
 
 
 # ------------------------------------------------------- blend-shape head
@@ -517,6 +553,8 @@ class HeadAsset:
             basis = model.arrays[f"pca_geom_basis_{r}"].astype(np.float64)
             sdev = model.arrays[f"pca_geom_sdev_{r}"].astype(np.float64)
             offsets.append((basis * sdev).reshape(len(idx), 3, m) * METRES_PER_UNIT)  # (n_r, 3, m)
+        self.mean_dm = mean  # the PCA mean head (decimetres, head-model rows)
+        self.sources = {}  # head-model row of each vertex of a part
         self.parts = []
         for pname, index in PARTS:
             sel = model.triangle_part == index
@@ -530,6 +568,7 @@ class HeadAsset:
                 k = np.flatnonzero(region_of[src] == r)
                 block = offsets[r][slot[src[k]]]  # (len(k), 3, m)
                 shapes += [(f"r{r}_c{c:02d}", k, block[:, :, c]) for c in range(m)]
+            self.sources[pname] = src
             self.parts.append((pname, mean[src] * METRES_PER_UNIT, tris, uv, shapes))
 
     def weights(self, theta: np.ndarray) -> np.ndarray:
@@ -550,14 +589,30 @@ class HeadAsset:
         skel.CreateBindTransformsAttr(Vt.Matrix4dArray([Gf.Matrix4d(1.0)]))
         skel.CreateRestTransformsAttr(Vt.Matrix4dArray([Gf.Matrix4d(1.0)]))
         UsdSkel.BindingAPI.Apply(skel.GetPrim())
+        self.author_meshes(stage, "/Head", skel.GetPath())
+        return stage
+
+    def author_meshes(self, stage, root: str, skel_path, influences: dict | None = None,
+                      geom_bind: np.ndarray | None = None, prefix: str = "") -> None:
+        """``<root>/<prefix><part>`` meshes at the mean head with their blend shapes, bound
+        to ``skel_path``: rigidly to its one joint, or with per-vertex ``influences``
+        ({part: (joints (k, 4), weights (k, 4))}) and ``geom_bind`` (4×4, column vectors)."""
+        Gf, _, _, _, _, _, UsdSkel, _, Vt = _pxr()
         for pname, points, tris, uv, shapes in self.parts:
-            path = f"/Head/{pname}"
+            path = f"{root}/{prefix}{pname}"
             mesh = _define_mesh(stage, path, points, tris, uv, None)
             binding = UsdSkel.BindingAPI.Apply(mesh.GetPrim())
-            binding.CreateSkeletonRel().SetTargets([skel.GetPath()])
-            binding.CreateJointIndicesPrimvar(True, 1).Set(Vt.IntArray([0]))
-            binding.CreateJointWeightsPrimvar(True, 1).Set(Vt.FloatArray([1.0]))
-            binding.CreateGeomBindTransformAttr(Gf.Matrix4d(1.0))
+            binding.CreateSkeletonRel().SetTargets([skel_path])
+            if influences is None:
+                binding.CreateJointIndicesPrimvar(True, 1).Set(Vt.IntArray([0]))
+                binding.CreateJointWeightsPrimvar(True, 1).Set(Vt.FloatArray([1.0]))
+            else:
+                joints, weights = influences[pname]
+                binding.CreateJointIndicesPrimvar(False, joints.shape[1]).Set(
+                    Vt.IntArray.FromNumpy(joints.astype(np.int32).ravel()))
+                binding.CreateJointWeightsPrimvar(False, joints.shape[1]).Set(
+                    Vt.FloatArray.FromNumpy(weights.astype(np.float32).ravel()))
+            binding.CreateGeomBindTransformAttr(Gf.Matrix4d(1.0) if geom_bind is None else _gf_matrix(geom_bind))
             targets = []
             for sname, k, offs in shapes:
                 shape = UsdSkel.BlendShape.Define(stage, f"{path}/{sname}")
@@ -566,7 +621,6 @@ class HeadAsset:
                 targets.append(shape.GetPath())
             binding.CreateBlendShapesAttr([s[0] for s in shapes])
             binding.CreateBlendShapeTargetsRel().SetTargets(targets)
-        return stage
 
     def author_instance(self, stage, root: str, ch: StageCharacter, textures: dict[str, str],
                         shared_materials: dict, asset_path: str) -> None:
@@ -591,6 +645,84 @@ class HeadAsset:
                                     skin.base_colour)
         for pname, *_ in self.parts:
             mesh = stage.OverridePrim(f"{head_path}/{pname}")
+            _bind(mesh, skin_mat if pname == "skin" else shared_materials[pname])
+
+
+class BodyAsset:
+    """The shared body asset of blend-shape mode with bodies (``body.usdc``).
+
+    ``/Body`` (SkelRoot, default prim) holds ``Skel`` — the game-engine rig, bound at a
+    reference body (default macro, mean head, rest pose) — and the head meshes
+    ``head_skin``, ``head_eyes``, ``head_teeth`` at the PCA mean head with the face blend
+    shapes of :class:`HeadAsset` (shape ``r{r}_c{c:02d}``, weight = θ's ``v[r, c]``) and the
+    rig's skin weights of the head vertices. The heavy part of a character (320 shapes)
+    is authored once.
+
+    A character references the asset and authors what is its own: the ``Skel``'s bind
+    and rest transforms (its fitted skeleton), a ``<name>_pose`` SkelAnimation (its pose
+    and blend-shape weights), the body below the neck (``<name>_skin`` without the head,
+    garments; the seam ring stays, so the head meets it) and, on the head meshes, the
+    ``geomBindTransform`` that stands the head-model head on its body, and its materials.
+    Baked, the head is the character's synthesized head on its body, as in mesh mode.
+    """
+
+    def __init__(self, model, body_model=None):
+        from crowdgen.body.model import BodyParams, build_body, load_body_model
+        from crowdgen.face.macro import Macro
+
+        self.head = HeadAsset(model)
+        self.shape_names = self.head.shape_names
+        body_model = body_model or load_body_model()
+        self.reference = build_body(Macro(), BodyParams(), self.head.mean_dm, 0, face_model=model, model=body_model)
+        a = body_model.arrays
+        rows = {p: body_model.head_index[src] for p, src in self.head.sources.items()}
+        self.influences = {p: (a["joints"][r], a["weights"][r]) for p, r in rows.items()}
+
+    @staticmethod
+    def head_bind(body) -> np.ndarray:
+        """The head meshes' geomBindTransform on ``body`` (head-model frame → body frame)."""
+        from crowdgen.export.parts import METRES_PER_UNIT
+
+        m = np.eye(4)
+        m[:3, 3] = np.asarray(body.offset_dm, dtype=np.float64) * METRES_PER_UNIT
+        return m
+
+    def stage(self):
+        """The asset stage: ``/Body`` SkelRoot (default prim), ``/Body/Skel``, the head meshes."""
+        _, Kind, _, Usd, UsdGeom, _, UsdSkel, _, _ = _pxr()
+        from crowdgen.body.usd import write_skeleton
+
+        stage = Usd.Stage.CreateInMemory()
+        UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+        UsdGeom.SetStageMetersPerUnit(stage, 1.0)
+        root = UsdSkel.Root.Define(stage, "/Body")
+        stage.SetDefaultPrim(root.GetPrim())
+        Usd.ModelAPI(root.GetPrim()).SetKind(Kind.Tokens.component)
+        skel = write_skeleton(stage, "/Body", self.reference)
+        self.head.author_meshes(stage, "/Body", skel.GetPath(), self.influences, self.head_bind(self.reference),
+                                prefix="head_")
+        return stage
+
+    def author_instance(self, stage, root: str, ch: StageCharacter, textures: dict[str, str],
+                        shared_materials: dict, asset_path: str) -> None:
+        """The character at SkelRoot ``root``: a reference to the asset and its own body, pose,
+        weights and materials."""
+        from crowdgen.body.usd import write_body_usd
+
+        _, _, _, _, UsdGeom, UsdShade, UsdSkel, _, _ = _pxr()
+        if ch.theta is None:
+            raise CrowdgenError(f"character {ch.name!r} has no θ for blend-shape mode")
+        stage.GetPrimAtPath(root).GetReferences().AddReference(asset_path)
+        UsdGeom.Scope.Define(stage, f"{root}/Looks")
+        body = ch.body
+        write_body_usd(stage, root, body.without_head(), {p: str(m.GetPath()) for p, m in shared_materials.items()},
+                       textures, name=ch.name, skel_name="Skel",
+                       blend_shapes=(self.shape_names, self.head.weights(ch.theta)), extent_body=body)
+        skin_mat = UsdShade.Material(stage.GetPrimAtPath(f"{root}/Looks/{ch.name}_skin_mat"))
+        bind = _gf_matrix(self.head_bind(body))
+        for pname, *_ in self.head.parts:
+            mesh = stage.OverridePrim(f"{root}/head_{pname}")
+            UsdSkel.BindingAPI(mesh).GetGeomBindTransformAttr().Set(bind)
             _bind(mesh, skin_mat if pname == "skin" else shared_materials[pname])
 
 

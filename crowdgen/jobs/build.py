@@ -181,7 +181,8 @@ def _publish(staging: Path, out: Path) -> list[str]:
 
 def build(recipe, out: str | os.PathLike, options: BuildOptions | None = None, *, log=None) -> BuildSummary:
     """Build a recipe (a :class:`~crowdgen.recipe.Recipe`) into ``out``."""
-    from crowdgen.export import face_parts
+    from crowdgen.body import load_body_model
+    from crowdgen.body.crowd import body_custom_data, character_body, standing_point
     from crowdgen.export.usd import FORMATS, MODES, StageCharacter, check_format, write_scene_usd
     from crowdgen.face import load_face_model
     from crowdgen.face.sampling import seed_from
@@ -238,6 +239,9 @@ def build(recipe, out: str | os.PathLike, options: BuildOptions | None = None, *
 
     built = [j for j in jobs if j.name in results]
     characters, entries = [], []
+    body_seconds = time.perf_counter()
+    body_model = load_body_model() if built else None  # built into the cache on first use (~10 s)
+    body_seconds = time.perf_counter() - body_seconds
     _remove_stale_staging(out)
     try:
         staging = Path(tempfile.mkdtemp(prefix=f"{STAGING_PREFIX}{os.getpid()}-", dir=out))
@@ -253,8 +257,13 @@ def build(recipe, out: str | os.PathLike, options: BuildOptions | None = None, *
                       "identityDistance": round(res.identity_distance, 6), "lambda": j.lam,
                       "theta": f"characters/{j.prim_name}.json", "group": j.group, "role": j.role,
                       "iterations": res.iterations}
-            characters.append(StageCharacter(j.prim_name, face_parts(model, res.vertices, res.texture), j.position,
-                                             j.yaw, custom, res.theta))
+            t_body = time.perf_counter()
+            body = character_body(j.role, j.seed, spec.face.macro, res.vertices, res.texture, face_model=model,
+                                  model=body_model)
+            body_seconds += time.perf_counter() - t_body
+            custom["body"] = body_custom_data(body)
+            characters.append(StageCharacter(j.prim_name, list(body.parts), standing_point(template, j.position),
+                                             j.yaw, custom, res.theta, body=body))
             entries.append({"name": j.name, "group": j.group, "role": j.role, "impressions": dict(j.impressions),
                             "scores_before": res.scores_before, "scores_after": res.scores_after,
                             "identity_distance": res.identity_distance, "iterations": res.iterations,
@@ -266,17 +275,17 @@ def build(recipe, out: str | os.PathLike, options: BuildOptions | None = None, *
                                   custom_data=stage_info)
         stage = next(p for p in written if p.name.startswith("scene."))
         if o.glb:
-            from crowdgen.export import export_glb
-            from crowdgen.report import scene_glb
+            from crowdgen.export.gltf import scene_glb_bytes, write_character_glb
 
             for ch in characters:
-                export_glb(ch.parts, staging / "glb" / f"{ch.name}.glb", name_prefix=ch.name)
-            (staging / "scene.glb").write_bytes(scene_glb(characters, template))
+                write_character_glb(ch, staging / "glb" / f"{ch.name}.glb")
+            (staging / "scene.glb").write_bytes(scene_glb_bytes(characters, template))
         export_seconds = time.perf_counter() - t0 - run_seconds
         summary = {"recipe": recipe.name, "scene": template.name, "n_characters": len(jobs), "n_ok": len(built),
                    "n_computed": sum(len(r.computed) for r in reports), "n_cached": len(report.cached),
                    "backend": report.backend, "seconds": time.perf_counter() - t0, "run_seconds": run_seconds,
-                   "export_seconds": export_seconds, "stage": stage.name, "usd_mode": o.usd_mode,
+                   "export_seconds": export_seconds, "body_seconds": body_seconds, "stage": stage.name,
+                   "usd_mode": o.usd_mode,
                    "failures": failures, "variety": variety_notes}
         if o.report:
             from crowdgen.report import write_report

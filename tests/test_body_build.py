@@ -1,0 +1,237 @@
+"""Bodies in built crowd stages (issue 7): the preview job builds the faces in milliseconds.
+
+One mesh-mode build (usda, with glTF) and one blend-shape build (usda) of the office phrase are
+shared by the tests; usdc/usdz stages are written from the same characters without a rebuild.
+"""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from crowdgen.export.validate import validator_available
+from crowdgen.jobs import BuildOptions, build
+from crowdgen.jobs.preview import make_preview_job
+from crowdgen.recipe import parse_text
+
+PHRASE = "office: 1 silly man, 1 smart woman, 1 confident boss"
+NAMES = ("silly_man_0", "smart_woman_0", "confident_boss_0")
+
+
+@pytest.fixture(scope="module")
+def builds(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("bodies")
+    recipe = parse_text(PHRASE)
+    opts = dict(job_fn=make_preview_job(), cache_dir=tmp / "cache", report=False, max_iterations=5)
+    mesh = build(recipe, tmp / "mesh", BuildOptions(**opts))
+    shapes = build(recipe, tmp / "bs", BuildOptions(**opts, usd_mode="blendshapes", glb=False))
+    assert mesh.exit_code == shapes.exit_code == 0
+    return tmp / "mesh", tmp / "bs"
+
+
+@pytest.fixture(scope="module")
+def bodies(builds, model):
+    """Each character's record and its body rebuilt from the record and the stage's
+    ``crowdgen:body:seed`` (the body build is deterministic)."""
+    from pxr import Usd
+
+    from crowdgen.body.crowd import seeded_body
+    from crowdgen.face import Face
+
+    stage = Usd.Stage.Open(str(builds[0] / "scene.usda"))
+    out = {}
+    for name in NAMES:
+        record = json.loads((builds[0] / "characters" / f"{name}.json").read_text())
+        theta = np.array(record["theta"])
+        head = model.decode_geometry(theta)  # what the preview job (like synthesis) returns
+        seed = stage.GetPrimAtPath(f"/World/Characters/{name}").GetCustomDataByKey("crowdgen:body:seed")
+        body = seeded_body(record["role"], seed, Face.from_dict(record["face"]).macro, head,
+                           model.decode_texture(theta), face_model=model)
+        out[name] = (record, head, body)
+    return out
+
+
+def read_glb(data: bytes):
+    """(JSON document, accessor(i) → (count, width) array) of GLB bytes."""
+    import struct
+
+    n_json = struct.unpack_from("<I", data, 12)[0]
+    doc = json.loads(data[20:20 + n_json])
+    binary = data[28 + n_json:]
+    dtypes = {5126: np.float32, 5121: np.uint8, 5123: np.uint16, 5125: np.uint32}
+    widths = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT4": 16}
+
+    def accessor(i):
+        acc = doc["accessors"][i]
+        view = doc["bufferViews"][acc["bufferView"]]
+        raw = np.frombuffer(binary, dtypes[acc["componentType"]], acc["count"] * widths[acc["type"]],
+                            view["byteOffset"])
+        return raw.reshape(acc["count"], -1)
+
+    return doc, accessor
+
+
+def _points(stage, path):
+    from pxr import UsdGeom
+
+    return np.array(UsdGeom.Mesh(stage.GetPrimAtPath(path)).GetPointsAttr().Get(), dtype=np.float64)
+
+
+def test_stage_layout_names_and_custom_data(builds, bodies):
+    from pxr import Kind, Usd, UsdSkel
+
+    stage = Usd.Stage.Open(str(builds[0] / "scene.usda"))
+    for name, (record, _, body) in bodies.items():
+        prim = stage.GetPrimAtPath(f"/World/Characters/{name}")
+        assert prim.IsA(UsdSkel.Root) and Usd.ModelAPI(prim).GetKind() == Kind.Tokens.component
+        for key in ("impressions", "seed", "scores", "identityDistance"):  # docs/usd.md: stable keys
+            assert prim.GetCustomDataByKey(f"crowdgen:{key}") is not None, key
+        assert prim.GetCustomDataByKey("crowdgen:seed") == record["seed"]
+        assert prim.GetCustomDataByKey("crowdgen:body:heightM") == pytest.approx(body.metrics["height_m"], abs=1e-4)
+        meshes = sorted(c.GetName() for c in prim.GetChildren() if c.GetTypeName() == "Mesh")
+        assert meshes == sorted(f"{name}_{p.name}" for p in body.parts)  # named for Blender's merge
+        assert {"skin", "eyes", "teeth"} <= {p.name for p in body.parts} and len(body.parts) >= 5  # clothed
+        # standing on its spawn point, facing its way
+        x, y, z = record["position"]
+        translate = prim.GetAttribute("xformOp:translate").Get()
+        assert tuple(translate) == pytest.approx((x, y, z))
+        assert prim.GetAttribute("xformOp:rotateY").Get() == pytest.approx(record["yaw"])
+
+
+def test_body_head_is_the_synthesized_head(builds, bodies):
+    from pxr import Usd
+
+    stage = Usd.Stage.Open(str(builds[0] / "scene.usda"))
+    for name, (_, head, body) in bodies.items():
+        assert np.array_equal(body.vertices_dm[body.head_index], head)
+        for part in ("skin", "eyes", "teeth"):
+            points = _points(stage, f"/World/Characters/{name}/{name}_{part}")
+            rows = body.head_rows(part)
+            on = rows >= 0
+            expected = ((head[rows[on]] + body.offset_dm) * 0.1).astype(np.float32)
+            assert np.array_equal(points[on].astype(np.float32), expected), part  # bit for bit in float32
+
+
+def test_skin_weights_sum_to_one_in_usd_and_gltf(builds, bodies):
+    from pxr import Usd, UsdSkel
+
+    stage = Usd.Stage.Open(str(builds[0] / "scene.usda"))
+    name, (_, _, body) = next(iter(bodies.items()))
+    for part in body.parts:
+        binding = UsdSkel.BindingAPI(stage.GetPrimAtPath(f"/World/Characters/{name}/{name}_{part.name}"))
+        w = np.array(binding.GetJointWeightsPrimvar().Get(), dtype=np.float64).reshape(-1, 4)
+        assert len(w) == part.n_vertices and np.abs(w.sum(axis=1) - 1).max() < 1e-6 and (w >= 0).all()
+    doc, accessor = read_glb((builds[0] / "glb" / f"{name}.glb").read_bytes())
+    for mesh in doc["meshes"]:
+        w = accessor(mesh["primitives"][0]["attributes"]["WEIGHTS_0"]).astype(np.float64)
+        assert np.abs(w.sum(axis=1) - 1).max() < 1e-6
+    scene, _ = read_glb((builds[0] / "scene.glb").read_bytes())
+    assert len(scene["skins"]) == len(NAMES)
+    placed = {n["name"] for n in scene["nodes"]} & set(NAMES)
+    assert placed == set(NAMES)  # one placement node per character above its root joint
+
+
+def test_usd_skeleton_binds_and_skins_to_the_pose(builds, bodies):
+    from pxr import Usd, UsdSkel
+
+    stage = Usd.Stage.Open(str(builds[0] / "scene.usda"))
+    cache = UsdSkel.Cache()
+    for name, (_, _, body) in bodies.items():
+        root = UsdSkel.Root(stage.GetPrimAtPath(f"/World/Characters/{name}"))
+        cache.Populate(root, Usd.PrimDefaultPredicate)
+        bindings = cache.ComputeSkelBindings(root, Usd.PrimDefaultPredicate)
+        assert len(bindings) == 1 and len(bindings[0].GetSkinningTargets()) == len(body.parts)
+        skel = cache.GetSkelQuery(bindings[0].GetSkeleton())
+        assert list(skel.GetJointOrder()) == body.skeleton.path_names()
+        xf = skel.ComputeSkinningTransforms(Usd.TimeCode.Default())
+        for part, posed in zip(body.parts, body.posed_parts()):
+            prim = stage.GetPrimAtPath(f"/World/Characters/{name}/{name}_{part.name}")
+            query = cache.GetSkinningQuery(prim)
+            assert query.HasJointInfluences() and query.GetNumInfluencesPerComponent() == 4
+            points = prim.GetAttribute("points").Get()
+            assert query.ComputeSkinnedPoints(xf, points, Usd.TimeCode.Default())
+            assert np.abs(np.array(points) - posed.positions).max() < 1e-5
+        low = min(p.positions[:, 1].min() for p in body.posed_parts())
+        assert abs(low) < 1e-6  # soles on the floor in the idle pose
+
+
+def test_built_stages_validate(builds, bodies, model, tmp_path):
+    from crowdgen.export.usd import StageCharacter, validate_usd, write_scene_usd
+    from crowdgen.recipe import load_scene
+
+    assert validate_usd(builds[0] / "scene.usda") == []
+    assert validate_usd(builds[1] / "scene.usda") == []
+    template = load_scene("office")
+    chars = [StageCharacter(n, list(b.parts), tuple(r["position"]), r["yaw"], {"seed": r["seed"]},
+                            np.array(r["theta"]), body=b) for n, (r, _, b) in bodies.items()]
+    for fmt, mode in (("usdc", "mesh"), ("usdz", "mesh"), ("usdz", "blendshapes")):
+        write_scene_usd(chars, tmp_path / f"{mode}_{fmt}", template=template, fmt=fmt, mode=mode, model=model)
+        assert validate_usd(tmp_path / f"{mode}_{fmt}" / f"scene.{fmt}") == [], (fmt, mode)
+
+
+def test_blendshape_bodies_instance_and_bake_to_the_mesh_head(builds, bodies):
+    from pxr import Usd
+
+    from crowdgen.export.usd import baked_points
+
+    mesh_dir, bs_dir = builds
+    assert (bs_dir / "body.usdc").is_file() and not (bs_dir / "head.usdc").exists()
+    stage = Usd.Stage.Open(str(bs_dir / "scene.usda"))
+    layer = stage.GetRootLayer()
+    asset = Usd.Stage.Open(str(bs_dir / "body.usdc"))
+    assert len(asset.GetPrimAtPath("/Body/head_skin").GetChildren()) > 100  # the face blend shapes, once
+    for name in NAMES:
+        prim = stage.GetPrimAtPath(f"/World/Characters/{name}")
+        assert [r.assetPath for r in prim.GetMetadata("references").GetAddedOrExplicitItems()] == ["./body.usdc"]
+        spec = layer.GetPrimAtPath(f"/World/Characters/{name}/head_skin")
+        assert spec is not None and not spec.nameChildren  # the shapes are not copied per character
+    mesh = baked_points(mesh_dir / "scene.usda")
+    shaped = baked_points(bs_dir / "scene.usda")
+    for name, (_, _, body) in bodies.items():
+        for part in ("eyes", "teeth", "skin"):
+            got = shaped[f"/World/Characters/{name}/head_{part}"]
+            ref = mesh[f"/World/Characters/{name}/{name}_{part}"]
+            rows = body.head_rows(part)
+            by_row = dict(zip(rows[rows >= 0].tolist(), ref[rows >= 0]))
+            expect = np.array([by_row[r] for r in _head_sources(part)])
+            assert np.abs(got - expect).max() < 1e-5, part  # float32 rounding only
+        # the body below the neck is the mesh-mode body
+        body_skin = shaped[f"/World/Characters/{name}/{name}_skin"]
+        assert len(body_skin) < len(mesh[f"/World/Characters/{name}/{name}_skin"])
+
+
+_SOURCES: dict = {}
+
+
+def _head_sources(part):
+    """Head-model row of each vertex of the shared asset's head meshes."""
+    if not _SOURCES:
+        from crowdgen.export.usd import HeadAsset
+        from crowdgen.face import load_face_model
+
+        _SOURCES.update(HeadAsset(load_face_model()).sources)
+    return _SOURCES[part]
+
+
+@pytest.mark.skipif(not validator_available(), reason="node or the Khronos glTF validator is not installed")
+def test_gltf_skins_validate(builds):
+    from crowdgen.export import validate_glb
+
+    for path in (builds[0] / "scene.glb", builds[0] / "glb" / f"{NAMES[2]}.glb"):
+        report = validate_glb(path)
+        assert report["numErrors"] == 0 and report["numWarnings"] == 0, report["messages"][:5]
+
+
+def test_bodies_follow_role_and_floor():
+    from crowdgen.body.crowd import body_role, standing_point
+    from crowdgen.recipe import load_scene
+
+    assert body_role("man", 0.95) == "man" and body_role("woman", 0.05) == "woman"
+    assert body_role("kid", 0.05) == "girl" and body_role("boss", 0.1) == "boss"
+    assert body_role("passers-by", 0.5) == "passer-by" and body_role("colleague", 0.9) == "passer-by"
+    street = load_scene("street")
+    assert standing_point(street, (3.0, 0.0, -1.0)) == (3.0, 0.1, -1.0)  # region point: onto the pavement
+    assert standing_point(street, (-3.5, 0.1, -3.0)) == (-3.5, 0.1, -3.0)  # spawn point: already on it
+    office = load_scene("office")
+    assert standing_point(office, (-3.0, 0.0, -2.4)) == (-3.0, 0.0, -2.4)  # floor top is y = 0
