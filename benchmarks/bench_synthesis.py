@@ -26,6 +26,10 @@ BASES = [
 ]
 
 
+#: where an evaluation's time goes (FaceEvaluator.timings)
+STAGES = ("decode_s", "render_s", "descriptor_s", "features_s", "sampler_s")
+
+
 def best_so_far(result) -> np.ndarray:
     """Lowest cost seen up to each iteration (including the start)."""
     start = result.details["start_cost"]
@@ -59,7 +63,7 @@ def main() -> None:
                 max_iterations=args.budget, min_iterations=args.budget))
             stop_at = next((i for i in range(len(dd.cost_trace)) if should_stop(dd.cost_trace[: i + 1], i, default)),
                            len(dd.cost_trace) - 1)
-            setup = dd.seconds - sum(dd.details["timings"][k] for k in ("decode_s", "render_s", "features_s", "sampler_s"))
+            setup = dd.seconds - sum(dd.details["timings"][k] for k in STAGES)
             dd_stop_seconds = setup + (dd.seconds - setup) * (stop_at + 1) / dd.iterations
             base = synthesize(face, impression, seed=seed, config=SynthesisConfig(
                 max_iterations=args.budget, sampler="baseline", min_iterations=args.budget))
@@ -88,7 +92,7 @@ def main() -> None:
                        for r in rows])
     sec_ratios = np.array([(r["sec_dd_to_base"] if r["sec_dd_to_base"] is not None else np.inf)
                            / max(r["base_seconds"] * r["it_base"] / max(r["base_iterations"], 1), 1e-9) for r in rows])
-    timing = {k: float(np.sum([r["timings"][k] for r in rows])) for k in ("decode_s", "render_s", "features_s", "sampler_s")}
+    timing = {k: float(np.sum([r["timings"][k] for r in rows])) for k in STAGES}
     total = sum(timing.values())
     print("\n=== synthesis benchmark ===")
     print(f"runs: {len(rows)} ({args.faces} faces × 8 types), budget {args.budget}, wall {time.perf_counter() - t_all:.0f} s")
@@ -99,7 +103,8 @@ def main() -> None:
     print(f"mean target-type probability (CG-relative): before {np.mean([r['p_before'] for r in rows]):.3f}, "
           f"after {np.mean([r['p_after'] for r in rows]):.3f}; mean identity distance {np.mean([r['identity'] for r in rows]):.3f}")
     print("time per evaluation: " + ", ".join(f"{k[:-2]} {1000 * v / sum(r['timings']['evaluations'] for r in rows):.1f} ms"
-                                             for k, v in timing.items()) + f" (of which features incl. descriptor {100 * timing['features_s'] / total:.0f}%)")
+                                             for k, v in timing.items()))
+    print("share of the evaluation time: " + ", ".join(f"{k[:-2]} {100 * v / total:.0f}%" for k, v in timing.items()))
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=1))
     if args.plot:

@@ -18,6 +18,7 @@ import argparse
 import os
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
@@ -64,7 +65,10 @@ def _reconstruct_chunk(items, bias, use_prior):
             continue
         mac = res.face.macro
         beta = np.array([res.face.attributes.get(a, 0.0) for a in rec.attributes])
-        out.append((i, {"theta": res.theta.astype(np.float32), "gender": mac.gender, "age": mac.age,
+        # θ of the same macro identity with no attributes: the prior's offsets are taken from it
+        base = rec.model.encode_face(replace(res.face, attributes={}))
+        out.append((i, {"theta": res.theta.astype(np.float32), "theta_macro": base.astype(np.float32),
+                        "gender": mac.gender, "age": mac.age,
                         "age_years": mac.age_years, "ethnicity": mac.ethnicity, "skin_tone": res.face.skin_tone,
                         "beta": beta, "residual_px": res.residual_px, "coverage": res.texture_coverage,
                         "yaw_deg": float(np.degrees(res.pose.yaw))}, None))
@@ -150,6 +154,11 @@ def main() -> int:
     labels = tercile_labels(combined_scores(R, fit_scale(R)))            # (N, 8): 1 = top tercile
     T = len(IMPRESSION_TYPES)
     type_mean = np.stack([theta[labels[:, k] == 1].mean(0) for k in range(T)])
+    # Offsets from each face's own macro identity (sex, age, ethnicity, height): what Prior-Move
+    # draws, so that a draw keeps the character's identity and head position (docs/optimizer.md)
+    offset = theta - np.stack([records[i]["theta_macro"] for i in keep]).astype(np.float64)
+    offset_mean = np.stack([offset[labels[:, k] == 1].mean(0) for k in range(T)])
+    offset_sd = np.stack([offset[labels[:, k] == 1].std(0, ddof=1) for k in range(T)])
     type_sd = np.stack([theta[labels[:, k] == 1].std(0, ddof=1) for k in range(T)])
     count = (labels == 1).sum(0).astype(np.int64)
     directions = np.stack([type_mean[k] - type_mean[IMPRESSION_TYPES.index(OPPOSITE[t])]
@@ -161,6 +170,8 @@ def main() -> int:
         "type_mean": type_mean, "type_sd": np.maximum(type_sd, 1e-6), "type_count": count,
         "overall_mean": theta.mean(0), "overall_sd": np.maximum(theta.std(0, ddof=1), 1e-6),
         "directions": directions,
+        "offset_type_mean": offset_mean, "offset_type_sd": np.maximum(offset_sd, 1e-6),
+        "offset_overall_mean": offset.mean(0), "offset_overall_sd": np.maximum(offset.std(0, ddof=1), 1e-6),
         "type_macro_mean": np.stack([macro_cols[labels[:, k] == 1].mean(0) for k in range(T)]),
         "type_attribute_mean": np.stack([beta[labels[:, k] == 1].mean(0) for k in range(T)]),
         "attribute_names": np.array(DEFAULT_ATTRIBUTES),
@@ -173,6 +184,7 @@ def main() -> int:
         "types": list(IMPRESSION_TYPES), "type_mapping": TYPE_MAPPING, "labelling": LABELLING_RULE,
         "members": "top tercile of each type's combined score over the reconstructed faces",
         "direction": "type_mean[type] - type_mean[opposite type]",
+        "offset": "θ of the reconstruction minus θ of its macro identity with no attributes",
         "theta": "photo-textured θ of each reconstruction (v_1..v_8 then t_1..t_8, whitened)",
         "n_components": model.n_components, "regions": list(model.meta.get("regions", [])) or None,
         "type_macro_mean_columns": ["gender", "age", "african", "asian", "caucasian"],

@@ -44,6 +44,23 @@ def test_plausibility_penalty_is_zero_inside_the_bound():
     assert plausibility_penalty(np.full(10, 4.0), 2.5) > plausibility_penalty(np.full(10, 3.0), 2.5) > 0
 
 
+def test_caricature_inside_every_coordinate_bound_is_penalised(model):
+    from crowdgen.synthesis.optimizer import block_norm_bounds
+
+    start = np.zeros(model.theta_size)
+    bounds = block_norm_bounds(model, start)
+    m = model.n_components
+    caricature = start.copy()
+    caricature[5 * m:6 * m] = 2.0  # every mouth component at 2 SD: no coordinate beyond 2.5
+    typical = start.copy()
+    typical[5 * m:6 * m] = 1.0 * np.sign(np.arange(m) % 2 - 0.5)  # norm √40 ≈ 6.3, inside χ²₄₀'s 99 %
+    assert plausibility_penalty(caricature, 2.5) == 0.0
+    assert plausibility_penalty(caricature, 2.5, bounds, m) > 1.0
+    assert plausibility_penalty(typical, 2.5, bounds, m) == 0.0
+    # a face that starts outside is not punished for where it starts
+    assert plausibility_penalty(caricature, 2.5, block_norm_bounds(model, caricature), m) == 0.0
+
+
 def test_edit_statistics_favour_the_edited_region(tmp_path):
     m, size = 4, 2 * len(REGIONS) * 4
     base = np.zeros(size)
@@ -87,6 +104,30 @@ def test_sampler_keeps_locked_attributes_and_bounds_beta(model):
     assert betas[locked] == 0.0
     assert np.abs(betas).max() <= 1.0
     np.testing.assert_allclose(theta, betas @ table, atol=1e-9)
+
+
+def test_prior_move_keeps_the_characters_identity_and_head_position(model):
+    # drawn absolute blocks carried another face's sex, age and head height: a woman's mouth
+    # region jumped 1.7 dm and tore the face; offsets from her own macro θ keep it in place
+    from crowdgen.reconstruct import load_priors
+    from crowdgen.synthesis.api import prior_base
+
+    priors = load_priors()
+    woman = Face(Macro(gender=0.0, age=0.55, african=0.0, asian=1.0, caucasian=0.0))
+    theta = model.encode_face(woman)
+    region_of = np.array([s.region_index for s in model.attributes])
+    movable = np.ones(len(region_of), dtype=bool)
+    sampler = MoveSampler(model._delta_theta_table, region_of, np.full(8, 1 / 8), priors, {"hostile": 1.0},
+                          model.n_components, SynthesisConfig(alpha=0.0), movable,
+                          prior_base=prior_base(model, theta, woman, priors))
+    rng = np.random.default_rng(1)
+    start = model.decode_geometry(theta)
+    for _ in range(20):
+        p = sampler.propose(theta, np.zeros(len(region_of)), rng)
+        assert p.move == "prior"
+        moved = np.linalg.norm(model.decode_geometry(p.theta) - start, axis=1)
+        assert moved.max() < 0.3  # decimetres: a feature's shape changes, the head does not jump
+        assert np.median(moved) < 0.02
 
 
 @pytest.fixture(scope="module")

@@ -6,6 +6,14 @@ that type's combined rating give a mean and a diagonal standard deviation of θ
 (so of every region's v_r and t_r), plus the type-separating direction
 ``mean(type) − mean(opposite type)``; the overall mean and sd are over all faces.
 
+The same statistics are also kept for the *offsets* ``θ − θ_macro``: each
+reconstruction minus the θ of its own macro identity (sex, age, ethnicity,
+height) with no attributes. Absolute θ blocks carry the macro identity and even
+the head's position (a woman's head sits ~1.7 dm lower than the population mean),
+so pasting a drawn absolute v_r into another face tears it at the region seams;
+the optimiser's Prior-Move therefore draws offsets and adds them to the
+character's own macro θ (:meth:`ImpressionPriors.sample_offset`).
+
 The file ``crowdgen/data/impression_priors.npz`` is derived from One Million
 Impressions and is therefore **CC BY-NC-SA 4.0** (non-commercial, share-alike); see
 ``impression_priors.LICENSE.txt``.  It is tied to the face model's θ basis: check
@@ -15,7 +23,7 @@ from __future__ import annotations
 
 import os
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -45,6 +53,10 @@ class ImpressionPriors:
     n_components: int
     meta: dict
     types: tuple[str, ...] = IMPRESSION_TYPES
+    offset_type_mean: np.ndarray | None = None   # (8, D) of θ − θ_macro
+    offset_type_sd: np.ndarray | None = None     # (8, D)
+    offset_overall_mean: np.ndarray | None = None
+    offset_overall_sd: np.ndarray | None = None
 
     # ----------------------------------------------------------- indexing
     def _type(self, name: str | None) -> int | None:
@@ -92,6 +104,34 @@ class ImpressionPriors:
         mu, sd = self.mean(type, region, part), self.sd(type, region, part)
         return mu + scale * sd * rng.standard_normal(mu.shape)
 
+    @property
+    def has_offsets(self) -> bool:
+        return self.offset_type_mean is not None
+
+    def offset_mean(self, type: str | None = None, region: str | None = None, part: str = "v") -> np.ndarray:
+        """Mean of θ − θ_macro over a type's faces (or all faces), whole or one block."""
+        self._need_offsets()
+        k = self._type(type)
+        vec = self.offset_overall_mean if k is None else self.offset_type_mean[k]
+        return vec.copy() if region is None else vec[self.block(region, part)].copy()
+
+    def offset_sd(self, type: str | None = None, region: str | None = None, part: str = "v") -> np.ndarray:
+        self._need_offsets()
+        k = self._type(type)
+        vec = self.offset_overall_sd if k is None else self.offset_type_sd[k]
+        return vec.copy() if region is None else vec[self.block(region, part)].copy()
+
+    def sample_offset(self, type: str | None, region: str, rng: np.random.Generator, part: str = "v",
+                      scale: float = 1.0) -> np.ndarray:
+        """A draw of a region's offset from its macro θ, N(mean, (scale·sd)²) of the type."""
+        mu, sd = self.offset_mean(type, region, part), self.offset_sd(type, region, part)
+        return mu + scale * sd * rng.standard_normal(mu.shape)
+
+    def _need_offsets(self):
+        if not self.has_offsets:
+            raise AssetError("these impression priors hold no offset statistics; "
+                             "rebuild them with scripts/reconstruct_omi.py")
+
     def sample_theta(self, type: str | None, rng: np.random.Generator, scale: float = 1.0) -> np.ndarray:
         """A whole θ drawn from the type's diagonal Gaussian."""
         mu, sd = self.mean(type), self.sd(type)
@@ -127,6 +167,12 @@ def load_priors(path: str | os.PathLike | None = None, model=None) -> Impression
     pri = ImpressionPriors(
         *(np.asarray(arrs[k], dtype=np.float64) for k in need[:2]), np.asarray(arrs["type_count"]),
         *(np.asarray(arrs[k], dtype=np.float64) for k in need[3:]), m, meta, types)
+    offsets = ("offset_type_mean", "offset_type_sd", "offset_overall_mean", "offset_overall_sd")
+    if all(k in arrs for k in offsets):
+        if arrs["offset_type_mean"].shape != (len(types), d):
+            raise AssetError(f"impression priors: offset statistics have shape {arrs['offset_type_mean'].shape}",
+                             where=str(path))
+        pri = replace(pri, **{k: np.asarray(arrs[k], dtype=np.float64) for k in offsets})
     if model is not None and not pri.compatible_with(model):
         warnings.warn(f"{path}: built on another face-model θ basis; rerun scripts/reconstruct_omi.py",
                       stacklevel=2)

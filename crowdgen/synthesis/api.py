@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import lru_cache
 from pathlib import Path
 
@@ -23,8 +23,8 @@ from crowdgen.face.model import FaceModel, appearance_for
 from crowdgen.impression import IMPRESSION_TYPES, load_default_model
 from crowdgen.synthesis.edits import DEFAULT_EDITS, edit_statistics, read_edits
 from crowdgen.synthesis.evaluator import Evaluation, FaceEvaluator
-from crowdgen.synthesis.optimizer import (MoveSampler, SynthesisConfig, plausibility_penalty, should_stop,
-                                          temperature)
+from crowdgen.synthesis.optimizer import (MoveSampler, SynthesisConfig, block_norm_bounds, plausibility_penalty,
+                                          should_stop, temperature)
 from crowdgen.synthesis.targets import parse_impressions
 
 
@@ -94,7 +94,21 @@ def _priors(model: FaceModel):
     priors = load_priors()  # a corrupt file is an error, never silently skipped
     if not priors.compatible_with(model):
         return None, "built on another θ basis (rebuild with scripts/reconstruct_omi.py)"
+    if not priors.has_offsets:
+        return None, "no offset statistics (rebuild with scripts/reconstruct_omi.py)"
     return priors, "ok"
+
+
+def prior_base(model: FaceModel, theta_input: np.ndarray, input_face: Face | None, priors) -> np.ndarray | None:
+    """θ that Prior-Move's offsets are added to: the input's macro identity with no attributes.
+
+    For an input known only by θ (no macro), the input minus the mean offset of all
+    reconstructed faces stands in for it."""
+    if priors is None:
+        return None
+    if input_face is not None:
+        return model.encode_face(replace(input_face, attributes={}))
+    return theta_input - priors.offset_mean(None)
 
 
 def _similarity(input_descriptor: np.ndarray):
@@ -172,11 +186,12 @@ def synthesize(face, impressions, lam: float = 0.5, seed: int = 0, locked: dict[
 
     # faces that start outside the bound are not punished for where they start
     bound = np.maximum(config.plausibility_bound, np.abs(theta_input))
+    block_bound = block_norm_bounds(model, theta_input, config.plausibility_quantile)
 
     def total_cost(ev: Evaluation, th: np.ndarray) -> tuple[float, dict]:
         cp = 1.0 - ev.probabilities[type_index]
         cs = similarity(ev.descriptor)
-        plaus = plausibility_penalty(th, bound)
+        plaus = plausibility_penalty(th, bound, block_bound, model.n_components)
         c = float(w @ cp + lam * cs + config.plausibility_weight * plaus)
         return c, {"cp": cp, "cs": cs, "plausibility": plaus}
 
@@ -185,6 +200,7 @@ def synthesize(face, impressions, lam: float = 0.5, seed: int = 0, locked: dict[
     sampler = MoveSampler(
         model._delta_theta_table, np.array([s.region_index for s in model.attributes]),
         stats.for_targets(weights), priors, weights, model.n_components, config, movable,
+        prior_base=prior_base(model, theta_input, input_face, priors),
     )
     rng = np.random.default_rng(seed)
     v0, t0 = evaluator.decode(theta)

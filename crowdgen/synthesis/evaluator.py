@@ -75,14 +75,16 @@ class Timings:
     """Seconds spent in each stage (summed over evaluations)."""
 
     decode: float = 0.0
-    render: float = 0.0
-    features: float = 0.0
+    render: float = 0.0  # rendering (all jittered shots)
+    descriptor: float = 0.0  # face chips, the ResNet descriptor and landmark geometry
+    features: float = 0.0  # impression heads, calibration, attribute regressors
     sampler: float = 0.0
     evaluations: int = 0
     extra: dict = field(default_factory=dict)
 
     def as_dict(self) -> dict:
         return {"decode_s": round(self.decode, 3), "render_s": round(self.render, 3),
+                "descriptor_s": round(self.descriptor, 3),
                 "features_s": round(self.features, 3), "sampler_s": round(self.sampler, 3),
                 "evaluations": self.evaluations}
 
@@ -118,10 +120,19 @@ class FaceEvaluator:
 
     def features(self, vertices: np.ndarray, texture: np.ndarray):
         """(mean features over the jittered renders, the unjittered render)."""
+        t0 = time.perf_counter()
         results = self.renderer.render_many(vertices, texture, self.shots(), framing=self.framing)
+        self.timings.render += time.perf_counter() - t0
+        t0 = time.perf_counter()
+        try:
+            return self._features_of(results), results[0]
+        finally:
+            self.timings.descriptor += time.perf_counter() - t0
+
+    def _features_of(self, results):
         if len(results) == 1:
             res = results[0]
-            return extract_features(res.image, landmarks68=res.landmarks), res
+            return extract_features(res.image, landmarks68=res.landmarks)
         import dlib  # noqa: PLC0415
 
         from crowdgen.impression.dlib_torch import descriptors  # noqa: PLC0415
@@ -134,7 +145,7 @@ class FaceEvaluator:
         lm = res.landmarks  # geometry features do not see the shifts; the lights do not move landmarks
         geometry = geometry_features(lm)
         lo, hi = np.floor(res.landmarks.min(0)), np.ceil(res.landmarks.max(0))
-        return FaceFeatures(desc, lm, geometry, (int(lo[0]), int(lo[1]), int(hi[0]), int(hi[1]))), res
+        return FaceFeatures(desc, lm, geometry, (int(lo[0]), int(lo[1]), int(hi[0]), int(hi[1])))
 
     def decode(self, theta: np.ndarray, changed_regions=None) -> tuple[np.ndarray, np.ndarray]:
         """Vertices and texture of θ, reusing the last texture when only some regions changed."""
@@ -154,7 +165,6 @@ class FaceEvaluator:
     def evaluate_arrays(self, vertices: np.ndarray, texture: np.ndarray) -> Evaluation:
         if self.framing is None:
             self.framing = frame_face(self.model, vertices, texture=texture)
-        t0 = time.perf_counter()
         feats, res = self.features(vertices, texture)
         t1 = time.perf_counter()
         type_scores = np.asarray(self.impression_model.type_scores(feats), dtype=np.float64)
@@ -162,7 +172,6 @@ class FaceEvaluator:
         probs = self.calibration.probabilities(type_scores)
         predicted = self.impression_model.predict_attributes(feats)
         t2 = time.perf_counter()
-        self.timings.render += t1 - t0
         self.timings.features += t2 - t1
         self.timings.evaluations += 1
         return Evaluation(probs, photo, feats.descriptor, {k: float(v) for k, v in predicted.items()}, res.image, res.landmarks)

@@ -5,9 +5,12 @@ bounded: the total β of an attribute never leaves [−1, 1]). Moves:
 
 * **Region-Move** (probability α): a region r from the per-type edit statistics,
   an attribute a of r uniformly, β ~ U(−1, 1): ``θ' = θ + (β_a' − β_a) Δθ_a``.
-* **Prior-Move** (1 − α): region r as above, its geometry block v_r drawn from the
-  target type's normal prior fitted on reconstructed annotated faces (t_r is kept:
-  the photo-derived texture priors paste photo hair and background into faces).
+* **Prior-Move** (1 − α): region r as above, its geometry block drawn from the
+  target type's normal prior fitted on reconstructed annotated faces, as an offset
+  from the character's own macro θ: ``v_r' = v_r(macro) + z − μ_all``,
+  ``z ~ N(μ_type, (s·σ_type)²)``, μ_all the mean offset of all annotated faces
+  (t_r is kept: the photo-derived texture priors paste photo hair and background
+  into faces).
 
 Acceptance is Metropolis, ``min(1, exp(−(C' − C)/t))``; t starts at ``t0`` and
 drops by ``t_step`` every ``t_every`` iterations down to ``t_min``; the run stops
@@ -29,11 +32,9 @@ from crowdgen.face.regions import REGIONS
 
 @dataclass(frozen=True)
 class SynthesisConfig:
-    # Probability of Region-Move (else Prior-Move). The paper uses 0.8; the default is 1.0
-    # until the OMI priors are fixed: their geometry draws (scalp and contour fitted from
-    # 2-D landmarks only) tore the hair and skin of the results grid (docs/optimizer.md).
-    alpha: float = 1.0
+    alpha: float = 0.8  # probability of Region-Move (else Prior-Move), the paper's value
     region_smoothing: float = 0.05  # share of uniform region choice mixed in, so no region is never tried
+    prior_scale: float = 1.0  # Prior-Move draws with this multiple of the type's SD
     # The paper's schedule: t0 = 1, −0.05 every 10 iterations. Its shape is kept, scaled by
     # t_scale: our costs change by ~0.01–0.1 between neighbouring faces, and at t ≈ 1 the
     # chain would accept almost every uphill move and drift away from the input.
@@ -49,6 +50,7 @@ class SynthesisConfig:
     beta_range: float = 1.0  # |accumulated β| per attribute
     plausibility_weight: float = 1.0  # μ of the penalty that keeps faces inside the population
     plausibility_bound: float = 2.5  # |θ_i| (population SDs) beyond which the penalty grows
+    plausibility_quantile: float = 0.99  # population quantile of each region's ‖θ_b‖ beyond which it grows
     sampler: str = "data-driven"  # or "baseline"
     render_resolution: int = 224
 
@@ -57,8 +59,12 @@ class SynthesisConfig:
             raise ValueRangeError(f"alpha must be in [0, 1], got {self.alpha}")
         if self.max_iterations < 1 or self.max_iterations > 5000:
             raise ValueRangeError(f"max_iterations must be in [1, 5000], got {self.max_iterations}")
+        if not 0.0 < self.prior_scale <= 3.0:
+            raise ValueRangeError(f"prior_scale must be in (0, 3], got {self.prior_scale}")
         if self.t_min <= 0 or self.t0 <= 0 or self.t_scale <= 0:
             raise ValueRangeError("temperatures must be > 0")
+        if not 0.5 <= self.plausibility_quantile < 1.0:
+            raise ValueRangeError(f"plausibility_quantile must be in [0.5, 1), got {self.plausibility_quantile}")
         if self.sampler not in ("data-driven", "baseline"):
             raise ValueRangeError(f"sampler must be 'data-driven' or 'baseline', got {self.sampler!r}")
 
@@ -80,12 +86,32 @@ def should_stop(trace: list[float], iteration: int, config: SynthesisConfig) -> 
     return abs(new - old) <= config.stop_tolerance * max(abs(old), 1e-9)
 
 
-def plausibility_penalty(theta: np.ndarray, bound) -> float:
-    """100 × mean squared excess of |θ_i| over ``bound`` population SDs (0 inside).
+def plausibility_penalty(theta: np.ndarray, bound, block_bound=None, components: int | None = None) -> float:
+    """How far θ lies outside the population of plausible faces (0 inside).
 
-    ``bound`` is a number or a per-coordinate array."""
+    ``100 × mean_i max(0, |θ_i| − bound_i)²`` over the coordinates (``bound`` a number
+    or a per-coordinate array, in population SDs), plus, with ``block_bound`` (16,),
+    ``100 × mean_b max(0, ‖θ_b‖ − block_bound_b)²`` over the 16 blocks of ``components``
+    values: a caricature pushes many coordinates of a region to 2 SD at once and stays
+    inside every per-coordinate bound, but not inside the region's norm."""
     excess = np.clip(np.abs(theta) - bound, 0.0, None)
-    return float((excess**2).mean() * 100.0)
+    penalty = float((excess**2).mean() * 100.0)
+    if block_bound is not None:
+        norms = np.linalg.norm(np.asarray(theta).reshape(-1, components), axis=1)
+        penalty += float((np.clip(norms - block_bound, 0.0, None) ** 2).mean() * 100.0)
+    return penalty
+
+
+def block_norm_bounds(model, theta_input: np.ndarray, quantile: float = 0.99) -> np.ndarray:
+    """Per block of θ, the ``quantile`` of ‖θ_b‖ over the PCA population (‖θ_b‖² ~ χ² with
+    as many degrees of freedom as the block has live components), raised to the input's own
+    norm so that a face is never punished for where it starts."""
+    from scipy.stats import chi2
+
+    m = model.n_components
+    live = [int((np.abs(basis).sum(axis=0) > 0).sum()) for _, _, basis, _ in (*model._geo_blocks, *model._tex_blocks)]
+    bound = np.sqrt(chi2.ppf(quantile, np.maximum(live, 1)))
+    return np.maximum(bound, np.linalg.norm(np.asarray(theta_input).reshape(-1, m), axis=1))
 
 
 @dataclass
@@ -101,11 +127,15 @@ class MoveSampler:
 
     def __init__(self, delta_theta: np.ndarray, attribute_region: np.ndarray, region_probs: np.ndarray,
                  priors, target_weights: dict[str, float], components: int, config: SynthesisConfig,
-                 movable: np.ndarray):
+                 movable: np.ndarray, prior_base: np.ndarray | None = None):
         self.delta = delta_theta  # (A, 640)
         self.region_of = attribute_region  # (A,)
         self.region_probs = region_probs  # (8,)
         self.priors = priors
+        # θ the drawn offsets are added to (the input's macro identity); without it no Prior-Move
+        self.prior_base = prior_base
+        if priors is not None and prior_base is None:
+            raise ValueError("Prior-Move needs prior_base, the θ its offsets are added to")
         self.types = list(target_weights)
         self.type_p = np.array(list(target_weights.values()))
         self.m = components
@@ -156,10 +186,17 @@ class MoveSampler:
         t = self.types[int(rng.choice(len(self.types), p=self.type_p))]
         # Only the geometry block is drawn. The texture priors come from photo textures
         # sampled onto reconstructed heads; drawn into a region they pasted hair and
-        # background strands onto faces, which the classifier then rewarded.
-        v_r = self.priors.sample(t, REGIONS[r], rng, part="v")
+        # background strands onto faces, which the classifier then rewarded. The draw is an
+        # offset from the character's macro θ: absolute blocks carry another face's sex, age
+        # and head height and tore the seams between regions.
+        block = slice(r * self.m, (r + 1) * self.m)
         theta2 = theta.copy()
-        theta2[r * self.m:(r + 1) * self.m] = v_r
+        # The mean offset of all annotated faces is taken out: it is the systematic difference
+        # between MakeHuman's macro faces and the photographed ones (plus fitting bias), and
+        # drawn in it pulled every face toward the average photo instead of toward the type.
+        name = REGIONS[r]
+        z = self.priors.sample_offset(t, name, rng, part="v", scale=self.config.prior_scale)
+        theta2[block] = self.prior_base[block] + z - self.priors.offset_mean(None, name, "v")
         betas2 = betas.copy()
         betas2[(self.region_of == r) & ~self.is_texture] = 0.0  # the region's shape was replaced
         return Proposal(theta2, betas2, (), "prior")
