@@ -235,3 +235,19 @@ def test_bodies_follow_role_and_floor():
     assert standing_point(street, (-3.5, 0.1, -3.0)) == (-3.5, 0.1, -3.0)  # spawn point: already on it
     office = load_scene("office")
     assert standing_point(office, (-3.0, 0.0, -2.4)) == (-3.0, 0.0, -2.4)  # floor top is y = 0
+
+
+def test_scene_render_command(builds, tmp_path):
+    from PIL import Image
+
+    from crowdgen.cli.main import main
+
+    out = tmp_path / "office.png"
+    assert main(["scene", "render", str(builds[1]), "--out", str(out), "--size", "320x180"]) == 0
+    image = np.asarray(Image.open(out))
+    assert image.shape == (180 + 180, 320, 3)  # the view and the strip of close-ups
+    strip = image[180:, :318].reshape(180, 3, 106, 3)  # one tile per character (320 // 3 wide)
+    for k in range(3):
+        tile = strip[:, k].reshape(-1, 3).astype(int)
+        assert (np.abs(tile - tile[0]).sum(axis=1) > 60).mean() > 0.1, k  # someone is in it
+    assert main(["scene", "render", str(tmp_path / "nothing"), "--out", str(out)]) == 2

@@ -14,6 +14,7 @@ COMMAND_MODULES = (
     "crowdgen.reconstruct.cli",
     "crowdgen.synthesis.cli",
     "crowdgen.recipe.cli",
+    "crowdgen.export.cli",
 )
 
 
