@@ -1,6 +1,13 @@
 """Body build speed (issue 7 target: ≤ 1 s per character after the one-time cache).
 
-Usage: .venv/bin/python benchmarks/bench_body.py [n_characters]
+Usage: .venv/bin/python benchmarks/bench_body.py [n_characters] [n_crowd]
+
+Part 1 times the body stage alone (``build_body``, glTF, UsdSkel) over the roles;
+part 2 times bodies inside a whole ``crowdgen build`` of ``n_crowd`` passers-by on the
+street (preview job, so the faces cost milliseconds; the second of two builds, so the
+faces come from the job cache): the build's ``body_seconds`` (body model load + one
+body per character) and its export time (USD stage with UsdSkel bodies, textures,
+per-character and scene .glb) per character.
 """
 from __future__ import annotations
 
@@ -76,5 +83,32 @@ def main(n: int = 20) -> None:
           f"usdc {usdc_mb / n:.2f} MB each")
 
 
+def crowd(n: int = 20) -> None:
+    """Bodies inside ``crowdgen build`` (see the module docstring)."""
+    import json
+
+    from crowdgen.jobs import BuildOptions, build
+    from crowdgen.jobs.preview import make_preview_job
+    from crowdgen.recipe import parse_text
+
+    recipe = parse_text(f"street: {n} passers-by")
+    with tempfile.TemporaryDirectory() as tmp:
+        opts = dict(job_fn=make_preview_job(), cache_dir=Path(tmp) / "cache", report=False)
+        build(recipe, Path(tmp) / "warm", BuildOptions(**opts))  # fills the job cache (and loads the models)
+        rows = []
+        for mode in ("mesh", "blendshapes"):
+            t = time.perf_counter()
+            summary = build(recipe, Path(tmp) / mode, BuildOptions(**opts, usd_mode=mode))
+            total = time.perf_counter() - t
+            info = json.loads((summary.out / "build.json").read_text())
+            rows.append((mode, info["body_seconds"] / n, info["export_seconds"] / n, total / n,
+                         (summary.out / "scene.usda").stat().st_size / 1e6))
+    print(f"\ncrowd build, street with {n} passers-by (faces cached; per character):")
+    print(f"{'usd mode':12s} {'bodies s':>9s} {'export s':>9s} {'build s':>9s} {'scene.usda MB':>14s}  target")
+    for mode, body_s, export_s, total_s, mb in rows:
+        print(f"{mode:12s} {body_s:9.4f} {export_s:9.4f} {total_s:9.4f} {mb:14.1f}  bodies ≤ 1 s")
+
+
 if __name__ == "__main__":
     main(int(sys.argv[1]) if len(sys.argv) > 1 else 20)
+    crowd(int(sys.argv[2]) if len(sys.argv) > 2 else 20)

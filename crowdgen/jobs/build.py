@@ -2,8 +2,9 @@
 
 Output folder layout (see docs/usd.md)::
 
-    scene.usda|usdc|usdz     the stage (usdz packs head asset and textures)
-    head.usda|usdc           shared blend-shape head (blendshapes mode, not usdz)
+    scene.usda|usdc|usdz     the stage: every character a rigged, clothed UsdSkel body
+                             (usdz packs body asset and textures)
+    body.usdc                shared body asset with the face blend shapes (blendshapes mode, not usdz)
     textures/                per-character skin PNGs, shared eye texture
     characters/<name>.json   θ, input face, seed, scores, cost trace of each character
     glb/<name>.glb, scene.glb
