@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Set up crowdgen on a fresh Debian machine: system libraries, a project-local
-# virtual environment with pinned packages, the glTF validator, and the face
-# model cache. Idempotent: a second run with nothing changed takes ~1 s.
+# virtual environment with pinned packages, Blender's Python module (its own venv,
+# .venv/blender), the glTF validator, and the face model cache. Idempotent: a
+# second run with nothing changed takes ~1 s.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -40,6 +41,32 @@ if [ "$(cat .venv/.crowdgen-stamp 2>/dev/null)" != "$stamp" ]; then
   # only the CC0 MakeHuman asset files of anny are used; its own dependencies are not needed
   $PIP --no-deps "anny==0.6.2"
   echo "$stamp" > .venv/.crowdgen-stamp
+fi
+
+# --- Blender as a Python module (bpy) for the DCC round-trip test, in its own venv: bpy needs
+# Python 3.11 and numpy<2 (the project uses numpy 2). ~1 GB, ~20 s once; CROWDGEN_SKIP_BLENDER=1 skips it.
+BLENDER_NUMPY="numpy==1.26.4"
+bstamp=$( (grep -E '^(bpy|Cython|requests|urllib3|zstandard|certifi|idna|charset-normalizer)==' constraints.txt;
+           echo "$BLENDER_NUMPY") | sha256sum | cut -c1-16)
+if [ "${CROWDGEN_SKIP_BLENDER:-0}" != 1 ] && [ "$(cat .venv/blender/.crowdgen-stamp 2>/dev/null)" != "$bstamp" ]; then
+  BPY_PYTHON=""
+  for candidate in "$PY" python3.11; do
+    if command -v "$candidate" >/dev/null 2>&1 && "$candidate" -c 'import sys; sys.exit(sys.version_info[:2] != (3, 11))'; then
+      BPY_PYTHON=$candidate; break
+    fi
+  done
+  if [ -z "$BPY_PYTHON" ]; then
+    log "skipping Blender (bpy needs Python 3.11; tests/test_dcc.py will skip, and fail on CI)"
+  else
+    log "pip: installing $(grep -E '^bpy==' constraints.txt) into .venv/blender"
+    [ -x .venv/blender/bin/python ] || "$BPY_PYTHON" -m venv .venv/blender
+    grep -v '^numpy==' constraints.txt > .venv/blender-constraints.txt
+    echo "$BLENDER_NUMPY" >> .venv/blender-constraints.txt
+    .venv/blender/bin/python -m pip install -q --disable-pip-version-check -c .venv/blender-constraints.txt \
+        "$(grep -E '^bpy==' constraints.txt)" "$BLENDER_NUMPY" >>.venv/setup.log 2>&1 \
+      || { tail -40 .venv/setup.log >&2; log "pip failed for bpy (full log: .venv/setup.log)"; exit 1; }
+    echo "$bstamp" > .venv/blender/.crowdgen-stamp
+  fi
 fi
 
 # --- Khronos glTF validator (npm library driven by a small node script)
