@@ -50,12 +50,13 @@ def blender_import(stage: Path, *flags: str) -> dict:
 
 @pytest.fixture(scope="module")
 def builds(tmp_path_factory):
-    """The same three-character office build as usda and usdc (mesh mode, .glb files) and as
-    blend-shape usda."""
+    """The same three-character office build as usda (with .glb files), usdc and usdz in mesh
+    mode, and as blend-shape usda."""
     tmp = tmp_path_factory.mktemp("dcc")
     recipe = parse_text(PHRASE)
     out = {}
-    for name, fmt, mode in (("usda", "usda", "mesh"), ("usdc", "usdc", "mesh"), ("blendshapes", "usda", "blendshapes")):
+    for name, fmt, mode in (("usda", "usda", "mesh"), ("usdc", "usdc", "mesh"), ("usdz", "usdz", "mesh"),
+                            ("blendshapes", "usda", "blendshapes")):
         summary = build(recipe, tmp / name, BuildOptions(job_fn=make_preview_job(), cache_dir=tmp / "cache", fmt=fmt,
                                                           usd_mode=mode, report=False, glb=name == "usda"))
         assert summary.exit_code == 0
@@ -88,7 +89,7 @@ def stage_facts(path: Path) -> dict:
     return {"meshes": meshes, "materials": materials, "textures": textures, "characters": characters}
 
 
-@pytest.mark.parametrize("fmt", ["usda", "usdc"])
+@pytest.mark.parametrize("fmt", ["usda", "usdc", "usdz"])
 def test_blender_imports_the_mesh_stage_with_every_character_named(builds, fmt):
     from PIL import Image
 
@@ -102,9 +103,10 @@ def test_blender_imports_the_mesh_stage_with_every_character_named(builds, fmt):
     assert {m["name"] for m in got["materials"]} == facts["materials"]
     assert {i["name"] for i in got["images"]} == facts["textures"]
     for image in got["images"]:
-        assert image["has_data"], image
-        with Image.open(stage.parent / "textures" / image["name"]) as im:
-            assert tuple(image["size"]) == im.size
+        assert image["has_data"] and image["packed"] == (fmt == "usdz"), image  # usdz: read from the package
+        if fmt != "usdz":
+            with Image.open(stage.parent / "textures" / image["name"]) as im:
+                assert tuple(image["size"]) == im.size
     # each mesh keeps its prim name (so its character), its vertex count and its place
     by_name = {m["name"]: m for m in got["meshes"]}
     assert len(by_name) == len(got["meshes"])  # no name clashes ("skin.001")
