@@ -18,7 +18,8 @@ from PIL import Image, ImageDraw
 
 from crowdgen.face import Face, Macro, load_face_model
 from crowdgen.face.expressions import EXPRESSIONS, expression_delta
-from crowdgen.impression import IMPRESSION_TYPES
+from crowdgen.face.model import appearance_for
+from crowdgen.impression import IMPRESSION_TYPES, load_default_model
 from crowdgen.synthesis import SynthesisConfig, synthesize
 from crowdgen.synthesis.api import _renderer
 from crowdgen.synthesis.evaluator import FaceEvaluator
@@ -78,7 +79,11 @@ def main() -> None:
             results[impression] = r
             row.append(tile(r.renders["front"], [f"{impression}", f"p {r.scores_before[impression]:.2f} -> "
                                                  f"{r.scores_after[impression]:.2f}  id {r.identity_distance:.2f}"]))
-        base_img = _renderer(224).render(*model.decode(model.encode_face(face))).image
+        # the input as the optimizer sees it: same framing, hair, brows and light
+        probe = FaceEvaluator(model, load_default_model(), _renderer(224))
+        theta_in = model.encode_face(face)
+        probe.fix_framing(theta_in, appearance=appearance_for(face))
+        base_img = probe.evaluate_arrays(*probe.decode(theta_in)).image
         rows.append([tile(base_img, [label, "input"])] + row)
         table.append((label, results))
         print(f"grid row {b + 1}/{len(BASES)} ({time.perf_counter() - t0:.0f} s)", flush=True)
@@ -121,10 +126,7 @@ def main() -> None:
            "", "A smaller λ lets the face move further from the input for a stronger impression.", ""]
 
     # 4. influence of expression
-    evaluator = FaceEvaluator(model, None, _renderer(224))
-    from crowdgen.impression import load_default_model
-
-    evaluator.impression_model = load_default_model()
+    evaluator = FaceEvaluator(model, load_default_model(), _renderer(224))
     md += ["## Influence of expression", "",
            "Expressions (MakeHuman expression units, `crowdgen/face/expressions.py`) applied to faces "
            "synthesized as friendly and as hostile; change of each type's probability:", "",
@@ -133,7 +135,7 @@ def main() -> None:
     for impression in ("friendly", "hostile"):
         r = synthesize(face, impression, seed=900, config=config)
         evaluator.framing = None
-        evaluator.fix_framing(r.theta)
+        evaluator.fix_framing(r.theta, appearance=r.appearance)
         base = evaluator.evaluate_arrays(r.vertices, r.texture)
         tiles.append(tile(base.image, [f"{impression}: neutral"]))
         for name in EXPRESSIONS:
