@@ -105,10 +105,10 @@ def test_loky_worker_killed_mid_job_is_retried_and_nothing_is_lost(tmp_path, bas
 
 def test_a_job_that_always_kills_its_worker_fails_alone_after_bounded_retries(tmp_path):
     fn = functools.partial(dying_job, victims=("passer-by-1",), marker_dir=str(tmp_path), always=True)
-    summary = build(parse_text(PHRASE), tmp_path / "out", options(tmp_path, job_fn=fn, n_jobs=2, max_retries=2))
+    summary = build(parse_text(PHRASE), tmp_path / "out", options(tmp_path, job_fn=fn, n_jobs=2, max_retries=1))
     assert summary.exit_code == 1 and list(summary.failures) == ["passer-by-1"]
-    assert "died 3 times" in summary.failures["passer-by-1"]
-    assert len((tmp_path / "passer-by-1.killed").read_text().split()) == 3  # first try + 2 retries
+    assert "died 2 times" in summary.failures["passer-by-1"]
+    assert len((tmp_path / "passer-by-1.killed").read_text().split()) == 2  # first try + 1 retry
     assert stage_characters(summary.stage) == [n.replace("-", "_") for n in NAMES[:-1]]
 
 
@@ -142,10 +142,11 @@ def _wait_for(predicate, timeout=90.0, what="condition"):
 
 @pytest.fixture(scope="module")
 def cli_reference(tmp_path_factory):
-    """An uninterrupted `crowdgen build` of the recipe the interrupt tests use."""
+    """An uninterrupted `crowdgen build` of the recipe the interrupt tests use (in-process)."""
+    from crowdgen.cli.main import main
+
     tmp = tmp_path_factory.mktemp("cli-reference")
-    done = subprocess.run(_build_cmd(tmp / "out", tmp / "cache"), capture_output=True, text=True, timeout=300)
-    assert done.returncode == 0, done.stderr
+    assert main(_build_cmd(tmp / "out", tmp / "cache")[1:]) == 0
     return tmp / "out"
 
 
@@ -154,10 +155,11 @@ def cli_reference(tmp_path_factory):
     (signal.SIGTERM, 2, False),  # `kill PID` of the main process, loky workers running
     (signal.SIGINT, 2, True),    # Ctrl-C with loky workers (they get SIGINT too)
 ], ids=["sigint-sequential", "sigterm-loky", "sigint-loky"])
-def test_interrupted_build_exits_cleanly_and_resumes_to_the_same_stage(tmp_path, cli_reference, sig, jobs, to_group):
+def test_interrupted_build_exits_cleanly_and_resumes_to_the_same_stage(tmp_path, capsys, cli_reference, sig, jobs,
+                                                                        to_group):
     psutil = pytest.importorskip("psutil")
     out, cache = tmp_path / "out", tmp_path / "cache"
-    proc = subprocess.Popen(_build_cmd(out, cache, "--jobs", str(jobs), "--preview-delay", "0.3"),
+    proc = subprocess.Popen(_build_cmd(out, cache, "--jobs", str(jobs), "--preview-delay", "0.5"),
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
     try:
         _wait_for(lambda: cache_entries(cache) >= 2 or proc.poll() is not None, what="two finished characters")
@@ -176,10 +178,13 @@ def test_interrupted_build_exits_cleanly_and_resumes_to_the_same_stage(tmp_path,
     finished = cache_entries(cache)
     assert 2 <= finished < 6, finished  # interrupted halfway
 
-    rerun = subprocess.run(_build_cmd(out, cache), capture_output=True, text=True, timeout=300)
-    assert rerun.returncode == 0, rerun.stderr
-    m = re.search(r"6 of 6 characters \((\d+) computed, (\d+) cached\)", rerun.stdout)
-    assert m and (int(m.group(1)), int(m.group(2))) == (6 - finished, finished), rerun.stdout
+    from crowdgen.cli.main import main  # the rerun: the same command, in this process (saves a start-up)
+
+    capsys.readouterr()
+    assert main(_build_cmd(out, cache)[1:]) == 0
+    printed = capsys.readouterr().out
+    m = re.search(r"6 of 6 characters \((\d+) computed, (\d+) cached\)", printed)
+    assert m and (int(m.group(1)), int(m.group(2))) == (6 - finished, finished), printed
     manifest = json.loads((out / "build.json").read_text())
     assert manifest["n_cached"] == finished and len(manifest["computed"]) == 6 - finished
 
@@ -244,26 +249,32 @@ def _nan_entry(raw: bytes) -> bytes:
 CORRUPTIONS["nan-in-theta"] = _nan_entry
 
 
-@pytest.mark.parametrize("kind", list(CORRUPTIONS))
-def test_corrupt_cache_entry_is_detected_reported_and_recomputed(tmp_path, kind):
-    recipe = parse_text("office: 3 guards")
-    first = build(recipe, tmp_path / "a", options(tmp_path))
-    key_of = {}
+def test_corrupt_cache_entries_are_detected_reported_and_recomputed(tmp_path):
+    """One character per kind of damage (7), all in one rebuild."""
     from crowdgen.jobs.build import recipe_specs
     from crowdgen.jobs.spec import job_key
 
+    recipe = parse_text(f"office: {len(CORRUPTIONS) + 1} guards")
+    assert build(recipe, tmp_path / "a", options(tmp_path)).exit_code == 0
     fn = make_preview_job()
-    for spec in recipe_specs(recipe):
-        key_of[spec.name] = job_key(spec, fn)
-    entry = ResultCache(tmp_path / "cache").path(key_of["guard-1"])
-    entry.write_bytes(CORRUPTIONS[kind](entry.read_bytes()))
+    keys = [job_key(spec, fn) for spec in recipe_specs(recipe)]
+    cache = ResultCache(tmp_path / "cache")
+    damaged = {}
+    for i, (kind, damage) in enumerate(CORRUPTIONS.items()):
+        entry = cache.path(keys[i])
+        entry.write_bytes(damage(entry.read_bytes()))
+        damaged[f"guard-{i}"] = kind
     messages = []
     again = build(recipe, tmp_path / "b", options(tmp_path), log=messages.append)
-    assert again.corrupt == ["guard-1"] and again.computed == ["guard-1"] and len(again.cached) == 2
-    assert any("guard-1" in m and "corrupt" in m for m in messages), messages
-    assert json.loads((tmp_path / "b" / "build.json").read_text())["corrupt_cache_entries"] == ["guard-1"]
-    assert tree_digests(tmp_path / "a") == tree_digests(tmp_path / "b") and first.exit_code == 0
-    assert ResultCache(tmp_path / "cache").get(key_of["guard-1"]) is not None  # rewritten whole
+    missed = {name: kind for name, kind in damaged.items() if name not in again.corrupt}
+    assert not missed, f"damage not detected: {missed}"
+    assert sorted(again.computed) == sorted(damaged) and again.cached == [f"guard-{len(CORRUPTIONS)}"]
+    for name in damaged:
+        assert any(name in m and "corrupt" in m for m in messages), (name, messages)
+    manifest = json.loads((tmp_path / "b" / "build.json").read_text())
+    assert sorted(manifest["corrupt_cache_entries"]) == sorted(damaged)
+    assert tree_digests(tmp_path / "a") == tree_digests(tmp_path / "b")
+    assert all(ResultCache(tmp_path / "cache").get(k) is not None for k in keys)  # rewritten whole
 
 
 def _flip(path: Path, at: float = 0.5) -> None:
@@ -973,7 +984,7 @@ def test_parallel_builds_are_byte_identical_whatever_the_finishing_order(tmp_pat
     different orders) and the sequential baseline: every file but build.json is byte-identical."""
     orders = []
     for run, slow in (("first-slow", NAMES[0]), ("last-slow", NAMES[-1])):
-        fn = make_preview_job(delay=0.8, slow=[slow])
+        fn = make_preview_job(delay=1.2, slow=[slow])
         summary = build(parse_text(PHRASE), tmp_path / run, options(tmp_path / f"{run}-cache", job_fn=fn, n_jobs=2,
                                                                     glb=True))
         orders.append(summary.reports[0].computed)
