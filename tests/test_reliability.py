@@ -106,9 +106,9 @@ def test_loky_worker_killed_mid_job_is_retried_and_nothing_is_lost(tmp_path, bas
 def test_a_job_that_always_kills_its_worker_fails_alone_after_bounded_retries(tmp_path):
     fn = functools.partial(dying_job, victims=("passer-by-1",), marker_dir=str(tmp_path), always=True)
     summary = build(parse_text(PHRASE), tmp_path / "out", options(tmp_path, job_fn=fn, n_jobs=2, max_retries=1))
-    assert summary.exit_code == 1 and list(summary.failures) == ["passer-by-1"]
-    assert "died 2 times" in summary.failures["passer-by-1"]
-    assert len((tmp_path / "passer-by-1.killed").read_text().split()) == 2  # first try + 1 retry
+    assert summary.exit_code == 1 and list(summary.failures) == ["passer-by-1"]  # the others are innocent
+    assert "died 3 times running it (2 with other jobs, then alone)" in summary.failures["passer-by-1"]
+    assert len((tmp_path / "passer-by-1.killed").read_text().split()) == 3  # 1 try + 1 retry + 1 alone
     assert stage_characters(summary.stage) == [n.replace("-", "_") for n in NAMES[:-1]]
 
 

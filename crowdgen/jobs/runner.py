@@ -8,7 +8,9 @@
 * A job that raises becomes a :class:`~crowdgen.jobs.spec.Failure` naming its
   character; the other jobs go on.
 * A worker that dies (killed, out of memory) breaks the loky pool: the unfinished
-  jobs are run again, at most ``max_retries`` times. Dask reschedules a lost
+  jobs are run again, at most ``max_retries`` times; if workers keep dying, the
+  remaining jobs then run one at a time, so a death names its job: that job fails,
+  the others are built. Dask reschedules a lost
   worker's tasks itself (``distributed.scheduler.allowed-failures``, default 3)
   and reports a task that kept killing workers as failed.
 """
@@ -65,7 +67,11 @@ def worker_leak_limit_mb() -> int:
 
 
 def _loky_worker_init(limit_bytes: int) -> None:
-    """Raise loky's leak limit in a worker (a private knob; ignored if it moved)."""
+    """Ignore Ctrl-C in a worker (the main process stops the pool; a worker's own traceback would
+    only clutter the terminal) and raise loky's leak limit (a private knob; ignored if it moved)."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
         from joblib.externals.loky import process_executor
 
@@ -169,10 +175,29 @@ def run_jobs(specs: Iterable[JobSpec], job_fn: Callable | None = None, *, n_jobs
     bar = tqdm(total=len(specs), initial=len(report.cached), desc="characters", unit="char",
                disable=not progress, file=sys.stderr, dynamic_ncols=True)
     remaining = {s.name: s for s in todo}
-    attempt = 0
+    breaks = 0  # worker deaths while several jobs ran at once (the culprit unknown)
+    alone = False  # after more than max_retries of those: one job at a time, so a death names its job
+
+    def take(name: str, outcome) -> None:
+        if isinstance(outcome, Failure):
+            report.failures[name] = outcome
+            log(f"crowdgen: character {name} failed: {outcome.message}")
+        else:
+            report.results[name] = outcome
+            report.computed.append(name)
+            if cache is not None and not report.cache_write_error:
+                try:
+                    cache.put(keys[name], outcome)
+                except OSError as exc:  # disk full, read-only: keep the result, stop caching
+                    report.cache_write_error = f"{exc.strerror or exc} ({cache.folder})"
+                    log(f"crowdgen: warning: cannot write to the character cache: "
+                        f"{report.cache_write_error}; going on without caching")
+        bar.update(1)
+        bar.set_postfix(failed=len(report.failures), refresh=False)
+
     try:
         while remaining:
-            batch = list(remaining.values())
+            batch = list(remaining.values())[:1] if alone else list(remaining.values())
             if scheduler is not None:
                 stream = _dask(fn, batch, scheduler)
             elif n_jobs > 1:  # even one job runs in a worker (joblib runs n_jobs=1 in-process), so a job
@@ -183,34 +208,28 @@ def run_jobs(specs: Iterable[JobSpec], job_fn: Callable | None = None, *, n_jobs
             try:
                 for name, outcome in stream:
                     remaining.pop(name, None)
-                    if isinstance(outcome, Failure):
-                        report.failures[name] = outcome
-                        log(f"crowdgen: character {name} failed: {outcome.message}")
-                    else:
-                        report.results[name] = outcome
-                        report.computed.append(name)
-                        if cache is not None and not report.cache_write_error:
-                            try:
-                                cache.put(keys[name], outcome)
-                            except OSError as exc:  # disk full, read-only: keep the result, stop caching
-                                report.cache_write_error = f"{exc.strerror or exc} ({cache.folder})"
-                                log(f"crowdgen: warning: cannot write to the character cache: "
-                                    f"{report.cache_write_error}; going on without caching")
-                    bar.update(1)
-                    bar.set_postfix(failed=len(report.failures), refresh=False)
-                for name in remaining:  # a backend that returned without every result
-                    report.failures[name] = Failure(name, "no result came back from the worker")
-                remaining.clear()
+                    take(name, outcome)
+                for spec in batch:  # a backend that returned without every result
+                    if remaining.pop(spec.name, None) is not None:
+                        report.failures[spec.name] = Failure(spec.name, "no result came back from the worker")
             except _worker_died_errors() as exc:
-                attempt += 1
                 report.retries += 1
-                if attempt > max_retries:
-                    for name in remaining:
-                        report.failures[name] = Failure(name, f"worker process died {attempt} times ({exc})")
-                        log(f"crowdgen: character {name} failed: its worker process died {attempt} times")
-                    break
-                log(f"crowdgen: a worker process died; retrying {len(remaining)} unfinished jobs "
-                    f"({attempt}/{max_retries})")
+                if alone:  # it ran by itself: this job kills its worker
+                    name = batch[0].name
+                    remaining.pop(name)
+                    deaths = f"worker process died {breaks + 1} times running it ({breaks} with other jobs, then alone)"
+                    report.failures[name] = Failure(name, f"{deaths}: {str(exc).splitlines()[0][:200]}")
+                    log(f"crowdgen: character {name} failed: its {deaths}")
+                    bar.update(1)
+                    continue
+                breaks += 1
+                if breaks > max_retries:
+                    alone = True
+                    log(f"crowdgen: worker processes died {breaks} times; running the {len(remaining)} unfinished "
+                        f"jobs one at a time, so that only a job that kills its worker fails")
+                else:
+                    log(f"crowdgen: a worker process died; retrying {len(remaining)} unfinished jobs "
+                        f"({breaks}/{max_retries})")
     finally:
         bar.close()
     report.seconds = time.perf_counter() - t0
