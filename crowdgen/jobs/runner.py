@@ -28,9 +28,10 @@ from crowdgen.jobs.spec import CharacterResult, Failure, JobSpec, execute, job_k
 
 MAX_JOBS = 64
 #: loky replaces a worker whose memory grew this much since its first job (its own default
-#: is 300 MB). Each replacement costs a worker start (~5–10 s: imports, models, renderer);
-#: the renderer currently grows ~3 MB per render, so 300 MB meant a restart every few jobs.
-#: 600 MB keeps workers near 1.5 GB. Override with $CROWDGEN_WORKER_LEAK_MB.
+#: is 300 MB). Each replacement costs a worker start (~5–10 s: imports, models, renderer).
+#: The renderer used to grow ~5 MB per render (pyrender's shader cache, fixed by
+#: crowdgen.render.gl_fixes), which made this limit fire every few jobs; it stays as a
+#: safety net against leaks in native libraries. Override with $CROWDGEN_WORKER_LEAK_MB.
 WORKER_LEAK_MB = 600
 
 
