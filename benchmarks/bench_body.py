@@ -2,10 +2,13 @@
 
 Usage: .venv/bin/python benchmarks/bench_body.py [n_characters] [n_crowd]
 
-Part 1 times the body stage alone (``build_body``, glTF, UsdSkel) over the roles;
+Part 1 times the body stage alone (``build_body``, glTF, UsdSkel) over the roles, bare
+and dressed as ``crowdgen build`` dresses it (the face's appearance: hair mesh skinned to
+the head and draped on the pose, brows/lashes/scalp painted on the skin texture);
 part 2 times bodies inside a whole ``crowdgen build`` of ``n_crowd`` passers-by on the
 street (preview job, so the faces cost milliseconds; the second of two builds, so the
-faces come from the job cache): the build's ``body_seconds`` (body model load + one
+faces come from the job cache; the per-appearance hair, overlay and eye caches cleared, so
+each character is dressed anew): the build's ``body_seconds`` (body model load + one
 body per character) and its export time (USD stage with UsdSkel bodies, textures,
 per-character and scene .glb) per character.
 """
@@ -25,6 +28,7 @@ def main(n: int = 20) -> None:
     from crowdgen.body.model import default_model_path, load_model_file
     from crowdgen.body.usd import write_body_usd
     from crowdgen.face import Face, Macro, load_face_model
+    from crowdgen.face.model import appearance_for
 
     face_model = load_face_model()
     path = default_model_path()
@@ -41,13 +45,22 @@ def main(n: int = 20) -> None:
     for i in range(n):
         preset = body_preset(roles[i % len(roles)], i, pose=("rest", "idle", "sit")[i % 3])
         face = Face(preset.macro(Macro(african=0.3, asian=0.3, caucasian=0.4)), skin_tone=0.5)
-        inputs.append((face.macro, preset.body_params, face_model.geometry(face), i, face_model.texture(face)))
-    build_body(*inputs[0][:4], albedo=inputs[0][4], face_model=face_model, model=body_model)  # warm-up
-    times, bodies = [], []
-    for macro, params, head, seed, albedo in inputs:
+        inputs.append((face.macro, preset.body_params, face_model.geometry(face), i, face_model.texture(face),
+                       appearance_for(face)))
+    t = time.perf_counter()
+    build_body(*inputs[0][:4], albedo=inputs[0][4], face_model=face_model, model=body_model,
+               appearance=inputs[0][5])  # warm-up: hair rig and skin-overlay fields, once per process
+    warm_s = time.perf_counter() - t
+    bare, times, bodies, styles = [], [], [], []
+    for macro, params, head, seed, albedo, appearance in inputs:
         t = time.perf_counter()
-        bodies.append(build_body(macro, params, head, seed, albedo=albedo, face_model=face_model, model=body_model))
+        build_body(macro, params, head, seed, albedo=albedo, face_model=face_model, model=body_model)
+        bare.append(time.perf_counter() - t)
+        t = time.perf_counter()
+        bodies.append(build_body(macro, params, head, seed, albedo=albedo, face_model=face_model, model=body_model,
+                                 appearance=appearance))
         times.append(time.perf_counter() - t)
+        styles.append(appearance.hair)
     t = time.perf_counter()
     sizes = [len(glb_bytes(*body_gltf(b))) for b in bodies]
     glb_s = (time.perf_counter() - t) / n
@@ -69,8 +82,11 @@ def main(n: int = 20) -> None:
     rows = [
         ("body model " + ("build + save (first use)" if fresh else "first load (cache present)"), first_s, "s", ""),
         ("body model load from cache (checksum verified)", load_s, "s", ""),
-        ("build_body per character (mean)", float(np.mean(times)), "s", "≤ 1"),
-        ("build_body per character (max)", float(np.max(times)), "s", "≤ 1"),
+        ("dressing warm-up (hair rig, skin overlay; once)", warm_s, "s", ""),
+        ("build_body per character, bare (mean)", float(np.mean(bare)), "s", ""),
+        ("build_body per character, dressed (mean)", float(np.mean(times)), "s", "≤ 1"),
+        ("build_body per character, dressed (max)", float(np.max(times)), "s", "≤ 1"),
+        ("… dressing added per character (mean)", float(np.mean(times) - np.mean(bare)), "s", ""),
         ("glTF bytes per character (skin + PNG textures)", glb_s, "s", ""),
         ("UsdSkel authoring per character (in memory)", usd_s, "s", ""),
         ("usdc export per character", usdc_s, "s", ""),
@@ -80,7 +96,17 @@ def main(n: int = 20) -> None:
         print(f"{name:50s} {value:9.4f} {unit}  {target}")
     print(f"{n} characters ({len(roles)} roles; rest/idle/sit): {verts:.0f} vertices, {tris:.0f} triangles, "
           f"{len(bodies[0].joint_names)} joints each; .glb {np.mean(sizes) / 1e6:.2f} MB each; "
-          f"usdc {usdc_mb / n:.2f} MB each")
+          f"usdc {usdc_mb / n:.2f} MB each; hair styles {dict(zip(*np.unique(styles, return_counts=True)))}")
+
+
+def _forget_dressing() -> None:
+    """Drop the per-appearance caches (hair meshes, skin overlays, eye textures) but keep the
+    once-per-process ones (the head's hair rig, the overlay's static fields)."""
+    from crowdgen.face import hair
+    from crowdgen.render import realism
+
+    for cached in (hair._build_cached, realism._overlay_cached, realism._eye_texture_cached):
+        cached.cache_clear()
 
 
 def crowd(n: int = 20) -> None:
@@ -97,6 +123,7 @@ def crowd(n: int = 20) -> None:
         build(recipe, Path(tmp) / "warm", BuildOptions(**opts))  # fills the job cache (and loads the models)
         rows = []
         for mode in ("mesh", "blendshapes"):
+            _forget_dressing()  # each character's hair, skin overlay and eyes are made again, as in a fresh build
             t = time.perf_counter()
             summary = build(recipe, Path(tmp) / mode, BuildOptions(**opts, usd_mode=mode))
             total = time.perf_counter() - t
@@ -111,4 +138,5 @@ def crowd(n: int = 20) -> None:
 
 if __name__ == "__main__":
     main(int(sys.argv[1]) if len(sys.argv) > 1 else 20)
-    crowd(int(sys.argv[2]) if len(sys.argv) > 2 else 20)
+    if (int(sys.argv[2]) if len(sys.argv) > 2 else 20) > 0:
+        crowd(int(sys.argv[2]) if len(sys.argv) > 2 else 20)

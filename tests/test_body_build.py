@@ -38,6 +38,7 @@ def bodies(builds, model):
 
     from crowdgen.body.crowd import seeded_body
     from crowdgen.face import Face
+    from crowdgen.face.model import appearance_for
 
     stage = Usd.Stage.Open(str(builds[0] / "scene.usda"))
     out = {}
@@ -46,8 +47,9 @@ def bodies(builds, model):
         theta = np.array(record["theta"])
         head = model.decode_geometry(theta)  # what the preview job (like synthesis) returns
         seed = stage.GetPrimAtPath(f"/World/Characters/{name}").GetCustomDataByKey("crowdgen:body:seed")
-        body = seeded_body(record["role"], seed, Face.from_dict(record["face"]).macro, head,
-                           model.decode_texture(theta), face_model=model)
+        face = Face.from_dict(record["face"])
+        body = seeded_body(record["role"], seed, face.macro, head, model.decode_texture(theta), face_model=model,
+                           appearance=appearance_for(face))  # dressed as its renders: hair, painted skin
         out[name] = (record, head, body)
     return out
 
@@ -199,6 +201,95 @@ def test_blendshape_bodies_instance_and_bake_to_the_mesh_head(builds, bodies):
         # the body below the neck is the mesh-mode body
         body_skin = shaped[f"/World/Characters/{name}/{name}_skin"]
         assert len(body_skin) < len(mesh[f"/World/Characters/{name}/{name}_skin"])
+
+
+def test_characters_wear_their_hair_on_their_heads(builds, bodies, model):
+    """Every character is dressed as its renders: a hair style with geometry is a ``<name>_hair``
+    mesh bound to its skeleton, on its synthesized head, with its own textured material, in the
+    stage (both modes) and the .glb; the skin texture is the face export's (brows, lash lines,
+    scalp baked in); a painted style (buzz, bald) has no mesh but its scalp is painted."""
+    from PIL import Image
+    from pxr import Usd, UsdShade, UsdSkel
+
+    from crowdgen.body.crowd import seeded_body
+    from crowdgen.export.parts import face_parts, hair_part
+    from crowdgen.export.usd import baked_points
+    from crowdgen.face import Face
+    from crowdgen.face.hair import STYLE_SPECS
+    from crowdgen.face.model import appearance_for
+    from crowdgen.render.realism import texel_geometry
+
+    stage = Usd.Stage.Open(str(builds[0] / "scene.usda"))
+    mesh_baked, shape_baked = baked_points(builds[0] / "scene.usda"), baked_points(builds[1] / "scene.usda")
+    flat = model.texel_map.flat_index
+    with_hair = 0
+    for name, (record, head, body) in bodies.items():
+        face = Face.from_dict(record["face"])
+        app = appearance_for(face)
+        root = stage.GetPrimAtPath(f"/World/Characters/{name}")
+        assert root.GetCustomDataByKey("crowdgen:body:hair") == app.hair
+        # the skin atlas carries the face export's painted head texels
+        albedo = model.decode_texture(np.array(record["theta"]))
+        painted = face_parts(model, head, albedo, appearance=app)[0].texture.reshape(-1, 3)[flat].astype(int)
+        with Image.open(builds[0] / "textures" / f"{name}_skin.png") as im:
+            skin = np.asarray(im.convert("RGB")).reshape(-1, 3)[flat].astype(int)
+        assert np.abs(skin - painted).max() <= 1  # float rounding of the albedo only
+        bare = model.texture_image(albedo).reshape(-1, 3)[flat].astype(int)
+        assert (np.abs(skin - bare).sum(axis=1) > 60).mean() > 0.02  # brows, lashes, scalp hair
+        prim = stage.GetPrimAtPath(f"/World/Characters/{name}/{name}_hair")
+        if not STYLE_SPECS[app.hair].geometry:
+            assert not prim and "hair" not in {p.name for p in body.parts}
+            continue
+        with_hair += 1
+        binding = UsdSkel.BindingAPI(prim)
+        assert [str(t) for t in binding.GetSkeletonRel().GetTargets()] == [f"/World/Characters/{name}/{name}_skel"]
+        joints = np.array(binding.GetJointIndicesPrimvar().Get()).reshape(-1, 4)
+        weights = np.array(binding.GetJointWeightsPrimvar().Get(), dtype=np.float64).reshape(-1, 4)
+        assert np.abs(weights.sum(axis=1) - 1).max() < 1e-6
+        on_head = (joints[:, 0] == body.skeleton.index("head")) & (weights[:, 0] > 0.999)
+        assert on_head.mean() > 0.5, on_head.mean()  # the scalp's weight is all on the head joint
+        # placed on the synthesized head by its anchors, stood on the body (long hair draped on the shoulders)
+        points = _points(stage, prim.GetPath())
+        placed = (hair_part(model, head, app).positions + body.offset_dm * 0.1).astype(np.float32)
+        assert len(points) == len(placed)
+        assert np.all(np.abs(points - placed) < 1e-6, axis=1).mean() > 0.9
+        skin_points = _points(stage, f"/World/Characters/{name}/{name}_skin")[body.head_rows("skin") >= 0]
+        lo, hi = skin_points.min(axis=0), skin_points.max(axis=0)
+        assert 0.0 < points[:, 1].max() - hi[1] < 0.04  # a few cm above the crown: on it, not floating
+        assert (points[:, [0, 2]] > lo[[0, 2]] - 0.06).all() and (points[:, [0, 2]] < hi[[0, 2]] + 0.06).all()
+        assert points[:, 1].min() > lo[1] - 0.25  # long hair reaches the shoulders, no further
+        material, _ = UsdShade.MaterialBindingAPI(prim).ComputeBoundMaterial()
+        texture = UsdShade.Shader(material.GetPrim().GetChild("Texture"))
+        assert material.GetPath().name == f"{name}_hair_mat"
+        assert texture.GetInput("file").Get().path == f"./textures/{name}_hair.png"
+        assert texture.GetInput("wrapS").Get() == "repeat"  # strands repeat around the head
+        assert (builds[0] / "textures" / f"{name}_hair.png").is_file()
+        # blend-shape mode: the character's own hair, skinned to its skeleton, posed where mesh mode's is
+        path = f"/World/Characters/{name}/{name}_hair"
+        assert np.abs(shape_baked[path] - mesh_baked[path]).max() < 1e-5
+        # glTF: a skinned, textured hair primitive
+        doc, _ = read_glb((builds[0] / "glb" / f"{name}.glb").read_bytes())
+        mesh = next(m for m in doc["meshes"] if m["name"] == f"{name}_hair")
+        assert {"JOINTS_0", "WEIGHTS_0", "TEXCOORD_0"} <= set(mesh["primitives"][0]["attributes"])
+        node = next(n for n in doc["nodes"] if n.get("mesh") == doc["meshes"].index(mesh))
+        assert "skin" in node
+        material = doc["materials"][mesh["primitives"][0]["material"]]
+        texture = doc["textures"][material["pbrMetallicRoughness"]["baseColorTexture"]["index"]]
+        assert doc["samplers"][texture["sampler"]]["wrapS"] == 10497  # REPEAT
+    assert with_hair >= 1  # the smart woman's styles (long, bob) all have geometry
+    # a painted style: no hair mesh, the scalp of the skin texture in the hair colour
+    record, head, body = bodies[NAMES[0]]
+    face = Face.from_dict(record["face"])
+    albedo = model.decode_texture(np.array(record["theta"]))
+    seed = stage.GetPrimAtPath(f"/World/Characters/{NAMES[0]}").GetCustomDataByKey("crowdgen:body:seed")
+    buzz = seeded_body(record["role"], seed, face.macro, head, albedo, face_model=model,
+                       appearance=appearance_for(face).with_hair("buzz"))
+    assert "hair" not in {p.name for p in buzz.parts} and buzz.metrics["hair"] == "buzz"
+    skin = buzz.parts[buzz.part_index("skin")].texture.reshape(-1, 3)[flat].astype(float)
+    height = texel_geometry(model).pos[:, 1]  # where each head texel lies on the head
+    crown = height > np.percentile(height, 95)
+    bare = model.texture_image(albedo).reshape(-1, 3)[flat].astype(float)
+    assert np.abs(skin[crown] - bare[crown]).sum(axis=1).mean() > 30  # the crown painted with hair, not bare skin
 
 
 _SOURCES: dict = {}

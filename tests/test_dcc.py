@@ -119,10 +119,14 @@ def test_blender_imports_the_mesh_stage_with_every_character_named(builds, fmt):
     for name in CHARACTERS:
         mine = [m for m in got["meshes"] if name in m["ancestors"]]
         assert {m["name"] for m in mine} == {u["name"] for u in facts["meshes"].values() if u["owner"] == name}
-        skin = by_name[f"{name}_skin"]
-        assert skin["materials"] == [f"{name}_skin_mat"] and skin["uv_layers"] == 1
-        material = next(m for m in got["materials"] if m["name"] == f"{name}_skin_mat")
-        assert material["images"] == [f"{name}_skin.png"]
+        for part in ("skin", "hair"):  # the textured parts: their own material and image
+            if part == "hair" and f"{name}_hair" not in {u["name"] for u in facts["meshes"].values()}:
+                continue  # a painted style (buzz, bald): its hair is in the skin texture
+            mesh = by_name[f"{name}_{part}"]
+            assert mesh["materials"] == [f"{name}_{part}_mat"] and mesh["uv_layers"] == 1, mesh
+            material = next(m for m in got["materials"] if m["name"] == f"{name}_{part}_mat")
+            assert material["images"] == [f"{name}_{part}.png"]
+    assert f"{CHARACTERS[1]}_hair" in by_name  # the smart woman's styles (long, bob) have geometry
 
 
 def test_blender_imports_the_blendshape_stage_with_its_weights(builds):

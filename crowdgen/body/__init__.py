@@ -3,12 +3,13 @@
 Public surface::
 
     from crowdgen.face import load_face_model, Face, Macro
+    from crowdgen.face.model import appearance_for
     from crowdgen.body import build_body, body_preset, write_body_glb, write_character_usd
     face_model = load_face_model()
     preset = body_preset("boss", seed=3)                 # role word → macro + BodyParams
     face = Face(preset.macro(Macro(caucasian=1.0)))
     body = build_body(face.macro, preset.body_params, face_model.geometry(face), seed=3,
-                      albedo=face_model.texture(face))
+                      albedo=face_model.texture(face), appearance=appearance_for(face))  # hair, brows
     write_body_glb(body, "boss.glb"); write_character_usd("boss.usda", body)
 
 Positions are metres, Y up, the face toward +Z, soles on y = 0.

@@ -10,7 +10,9 @@ body never feeds back into the face, so the job cache stays face-only):
   muscle, weight: the neck fit assumes face and body agree); the preset gives
   height, proportions and clothing, and the stance is :data:`CROWD_POSE`;
 * the head is the synthesized head (``CharacterResult.vertices``) and the skin
-  carries its albedo.
+  carries its albedo; given the character's appearance (``appearance_for(input face)``,
+  what its renders used) the head is dressed as the renders are: hair mesh of its style,
+  colour and seed on the head, skin texture with brows, lash lines and scalp painted in.
 
 :func:`standing_point` puts a spawn point on the floor box under it (a recipe's
 region points are at y = 0, the street pavement's top is 0.1 m).
@@ -52,31 +54,36 @@ def body_seed(seed: int) -> int:
 
 
 def character_body(role_word: str, seed: int, macro: Macro, head_vertices: np.ndarray, albedo: np.ndarray | None,
-                   *, face_model=None, model=None, pose: str = CROWD_POSE):
+                   *, face_model=None, model=None, pose: str = CROWD_POSE, appearance=None):
     """The rigged, clothed body of one crowd character (``seed``: the character's stable
-    seed) around its synthesized head."""
+    seed) around its synthesized head; ``appearance`` (``appearance_for(input face)``)
+    gives it hair and the painted skin of its renders."""
     return seeded_body(role_word, body_seed(seed), macro, head_vertices, albedo, face_model=face_model, model=model,
-                       pose=pose)
+                       pose=pose, appearance=appearance)
 
 
 def seeded_body(role_word: str, seed: int, macro: Macro, head_vertices: np.ndarray, albedo: np.ndarray | None,
-                *, face_model=None, model=None, pose: str = CROWD_POSE):
+                *, face_model=None, model=None, pose: str = CROWD_POSE, appearance=None):
     """:func:`character_body` given the body's own seed (``crowdgen:body:seed`` of a stage)."""
     from crowdgen.body.model import build_body
 
     role = body_role(role_word, macro.gender)
     preset = body_preset(role, seed, gender=macro.gender, pose=pose)
     params = replace(preset.body_params, muscle=None, weight=None)  # the face macro's muscle and weight
-    body = build_body(macro, params, head_vertices, seed, albedo=albedo, face_model=face_model, model=model)
+    body = build_body(macro, params, head_vertices, seed, albedo=albedo, face_model=face_model, model=model,
+                      appearance=appearance)
     body.metrics.update(role=role, seed=int(seed))
     return body
 
 
 def body_custom_data(body) -> dict:
     """The ``crowdgen:body`` customData of a stage character: preset role, body seed,
-    clothing style, pose and standing height (metres)."""
-    return {"role": body.metrics["role"], "seed": body.metrics["seed"], "clothing": body.clothing.style,
+    clothing style, pose, standing height (metres) and, for a dressed head, its hair style."""
+    data = {"role": body.metrics["role"], "seed": body.metrics["seed"], "clothing": body.clothing.style,
             "pose": body.params.pose, "heightM": round(float(body.metrics["height_m"]), 4)}
+    if "hair" in body.metrics:
+        data["hair"] = body.metrics["hair"]
+    return data
 
 
 def standing_point(template, position) -> tuple[float, float, float]:

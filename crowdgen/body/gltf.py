@@ -6,7 +6,8 @@ Layout: one node per joint (TRS of the body's pose; the skin's
 (:class:`GltfBuilder` with several bodies) a node ``{prefix}`` above each root
 joint places the character. Each primitive has
 POSITION, NORMAL, JOINTS_0 (unsigned byte/short), WEIGHTS_0 (float, rows sum
-to 1) and, for textured parts, TEXCOORD_0 and an embedded PNG.
+to 1) and, for textured parts, TEXCOORD_0 and an embedded PNG (sampled clamped to
+the edge, or repeating where the UVs run outside [0, 1]: the hair).
 """
 from __future__ import annotations
 
@@ -19,11 +20,12 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
-from crowdgen.export.parts import part_name, srgb_to_linear, write_atomic
+from crowdgen.export.parts import part_name, srgb_to_linear, texture_wraps, write_atomic
 
 ROUGHNESS = 0.6
 _FLOAT, _UBYTE, _USHORT, _UINT = 5126, 5121, 5123, 5125
 _ARRAY_BUFFER, _ELEMENT_ARRAY_BUFFER = 34962, 34963
+_CLAMP, _REPEAT = 33071, 10497
 _TYPES = {1: "SCALAR", 2: "VEC2", 3: "VEC3", 4: "VEC4", 16: "MAT4"}
 
 
@@ -102,15 +104,24 @@ class GltfBuilder:
         self.materials: list[dict] = []
         self.textures: list[dict] = []
         self.images: list[dict] = []
+        self.samplers: list[dict] = []
         self.skins: list[dict] = []
 
-    def _material(self, name: str, colour, texture: np.ndarray | None = None) -> int:
+    def _sampler(self, repeat: bool) -> int:
+        """The sampler index (linear, mipmapped) clamping to the edge or repeating, added on first use."""
+        wrap = _REPEAT if repeat else _CLAMP
+        sampler = {"magFilter": 9729, "minFilter": 9987, "wrapS": wrap, "wrapT": wrap}
+        if sampler not in self.samplers:
+            self.samplers.append(sampler)
+        return self.samplers.index(sampler)
+
+    def _material(self, name: str, colour, texture: np.ndarray | None = None, repeat: bool = False) -> int:
         material = {"name": name, "pbrMetallicRoughness": {
             "baseColorFactor": np.append(srgb_to_linear(colour), 1.0).tolist(),
             "metallicFactor": 0.0, "roughnessFactor": ROUGHNESS}}
         if texture is not None:
             self.images.append({"bufferView": self.buf.view(_png(texture)), "mimeType": "image/png", "name": name})
-            self.textures.append({"sampler": 0, "source": len(self.images) - 1})
+            self.textures.append({"sampler": self._sampler(repeat), "source": len(self.images) - 1})
             material["pbrMetallicRoughness"]["baseColorTexture"] = {"index": len(self.textures) - 1}
         self.materials.append(material)
         return len(self.materials) - 1
@@ -159,7 +170,7 @@ class GltfBuilder:
         for part, joints, weights in zip(body.parts, body.joints, body.weights):
             name = part_name(part, name_prefix)
             textured = part.texture is not None
-            material = self._material(name, part.base_colour, part.texture)
+            material = self._material(name, part.base_colour, part.texture, texture_wraps(part))
             primitive = self._primitive(part.positions, part.normals, part.triangles, material,
                                         part.uv if textured else None, joints, weights)
             self.meshes.append({"name": name, "primitives": [primitive]})
@@ -169,7 +180,9 @@ class GltfBuilder:
     def add_mesh(self, name: str, positions, normals, triangles, colour, transform: np.ndarray | None = None,
                  uv: np.ndarray | None = None, texture: np.ndarray | None = None) -> None:
         """A plain (unskinned) mesh with one colour, or a texture read through ``uv``."""
-        primitive = self._primitive(positions, normals, triangles, self._material(name, colour, texture),
+        wraps = texture is not None and uv is not None and len(uv) > 0 and bool(
+            np.min(uv) < -1e-6 or np.max(uv) > 1.0 + 1e-6)  # hair strands repeat around the head
+        primitive = self._primitive(positions, normals, triangles, self._material(name, colour, texture, wraps),
                                     uv if texture is not None else None)
         self.meshes.append({"name": name, "primitives": [primitive]})
         node = {"name": name, "mesh": len(self.meshes) - 1}
@@ -186,8 +199,7 @@ class GltfBuilder:
         if self.skins:
             doc["skins"] = self.skins
         if self.images:
-            doc.update(images=self.images, textures=self.textures,
-                       samplers=[{"magFilter": 9729, "minFilter": 9987, "wrapS": 33071, "wrapT": 33071}])
+            doc.update(images=self.images, textures=self.textures, samplers=self.samplers)
         binary = self.buf.bytes()
         doc["buffers"] = [{"byteLength": len(binary)}]
         return doc, binary

@@ -300,9 +300,11 @@ class Body:
     """A rigged, clothed character. Positions in metres, Y up, face toward +Z, soles on y = 0.
 
     Parts: ``skin`` (whole body with the head, the face texture on a body-coloured
-    atlas), ``eyes``, ``teeth``, then the garments. Part ``i`` has ``sources[i]``
+    atlas), ``eyes``, ``teeth``, the garments, then ``hair`` when the character's
+    appearance has a hair style with geometry. Part ``i`` has ``sources[i]``
     (the hm08 vertex of each render vertex; for a garment vertex cut between two
-    helper vertices, the nearer one) and ``joints[i]``/``weights[i]`` (4
+    helper vertices, the nearer one; for hair, its strongest head-skin anchor) and
+    ``joints[i]``/``weights[i]`` (4
     influences, rows summing to 1). ``vertices_dm`` is the shaped hm08 mesh in
     the head model's frame (decimetres): its rows ``head_index`` are the head
     model's vertices bit for bit, and for skin, eyes and teeth
@@ -426,13 +428,19 @@ def body_colour(macro: Macro, albedo: np.ndarray | None, face_model, skin_tone: 
 
 def build_body(macro: Macro, body_params: BodyParams, head_vertices: np.ndarray, seed: int = 0, *,
                albedo: np.ndarray | None = None, skin_tone: float = 0.5, face_model=None,
-               model: BodyModel | None = None) -> Body:
+               model: BodyModel | None = None, appearance=None) -> Body:
     """One rigged, clothed character around a synthesized head.
 
     ``head_vertices`` (n, 3) are the head model's vertices (decimetres, from
     ``FaceModel.geometry``/``decode_geometry``), ``albedo`` (P, 3) its texture
     (then the skin part carries the face texture on a body-coloured atlas);
     ``seed`` draws what ``body_params`` leaves open (clothing colours).
+    ``appearance`` (``crowdgen.face.model.appearance_for(face)``) dresses the head as
+    the face renders and exports do: the skin texture gets the skin detail, lash lines,
+    scalp hair and hairline and the brows baked in (``export.parts.realistic_albedo``),
+    the eyes its iris colour (``render.realism.eye_texture``), and a ``hair`` part
+    carries the hair mesh of its style, skinned to the head and draped on the pose
+    (``crowdgen.body.hair``); without it the head is bald and unpainted.
     """
     from crowdgen.face.model import load_face_model
 
@@ -445,6 +453,13 @@ def build_body(macro: Macro, body_params: BodyParams, head_vertices: np.ndarray,
     if not np.array_equal(face_model.arrays["base_index"], model.head_index):
         raise CrowdgenError("the face model's head cut does not match the body model's",
                             hint="rebuild both caches with the same crowdgen version")
+    if appearance is not None:
+        from crowdgen.render import realism
+
+        if albedo is not None:
+            from crowdgen.export.parts import realistic_albedo
+
+            albedo = realistic_albedo(face_model, albedo, appearance)
     rng = np.random.default_rng(seed)
     body_macro = replace(macro, **{k: getattr(body_params, k) for k in ("muscle", "weight")
                                    if getattr(body_params, k) is not None})
@@ -480,7 +495,10 @@ def build_body(macro: Macro, body_params: BodyParams, head_vertices: np.ndarray,
         src, uv, t = face[name]
         if name == "eyes":
             uv = (uv - box[:2]) / (box[2:] - box[:2])
-        texture = face_model.arrays["eye_texture"] if name == "eyes" else None
+        texture = None
+        if name == "eyes":  # the iris colour of the renders, or the model's plain eyes
+            texture = face_model.arrays["eye_texture"] if appearance is None else realism.eye_texture(face_model,
+                                                                                                       appearance)
         pieces.append((name, model.head_index[src], head_vertices[src], head_normals[src], uv, t, texture,
                        (1.0, 1.0, 1.0) if name == "eyes" else tuple(float(c) for c in TEETH_COLOUR)))
     for g, tri in garments:
@@ -495,6 +513,14 @@ def build_body(macro: Macro, body_params: BodyParams, head_vertices: np.ndarray,
 
     ground = min(p[2][:, 1].min() for p in pieces)
     offset_dm = np.array([0.0, -ground, 0.0])
+    hair = None
+    if appearance is not None:
+        from crowdgen.body.hair import hair_piece
+
+        hair = hair_piece(face_model, model, head_vertices, appearance)
+    if hair is not None:  # last, so the other parts keep their indices
+        pieces.append(("hair", hair, hair.positions_dm, hair.normals, hair.uv, hair.triangles, hair.texture,
+                       (1.0, 1.0, 1.0)))
     parts, sources, joints, weights = [], [], [], []
     for name, src, pos, nrm, uv, t, texture, col in pieces:
         parts.append(MeshPart(name=name, positions=_frozen((pos + offset_dm) * METRES_PER_UNIT), normals=_frozen(nrm),
@@ -504,6 +530,8 @@ def build_body(macro: Macro, body_params: BodyParams, head_vertices: np.ndarray,
         if isinstance(src, tuple):  # a garment: rows of a helper
             h, rows = src
             src, j, w = a[f"{h}_source"][rows], a[f"{h}_joints"][rows], a[f"{h}_weights"][rows]
+        elif name == "hair":  # its own weights: blended from its anchors
+            src, j, w = src.sources, src.joints, src.weights
         else:
             j, w = a["joints"][src], a["weights"][src]
         sources.append(_frozen(src, np.int64))
@@ -520,12 +548,20 @@ def build_body(macro: Macro, body_params: BodyParams, head_vertices: np.ndarray,
         low = min(y.min() for y in posed_y)
         local[0, 1, 3] -= low  # the root joint carries the whole body: soles back on the ground
         skeleton = replace(skeleton, local=local)
-    metrics = {"height_m": float(max(p.positions[:, 1].max() for p in parts))}
+    # standing height: the top of the head, not of the hair
+    metrics = {"height_m": float(max(p.positions[:, 1].max() for p in parts if p.name != "hair"))}
+    if appearance is not None:
+        metrics["hair"] = appearance.hair
     if body_params.pose == "sit":  # the thighs' underside: what a chair must meet
         seat = [skeleton.index(n) for n in ("pelvis", "thigh_l", "thigh_r")]
         metrics["seat_height_m"] = float(min(y[np.isin(j[:, 0], seat)].min() for y, j in zip(posed_y, joints)
                                              if np.isin(j[:, 0], seat).any()) - low)
-    return Body(parts=tuple(parts), sources=tuple(sources), joints=tuple(joints), weights=tuple(weights),
+    body = Body(parts=tuple(parts), sources=tuple(sources), joints=tuple(joints), weights=tuple(weights),
                 skeleton=skeleton, vertices_dm=_frozen(verts), head_index=model.head_index,
                 offset_dm=_frozen(offset_dm), macro=macro, params=body_params, clothing=clothing,
                 skin_colour=tuple(float(c) for c in colour), metrics=metrics)
+    if hair is not None:  # long hair lies on the shoulders of the pose instead of through them
+        from crowdgen.body.hair import drape_on_body
+
+        body = drape_on_body(body)
+    return body

@@ -24,7 +24,7 @@ import numpy as np
 
 from crowdgen.body.skeleton import quaternions
 from crowdgen.errors import CrowdgenError
-from crowdgen.export.parts import srgb_to_linear, write_atomic
+from crowdgen.export.parts import srgb_to_linear, texture_wraps, write_atomic
 
 
 
@@ -34,11 +34,11 @@ def _matrices(m: np.ndarray):
     return Vt.Matrix4dArray.FromNumpy(np.ascontiguousarray(np.swapaxes(m, 1, 2), dtype=np.float64))
 
 
-def _material(stage, path: str, colour, texture: str | None):
+def _material(stage, path: str, colour, texture: str | None, wrap: str = "clamp"):
     """A UsdPreviewSurface with a base colour, or a texture read through ``st`` (the stage writer's)."""
     from crowdgen.export.usd import _define_material
 
-    return _define_material(stage, path, texture, colour)
+    return _define_material(stage, path, texture, colour, wrap)
 
 
 def write_skeleton(stage, path: str, body, *, skel_name: str = "Skel", anim_name: str = "Pose",
@@ -139,7 +139,7 @@ def write_body_usd(stage, prim_path: str, body, material_paths: Mapping[str, str
                 raise CrowdgenError(f"no Material prim at {material_paths[name]}")
         else:
             material = _material(stage, f"{prim_path}/{names['material'].format(part=name)}", part.base_colour,
-                                 texture)
+                                 texture, "repeat" if texture_wraps(part) else "clamp")
         UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim()).Bind(material)
     lo, hi = posed_bounds(extent_body or body)
     UsdGeom.ModelAPI(root.GetPrim()).SetExtentsHint(Vt.Vec3fArray([Gf.Vec3f(*map(float, lo)),

@@ -112,22 +112,86 @@ def realistic_albedo(model, albedo: np.ndarray, appearance) -> np.ndarray:
     return out * (1 - alpha[:, None]) + colour * alpha[:, None]
 
 
-def hair_part(model, vertices: np.ndarray, appearance) -> MeshPart | None:
-    """The "hair" part: the anchored hair mesh on this head, both faces of each sheet."""
+def hair_sheets(model, vertices: np.ndarray, appearance):
+    """The anchored hair mesh of ``appearance`` placed on a head with these ``vertices``
+    (decimetres), both faces of each sheet: ``(hair, positions (2N, 3) dm, normals, uv,
+    triangles)`` with vertex ``i`` and ``N + i`` the two sides of hair vertex ``i`` of
+    ``hair`` (a :class:`crowdgen.face.hair.HairMesh`); None for painted styles (bald, buzz)."""
     hair = hair_mod.build_hair(model, appearance.hair, appearance.seed, appearance.hair_colour)
     if hair is None:
         return None
-    pos = hair.place(np.asarray(vertices, dtype=np.float64))
-    nrm = vertex_normals(pos, hair.triangles)
-    nrm[np.linalg.norm(nrm, axis=1) < 0.5] = (0.0, 1.0, 0.0)
+    pos = close_back_seam(hair.place(np.asarray(vertices, dtype=np.float64)), hair.uv)
+    nrm = welded_normals(pos, hair.triangles)
     k = len(pos)
-    positions = np.concatenate([pos, pos]) * METRES_PER_UNIT
-    normals = np.concatenate([nrm, -nrm])
-    uv = np.concatenate([hair.uv, hair.uv]).astype(np.float64)
     triangles = np.concatenate([hair.triangles, hair.triangles[:, ::-1] + k])
-    return MeshPart(name="hair", positions=_frozen(positions), normals=_frozen(normals), uv=_frozen(uv),
-                    triangles=_frozen(triangles, np.int64), texture=_frozen(hair.texture, np.uint8),
+    return (hair, np.concatenate([pos, pos]), np.concatenate([nrm, -nrm]),
+            np.concatenate([hair.uv, hair.uv]).astype(np.float64), triangles)
+
+
+#: Columns of the hair grid on each side of the back over which :func:`close_back_seam` spreads its correction.
+SEAM_TAPER_COLUMNS = 4
+
+
+def close_back_seam(positions: np.ndarray, uv: np.ndarray, taper: int = SEAM_TAPER_COLUMNS) -> np.ndarray:
+    """Hair positions with the grid closed at the back of the head.
+
+    The hair grid runs in columns of azimuth from −180° to 180° (``u`` grows with the
+    column); the first and last columns lie at the same azimuth but their noise, fall and
+    side-parting sweep are drawn apart, so they stand up to ~1 cm apart (a crack down the
+    back: invisible in the face renders, which look at the front, but not on a body seen
+    from behind). Both move to their mean, and the correction fades out over ``taper``
+    columns on each side."""
+    u = np.asarray(uv)[:, 0]
+    values, column = np.unique(u, return_inverse=True)
+    column = column.ravel()
+    n = len(values)
+    if n < 2 * taper + 2:
+        return positions
+    rows = [np.flatnonzero(column == j) for j in (0, n - 1)]  # vertices of a column, crown first
+    k = min(len(rows[0]), len(rows[1]))
+    gap = positions[rows[1][:k]] - positions[rows[0][:k]]
+    out = positions.copy()
+    for j in range(taper):
+        w = 0.5 * (1.0 - j / taper)
+        first, last = np.flatnonzero(column == j), np.flatnonzero(column == n - 1 - j)
+        m = min(k, len(first), len(last))
+        out[first[:m]] += w * gap[:m]
+        out[last[:m]] -= w * gap[:m]
+    out[rows[1][:k]] = out[rows[0][:k]]  # the same points, bit for bit
+    return out
+
+
+def welded_normals(positions: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """Unit vertex normals of a hair sheet, averaged over vertices at the same place (the hair
+    grid's columns meet at the crown and close where the azimuth wraps at the back: without
+    it each copy shades from one side only and the seam shows)."""
+    nrm = vertex_normals(positions, triangles)
+    nrm[np.linalg.norm(nrm, axis=1) < 0.5] = 0.0
+    _, group = np.unique(np.round(positions, 9), axis=0, return_inverse=True)
+    group = group.ravel()
+    total = np.zeros((group.max() + 1, 3))
+    np.add.at(total, group, nrm)
+    out = total[group]
+    length = np.linalg.norm(out, axis=1, keepdims=True)
+    return np.where(length > 1e-9, out / np.maximum(length, 1e-9), (0.0, 1.0, 0.0))
+
+
+def hair_part(model, vertices: np.ndarray, appearance) -> MeshPart | None:
+    """The "hair" part: the anchored hair mesh on this head, both faces of each sheet."""
+    sheets = hair_sheets(model, vertices, appearance)
+    if sheets is None:
+        return None
+    hair, positions, normals, uv, triangles = sheets
+    return MeshPart(name="hair", positions=_frozen(positions * METRES_PER_UNIT), normals=_frozen(normals),
+                    uv=_frozen(uv), triangles=_frozen(triangles, np.int64), texture=_frozen(hair.texture, np.uint8),
                     base_colour=(1.0, 1.0, 1.0))
+
+
+def texture_wraps(part: MeshPart) -> bool:
+    """Whether a part's UVs run outside [0, 1] (the hair's strands repeat around the head):
+    its texture must be sampled with *repeat*, not clamped to the edge."""
+    return part.texture is not None and len(part.uv) > 0 and bool(
+        (part.uv.min() < -1e-6) or (part.uv.max() > 1.0 + 1e-6))
 
 
 def srgb_to_linear(c: np.ndarray) -> np.ndarray:

@@ -27,7 +27,7 @@ import numpy as np
 from PIL import Image
 
 from crowdgen.errors import CrowdgenError
-from crowdgen.export.parts import PARTS, MeshPart, srgb_to_linear
+from crowdgen.export.parts import PARTS, MeshPart, srgb_to_linear, texture_wraps
 
 FORMATS = ("usda", "usdc", "usdz")
 MODES = ("mesh", "blendshapes")
@@ -42,7 +42,8 @@ ROUGHNESS = 0.6
 HEAD_ASSET_STEM = "head"
 BODY_ASSET_STEM = "body"
 TEXTURE_DIR = "textures"
-#: Parts whose material (and texture) one crowd shares; every other part's is per character.
+#: Parts whose looks a crowd shares (one look per distinct texture: the eyes of one iris colour);
+#: every other part's look is per character.
 SHARED_PARTS = ("eyes", "teeth")
 
 
@@ -106,8 +107,9 @@ def _define_mesh(stage, path: str, points: np.ndarray, triangles: np.ndarray, uv
     return mesh
 
 
-def _define_material(stage, path: str, texture: str | None, colour: Sequence[float]):
-    """UsdPreviewSurface, its diffuse colour from a UsdUVTexture of ``texture`` when given."""
+def _define_material(stage, path: str, texture: str | None, colour: Sequence[float], wrap: str = "clamp"):
+    """UsdPreviewSurface, its diffuse colour from a UsdUVTexture of ``texture`` when given
+    (``wrap``: the texture's wrapS/wrapT, ``clamp`` or ``repeat``)."""
     Gf, _, Sdf, _, _, UsdShade, _, _, _ = _pxr()
     material = UsdShade.Material.Define(stage, path)
     surface = UsdShade.Shader.Define(stage, f"{path}/Surface")
@@ -126,8 +128,8 @@ def _define_material(stage, path: str, texture: str | None, colour: Sequence[flo
         image.CreateIdAttr("UsdUVTexture")
         image.CreateInput("file", Sdf.ValueTypeNames.Asset).Set(Sdf.AssetPath(texture))
         image.CreateInput("sourceColorSpace", Sdf.ValueTypeNames.Token).Set("sRGB")
-        image.CreateInput("wrapS", Sdf.ValueTypeNames.Token).Set("clamp")
-        image.CreateInput("wrapT", Sdf.ValueTypeNames.Token).Set("clamp")
+        image.CreateInput("wrapS", Sdf.ValueTypeNames.Token).Set(wrap)
+        image.CreateInput("wrapT", Sdf.ValueTypeNames.Token).Set(wrap)
         image.CreateInput("st", Sdf.ValueTypeNames.Float2).ConnectToSource(reader.ConnectableAPI(), "result")
         image.CreateOutput("rgb", Sdf.ValueTypeNames.Float3)
         diffuse.ConnectToSource(image.ConnectableAPI(), "rgb")
@@ -192,7 +194,7 @@ def _author_character_meshes(stage, root: str, name: str, parts: Sequence[MeshPa
         material = (materials or {}).get(part.name)
         if material is None:
             material = _define_material(stage, f"{root}/Looks/{name}_{part.name}_mat", textures.get(part.name),
-                                        part.base_colour)
+                                        part.base_colour, "repeat" if texture_wraps(part) else "clamp")
         _bind(mesh.GetPrim(), material)
 
 
@@ -426,14 +428,33 @@ def _author_camera(stage, points: np.ndarray, focal: float = 35.0, aperture: flo
     cam.CreateClippingRangeAttr(Gf.Vec2f(0.05, float(distance + 4 * radius)))
 
 
-def _shared_textures(characters: Sequence[StageCharacter]) -> tuple[dict[str, str], dict[str, bytes]]:
-    """The textures of :data:`SHARED_PARTS` (eyes), identical for every character, written once."""
-    paths, files = {}, {}
-    for part in characters[0].parts if characters else ():
-        if part.texture is not None and part.name in SHARED_PARTS:
-            rel = f"{TEXTURE_DIR}/shared_{part.name}.png"
-            paths[part.name], files[rel] = rel, png_bytes(part.texture)
-    return paths, files
+def _shared_looks(characters: Sequence[StageCharacter]):
+    """The looks of :data:`SHARED_PARTS` (eyes, teeth): one per distinct texture and colour, in
+    character order, named ``shared_<part>`` (then ``shared_<part>_2`` …: eyes of another iris
+    colour). Returns ``({stem: (part, texture path or None, colour)}, {character: {part: stem}},
+    {texture path: PNG bytes})``; each texture is written once."""
+    import hashlib
+
+    looks, chosen, files, seen = {}, {}, {}, {}
+    for ch in characters:
+        chosen[ch.name] = {}
+        for part in ch.parts:
+            if part.name not in SHARED_PARTS:
+                continue
+            digest = None if part.texture is None else hashlib.sha256(
+                np.ascontiguousarray(part.texture).tobytes() + str(part.texture.shape).encode()).hexdigest()
+            key = (part.name, digest, tuple(round(float(c), 6) for c in part.base_colour))
+            if key not in seen:
+                n = sum(k[0] == part.name for k in seen)
+                stem = f"shared_{part.name}" + (f"_{n + 1}" if n else "")
+                rel = None
+                if part.texture is not None:
+                    rel = f"{TEXTURE_DIR}/{stem}.png"
+                    files[rel] = png_bytes(part.texture)
+                seen[key] = stem
+                looks[stem] = (part.name, rel, part.base_colour)
+            chosen[ch.name][part.name] = seen[key]
+    return looks, chosen, files
 
 
 def write_scene_usd(characters: Sequence[StageCharacter], out_dir: str | os.PathLike, *, template=None,
@@ -461,9 +482,10 @@ def write_scene_usd(characters: Sequence[StageCharacter], out_dir: str | os.Path
     if len(with_body) > 1:
         raise CrowdgenError("either every character of a stage has a body or none has")
     with_body = with_body == {True}
-    shared_paths, files = _shared_textures(characters)
+    looks, shared_of, files = _shared_looks(characters)
     texture_paths = {}
     for ch in characters:
+        shared_paths = {part: looks[stem][1] for part, stem in shared_of[ch.name].items()}
         texture_paths[ch.name], char_files = _texture_files(ch.parts, ch.name, shared_paths)
         files.update(char_files)
     layers = {}
@@ -482,11 +504,8 @@ def write_scene_usd(characters: Sequence[StageCharacter], out_dir: str | os.Path
         group = UsdGeom.Xform.Define(stage, "/World/Characters")
         Usd.ModelAPI(group.GetPrim()).SetKind(Kind.Tokens.group)
         UsdGeom.Scope.Define(stage, "/World/Looks")
-        shared_materials = {}
-        for part in characters[0].parts if characters else ():
-            if part.name in SHARED_PARTS:
-                shared_materials[part.name] = _define_material(
-                    stage, f"/World/Looks/shared_{part.name}_mat", shared_paths.get(part.name), part.base_colour)
+        look_materials = {stem: _define_material(stage, f"/World/Looks/{stem}_mat", rel, colour)
+                          for stem, (_, rel, colour) in looks.items()}
         for ch in characters:
             root = f"/World/Characters/{ch.name}"
             xf = (UsdSkel.Root if with_body else UsdGeom.Xform).Define(stage, root)
@@ -496,6 +515,7 @@ def write_scene_usd(characters: Sequence[StageCharacter], out_dir: str | os.Path
             xf.AddTranslateOp().Set(tuple(float(x) for x in m[:3, 3]))
             xf.AddRotateYOp().Set(float(ch.yaw))
             _set_custom_data(prim, ch.custom_data)
+            shared_materials = {part: look_materials[stem] for part, stem in shared_of[ch.name].items()}
             if asset is not None:
                 asset.author_instance(stage, root, ch, texture_paths[ch.name], shared_materials, asset_path)
             elif with_body:

@@ -186,6 +186,7 @@ def build(recipe, out: str | os.PathLike, options: BuildOptions | None = None, *
     from crowdgen.body.crowd import body_custom_data, character_body, standing_point
     from crowdgen.export.usd import FORMATS, MODES, StageCharacter, check_format, write_scene_usd
     from crowdgen.face import load_face_model
+    from crowdgen.face.model import appearance_for
     from crowdgen.face.sampling import seed_from
     from crowdgen.recipe.expand import expand
     from crowdgen.recipe.scenes import recipe_scene
@@ -260,7 +261,7 @@ def build(recipe, out: str | os.PathLike, options: BuildOptions | None = None, *
                       "iterations": res.iterations}
             t_body = time.perf_counter()
             body = character_body(j.role, j.seed, spec.face.macro, res.vertices, res.texture, face_model=model,
-                                  model=body_model)
+                                  model=body_model, appearance=appearance_for(spec.face))
             body_seconds += time.perf_counter() - t_body
             custom["body"] = body_custom_data(body)
             characters.append(StageCharacter(j.prim_name, list(body.parts), standing_point(template, j.position),
