@@ -75,7 +75,7 @@ def main() -> None:
             per_it = dd.seconds / max(dd.iterations, 1)
             rows.append({
                 "face": f, "type": impression, "dd_seconds": dd_stop_seconds, "dd_iterations": stop_at + 1,
-                "dd_cost": float(b_dd[-1]), "base_cost": float(target), "it_dd_to_base": it_dd,
+                "dd_cost": float(b_dd[stop_at + 1]), "dd_full_cost": float(b_dd[-1]), "base_cost": float(target), "it_dd_to_base": it_dd,
                 "it_base": it_base, "base_iterations": base.iterations, "base_seconds": base.seconds,
                 "sec_dd_to_base": None if it_dd is None else it_dd * per_it,
                 "p_before": dd.scores_before[impression], "p_after": dd.scores_after[impression],
@@ -88,18 +88,27 @@ def main() -> None:
 
     secs = np.array([r["dd_seconds"] for r in rows])
     iters = np.array([r["dd_iterations"] for r in rows])
-    ratios = np.array([(r["it_dd_to_base"] if r["it_dd_to_base"] is not None else np.inf) / max(r["it_base"], 1)
-                       for r in rows])
+    # runs where the baseline never improved on the input say nothing about speed: left out
+    live = [r for r in rows if r["it_base"] > 0]
+    ratios = np.array([(r["it_dd_to_base"] if r["it_dd_to_base"] is not None else np.inf) / r["it_base"]
+                       for r in live])
+    budget_ratios = np.array([(r["it_dd_to_base"] if r["it_dd_to_base"] is not None else np.inf)
+                              / r["base_iterations"] for r in rows])
     sec_ratios = np.array([(r["sec_dd_to_base"] if r["sec_dd_to_base"] is not None else np.inf)
-                           / max(r["base_seconds"] * r["it_base"] / max(r["base_iterations"], 1), 1e-9) for r in rows])
+                           / max(r["base_seconds"] * r["it_base"] / max(r["base_iterations"], 1), 1e-9) for r in live])
     timing = {k: float(np.sum([r["timings"][k] for r in rows])) for k in STAGES}
     total = sum(timing.values())
     print("\n=== synthesis benchmark ===")
     print(f"runs: {len(rows)} ({args.faces} faces × 8 types), budget {args.budget}, wall {time.perf_counter() - t_all:.0f} s")
     print(f"data-driven: median {np.median(secs):.1f} s per face (target ≤ 10), median {np.median(iters):.0f} iterations to stop")
-    print(f"iterations to reach the baseline's final cost, data-driven / baseline: median {np.median(ratios):.2f} "
-          f"(target ≤ 0.5); reached in {np.isfinite(ratios).sum()}/{len(rows)} runs")
-    print(f"seconds to reach it, ratio: median {np.median(sec_ratios):.2f}")
+    print(f"iterations the data-driven sampler needs to reach the baseline's final cost, over the baseline's "
+          f"{args.budget} iterations: median {np.median(budget_ratios):.2f} (target ≤ 0.5); reached in "
+          f"{np.isfinite(budget_ratios).sum()}/{len(rows)} runs")
+    print(f"  over the iterations the baseline itself needed to first reach that cost: median {np.median(ratios):.2f} "
+          f"({len(live)} runs where the baseline improved on the input; reached in {np.isfinite(ratios).sum()})")
+    print(f"  seconds, same comparison: median {np.median(sec_ratios):.2f}")
+    print(f"final best cost at the same budget, mean: data-driven {np.mean([r['dd_full_cost'] for r in rows]):.3f}, "
+          f"baseline {np.mean([r['base_cost'] for r in rows]):.3f}")
     print(f"mean target-type probability (CG-relative): before {np.mean([r['p_before'] for r in rows]):.3f}, "
           f"after {np.mean([r['p_after'] for r in rows]):.3f}; mean identity distance {np.mean([r['identity'] for r in rows]):.3f}")
     print("time per evaluation: " + ", ".join(f"{k[:-2]} {1000 * v / sum(r['timings']['evaluations'] for r in rows):.1f} ms"

@@ -96,8 +96,14 @@ def main() -> None:
                  for t, r in results.items()]
         md.append(f"| {label} | " + " | ".join(cells) + " |")
     gains = np.array([[r.scores_after[t] - r.scores_before[t] for t, r in res.items()] for _, res in table])
+    before = np.array([[r.scores_before[t] for t, r in res.items()] for _, res in table])
+    flat = gains <= 0.01
     md += ["", f"Mean gain of the target probability: {gains.mean():.3f}; improved in "
-               f"{int((gains > 0.01).sum())}/{gains.size} runs.", ""]
+               f"{int((~flat).sum())}/{gains.size} runs. Of the {int(flat.sum())} runs without a gain, "
+               f"{int((flat & (before >= 0.85)).sum())} started at p ≥ 0.85 (little to gain for the identity "
+               f"it would cost) and {int((flat & (before < 0.1)).sum())} started below 0.1 and found no move "
+               "that raised p enough to pay for the identity change: the classifier's CG-relative score is "
+               "flat there, and the chain's best state stayed the input.", ""]
 
     # 2. multi-impression
     face = Face(BASES["man, caucasian, 35"])
@@ -112,18 +118,28 @@ def main() -> None:
     md += ["## Multi-impression targets (man, caucasian, 35)", "", "![multi](img/results_multi.png)", "",
            "| targets | probabilities before → after | identity distance | iterations |", "|---|---|---|---|", *lines, ""]
 
-    # 3. effect of λ
+    # 3. effect of λ: one face, several seeds (with one seed the chains often coincide: the same
+    # proposals, and λ rarely flips an accept/reject decision when Cs is small)
     tiles, lines = [], []
-    for lam in (0.3, 0.5):
-        r = synthesize(face, "hostile", lam=lam, seed=700, config=config)
+    lams, seeds = (0.1, 0.3, 0.5, 1.0), (700, 701, 702)
+    for lam in lams:
+        runs = [synthesize(face, "hostile", lam=lam, seed=s, config=config) for s in seeds]
+        r = runs[0]
         tiles.append(tile(r.renders["front"], [f"hostile, lambda {lam}",
                                                f"p {r.scores_after['hostile']:.2f} id {r.identity_distance:.2f}"]))
-        lines.append(f"| {lam} | {r.scores_before['hostile']:.2f}→{r.scores_after['hostile']:.2f} | "
-                     f"{r.identity_distance:.3f} |")
+        p_after = [x.scores_after["hostile"] for x in runs]
+        ids = [x.identity_distance for x in runs]
+        lines.append(f"| {lam} | {r.scores_before['hostile']:.2f} → {np.mean(p_after):.2f} "
+                     f"({', '.join(f'{v:.2f}' for v in p_after)}) | {np.mean(ids):.3f} "
+                     f"({', '.join(f'{v:.2f}' for v in ids)}) |")
     grid([tiles]).save(IMG / "results_lambda.png")
     md += ["## Effect of λ (hostile, man, caucasian, 35)", "", "![lambda](img/results_lambda.png)", "",
-           "| λ | hostile probability | identity distance |", "|---|---|---|", *lines,
-           "", "A smaller λ lets the face move further from the input for a stronger impression.", ""]
+           f"Seeds {', '.join(map(str, seeds))}; the pictures are seed {seeds[0]}.", "",
+           "| λ | hostile probability, mean (per seed) | identity distance, mean (per seed) |", "|---|---|---|",
+           *lines, "",
+           "λ weighs the identity term: a smaller λ lets the face move further from the input for a "
+           "stronger impression, a larger one keeps it closer. With the same seed two values of λ "
+           "often give the same chain, because λ only matters where it flips an accept/reject decision.", ""]
 
     # 4. influence of expression
     evaluator = FaceEvaluator(model, load_default_model(), _renderer(224))
