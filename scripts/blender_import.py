@@ -3,17 +3,20 @@
 Runs under the Blender Python module (pip ``bpy``, which needs numpy < 2 and so lives in
 its own venv: ``.venv/blender``, made by ``scripts/setup.sh``)::
 
-    .venv/blender/bin/python scripts/blender_import.py out/office/scene.usda [--widen-sliders]
+    .venv/blender/bin/python scripts/blender_import.py out/office/scene.usda [--points FILE.npz] [--widen-sliders]
 
 The JSON (one line starting with ``MARKER``) lists the mesh objects (name, mesh data name, vertex count, materials,
 parents, shape-key values and the values of their imported animation curves, world position of the vertex
 centroid), the materials with the images their node trees read, and the images (file path, size, whether the
-pixels loaded). It imports nothing from crowdgen: the test that drives it (tests/test_dcc.py) compares it with
-the stage.
+pixels loaded). ``--points FILE.npz`` also saves every mesh object's evaluated vertices (shape keys and
+armature applied at the scene's first frame, i.e. the stage's time 0) in world space, Blender's Z-up frame,
+one float64 (n, 3) array per object name. It imports nothing from crowdgen: the test that drives it
+(tests/test_dcc.py) compares it with the stage.
 
-Blender's shape-key sliders default to [0, 1], so the negative and > 1 blend-shape weights of a
-``--usd-mode blendshapes`` stage are clamped on import (the animation curves keep the right
-values); ``--widen-sliders`` (or :func:`widen_shape_key_sliders` in your own import script) lifts it.
+Blender's shape-key sliders default to [0, 1] and it clamps imported values to them; crowdgen
+authors every blend-shape weight in that range (``_pos`` / ``_neg`` shape pairs, docs/usd.md).
+``--widen-sliders`` (or :func:`widen_shape_key_sliders` in your own import script) lifts the
+range for stages written before that (signed weights), or by other tools.
 """
 from __future__ import annotations
 
@@ -40,6 +43,14 @@ def _shape_keys(obj) -> dict[str, float]:
     if keys is None:
         return {}
     return {k.name: round(float(k.value), 6) for k in keys.key_blocks[1:]}
+
+
+def _slider_ranges(obj) -> dict[str, list[float]]:
+    """Shape-key name → [slider_min, slider_max] (Blender clamps a key's value to it)."""
+    keys = obj.data.shape_keys
+    if keys is None:
+        return {}
+    return {k.name: [float(k.slider_min), float(k.slider_max)] for k in keys.key_blocks[1:]}
 
 
 def _fcurves(action):
@@ -73,7 +84,22 @@ def widen_shape_key_sliders(limit: float = 10.0) -> None:
             block.slider_min, block.slider_max = -limit, limit
 
 
-def main(path: str, widen_sliders: bool = False) -> int:
+def evaluated_points(obj, depsgraph):
+    """World-space vertex positions of ``obj`` after its shape keys and modifiers (armature)."""
+    import numpy as np
+
+    evaluated = obj.evaluated_get(depsgraph)
+    mesh = evaluated.to_mesh()
+    try:
+        co = np.empty(len(mesh.vertices) * 3)
+        mesh.vertices.foreach_get("co", co)
+        m = np.array(evaluated.matrix_world, dtype=np.float64)
+        return co.reshape(-1, 3) @ m[:3, :3].T + m[:3, 3]
+    finally:
+        evaluated.to_mesh_clear()
+
+
+def main(path: str, widen_sliders: bool = False, points_file: str | None = None) -> int:
     import bpy
 
     t0 = time.perf_counter()
@@ -86,8 +112,9 @@ def main(path: str, widen_sliders: bool = False) -> int:
         print(MARKER + json.dumps({"error": f"usd_import returned {sorted(result)}"}))
         return 1
     scene = bpy.context.scene
-    scene.frame_set(scene.frame_current)  # evaluate imported animation (blend-shape weights → shape-key values)
-    meshes = []
+    scene.frame_set(scene.frame_start)  # evaluate the imported animation at the stage's first time (0)
+    meshes, points = [], {}
+    depsgraph = bpy.context.evaluated_depsgraph_get()
     for obj in sorted(bpy.data.objects, key=lambda o: o.name):
         if obj.type != "MESH":
             continue
@@ -99,7 +126,14 @@ def main(path: str, widen_sliders: bool = False) -> int:
                        "ancestors": _ancestors(obj),
                        "shape_keys": _shape_keys(obj),
                        "shape_key_curves": _shape_key_curves(obj, scene.frame_current),
+                       "slider_ranges": _slider_ranges(obj),
                        "centre": [round(float(x), 4) for x in centre]})
+        if points_file:
+            points[obj.name] = evaluated_points(obj, depsgraph)
+    if points_file:
+        import numpy as np
+
+        np.savez(points_file, **points)
     materials = []
     for mat in sorted(bpy.data.materials, key=lambda m: m.name):
         images = []
@@ -117,5 +151,12 @@ def main(path: str, widen_sliders: bool = False) -> int:
 
 
 if __name__ == "__main__":
-    args = sys.argv[1:]
-    sys.exit(main(next(a for a in args if not a.startswith("--")), widen_sliders="--widen-sliders" in args))
+    import argparse
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("stage")
+    parser.add_argument("--widen-sliders", action="store_true",
+                        help="let shape-key values leave [0, 1] (stages with signed weights)")
+    parser.add_argument("--points", metavar="FILE.npz", help="save evaluated world vertex positions per mesh object")
+    args = parser.parse_args()
+    sys.exit(main(args.stage, widen_sliders=args.widen_sliders, points_file=args.points))

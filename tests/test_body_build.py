@@ -182,7 +182,9 @@ def test_blendshape_bodies_instance_and_bake_to_the_mesh_head(builds, bodies):
     stage = Usd.Stage.Open(str(bs_dir / "scene.usda"))
     layer = stage.GetRootLayer()
     asset = Usd.Stage.Open(str(bs_dir / "body.usdc"))
-    assert len(asset.GetPrimAtPath("/Body/head_skin").GetChildren()) > 100  # the face blend shapes, once
+    shapes = asset.GetPrimAtPath("/Body/head_skin").GetChildren()
+    assert len(shapes) > 100  # the face blend shapes, once
+    assert {s.GetName()[-4:] for s in shapes} == {"_pos", "_neg"}  # a pair per coefficient: weights in [0, 1]
     for name in NAMES:
         prim = stage.GetPrimAtPath(f"/World/Characters/{name}")
         assert [r.assetPath for r in prim.GetMetadata("references").GetAddedOrExplicitItems()] == ["./body.usdc"]
@@ -201,6 +203,15 @@ def test_blendshape_bodies_instance_and_bake_to_the_mesh_head(builds, bodies):
         # the body below the neck is the mesh-mode body
         body_skin = shaped[f"/World/Characters/{name}/{name}_skin"]
         assert len(body_skin) < len(mesh[f"/World/Characters/{name}/{name}_skin"])
+    # every weight in [0, 1] (Blender's slider range), and θ's coefficients come back from them
+    from crowdgen.export.usd import geometry_coefficients
+
+    for name, (record, _, _) in bodies.items():
+        anim = stage.GetPrimAtPath(f"/World/Characters/{name}/{name}_pose")
+        weights = np.array(anim.GetAttribute("blendShapeWeights").Get(0.0))
+        half = len(record["theta"]) // 2  # θ = (geometry, texture) coefficients
+        assert len(weights) == 2 * half and 0 <= weights.min() and weights.max() <= 1  # _pos, _neg each
+        assert np.abs(geometry_coefficients(bs_dir / "scene.usda", name) - record["theta"][:half]).max() < 1e-5
 
 
 def test_characters_wear_their_hair_on_their_heads(builds, bodies, model):

@@ -36,16 +36,46 @@ def _need(available: bool, what: str) -> None:
         pytest.skip(f"{what} is not installed (run scripts/setup.sh)")
 
 
-def blender_import(stage: Path, *flags: str) -> dict:
-    """What Blender makes of ``stage`` (see scripts/blender_import.py)."""
+def blender_import(stage: Path, *flags: str, points: Path | None = None) -> dict:
+    """What Blender makes of ``stage`` (see scripts/blender_import.py); with ``points``, its
+    evaluated world vertex positions per mesh object are in ``result["points"]``."""
     _need(BLENDER_PYTHON.exists(), f"Blender's Python ({BLENDER_PYTHON})")
-    done = subprocess.run([str(BLENDER_PYTHON), str(SCRIPT), str(stage), *flags], capture_output=True, text=True,
-                          timeout=300)
+    extra = ["--points", str(points)] if points is not None else []
+    done = subprocess.run([str(BLENDER_PYTHON), str(SCRIPT), str(stage), *flags, *extra], capture_output=True,
+                          text=True, timeout=300)
     lines = [line for line in done.stdout.splitlines() if line.startswith(MARKER)]
     assert done.returncode == 0 and lines, done.stdout[-2000:] + done.stderr[-2000:]
     result = json.loads(lines[-1][len(MARKER):])
     assert "error" not in result, result
+    if points is not None:
+        with np.load(points, allow_pickle=False) as data:
+            result["points"] = {k: data[k] for k in data.files}
     return result
+
+
+def assert_posed_like_usdskel(stage_path: Path, got: dict, tolerance: float = 2e-3) -> int:
+    """Every skinned mesh Blender made, evaluated (shape keys and armature at time 0), lies on
+    the stage's ``UsdSkel.BakeSkinning`` points vertex by vertex (world space, Y up → Z up).
+    Returns how many meshes were compared."""
+    from pxr import Usd, UsdGeom
+
+    from crowdgen.export.usd import baked_points
+
+    baked = baked_points(stage_path)
+    stage = Usd.Stage.Open(str(stage_path))
+    compared = 0
+    for mesh in got["meshes"]:
+        owner = next((a for a in mesh["ancestors"] if a in CHARACTERS), None)
+        if owner is None:
+            continue
+        path = f"/World/Characters/{owner}/{mesh['name'].split('.')[0]}"  # head_skin.001 → head_skin
+        m = np.array(UsdGeom.Xformable(stage.GetPrimAtPath(path)).ComputeLocalToWorldTransform(Usd.TimeCode(0.0)))
+        world = baked[path] @ m[:3, :3] + m[3, :3]
+        expect = np.stack([world[:, 0], -world[:, 2], world[:, 1]], axis=1)  # Y up → Blender's Z up
+        error = np.abs(got["points"][mesh["name"]] - expect).max()
+        assert error < tolerance, (owner, mesh["name"], error)
+        compared += 1
+    return compared
 
 
 @pytest.fixture(scope="module")
@@ -90,12 +120,12 @@ def stage_facts(path: Path) -> dict:
 
 
 @pytest.mark.parametrize("fmt", ["usda", "usdc", "usdz"])
-def test_blender_imports_the_mesh_stage_with_every_character_named(builds, fmt):
+def test_blender_imports_the_mesh_stage_with_every_character_named(builds, fmt, tmp_path):
     from PIL import Image
 
     stage = builds[fmt]
     facts = stage_facts(stage)
-    got = blender_import(stage)
+    got = blender_import(stage, points=tmp_path / "points.npz")
     assert got["blender"].startswith("5.")
     assert facts["characters"] == set(CHARACTERS)
     # counts: every mesh, material and texture of the stage, nothing more
@@ -127,44 +157,73 @@ def test_blender_imports_the_mesh_stage_with_every_character_named(builds, fmt):
             material = next(m for m in got["materials"] if m["name"] == f"{name}_{part}_mat")
             assert material["images"] == [f"{name}_{part}.png"]
     assert f"{CHARACTERS[1]}_hair" in by_name  # the smart woman's styles (long, bob) have geometry
+    # posed as UsdSkel poses them (the pose is time-sampled: Blender ignores default-only joint
+    # transforms and left the arms in the rest pose, up to 0.45 m off)
+    assert assert_posed_like_usdskel(stage, got) == sum(u["owner"] is not None for u in facts["meshes"].values())
 
 
-def test_blender_imports_the_blendshape_stage_with_its_weights(builds):
+def test_blender_imports_the_blendshape_stage_with_its_weights_unclamped(builds, tmp_path):
+    """No slider widening: every weight is in [0, 1] (``_pos``/``_neg`` shape pairs), so every shape
+    key's value is the stage's weight and the evaluated heads are the baked ones."""
     from pxr import Usd, UsdSkel
 
     stage_path = builds["blendshapes"]
     facts = stage_facts(stage_path)
-    got = blender_import(stage_path, "--widen-sliders")
+    got = blender_import(stage_path, points=tmp_path / "points.npz")
     assert len(got["meshes"]) == len(facts["meshes"])
     assert {m["name"] for m in got["materials"]} == facts["materials"]
     stage = Usd.Stage.Open(str(stage_path))
+    n_keys = 0
     for name in CHARACTERS:
         # the shared head's meshes are named after the asset (skin, skin.001 …): the character is the parent
         mine = [m for m in got["meshes"] if name in m["ancestors"]]
         assert len(mine) == sum(u["owner"] == name for u in facts["meshes"].values())
         keyed = [m for m in mine if m["shape_keys"]]
-        assert keyed and any(f"{name}_skin_mat" in m["materials"] for m in keyed)
+        assert len(keyed) == 3 and any(f"{name}_skin_mat" in m["materials"] for m in keyed)  # head skin, eyes, teeth
         anims = [UsdSkel.Animation(p) for p in Usd.PrimRange(stage.GetPrimAtPath(f"/World/Characters/{name}"))
                  if p.IsA(UsdSkel.Animation) and UsdSkel.Animation(p).GetBlendShapesAttr().Get()]
         assert len(anims) == 1
-        weights = dict(zip(anims[0].GetBlendShapesAttr().Get(), anims[0].GetBlendShapeWeightsAttr().Get()))
+        weights = dict(zip(anims[0].GetBlendShapesAttr().Get(), anims[0].GetBlendShapeWeightsAttr().Get(0.0)))
+        assert all(0 <= w <= 1 for w in weights.values())
+        assert any(w > 0 for k, w in weights.items() if k.endswith("_neg"))  # θ's negative coefficients
         for mesh in keyed:
             assert set(mesh["shape_keys"]) <= set(weights)
             for key, value in mesh["shape_keys"].items():
-                assert value == pytest.approx(weights[key], abs=1e-5), (name, mesh["name"], key)
-                assert mesh["shape_key_curves"][key] == pytest.approx(weights[key], abs=1e-5)
+                assert mesh["slider_ranges"][key] == [0.0, 1.0]  # Blender's default range, not widened
+                assert value == pytest.approx(weights[key], abs=1e-4), (name, mesh["name"], key)
+                assert mesh["shape_key_curves"][key] == pytest.approx(weights[key], abs=1e-4)
+                n_keys += 1
+        assert {k for m in keyed for k in m["shape_keys"]} == set(weights)  # every shape reaches a mesh
+    assert n_keys >= 3 * 2 * 320
+    # the evaluated heads (and bodies) of every character are the stage's baked points
+    compared = assert_posed_like_usdskel(stage_path, got)
+    assert compared == sum(u["owner"] is not None for u in facts["meshes"].values())
 
 
-def test_blender_clamps_blend_shape_weights_to_its_slider_range_without_the_workaround(builds):
-    """Recorded, not wished away: Blender's default shape-key range [0, 1] clamps the imported
-    weights (the curves keep them); docs/reliability.md gives the one-line workaround."""
-    got = blender_import(builds["blendshapes"])
-    keyed = [m for m in got["meshes"] if m["shape_keys"]]
-    outside = [(k, m["shape_key_curves"][k]) for m in keyed for k in m["shape_keys"]
-               if not 0 <= m["shape_key_curves"][k] <= 1]
-    assert all(min(max(curve, 0.0), 1.0) == pytest.approx(m["shape_keys"][k], abs=1e-5)
-               for m in keyed for k, curve in m["shape_key_curves"].items())
-    assert outside  # θ holds negative coefficients: some weights are outside [0, 1]
+def test_blender_still_clamps_weights_outside_its_slider_range(builds, tmp_path):
+    """Why the weights are split into [0, 1] pairs: a weight outside [0, 1] (written into a copy of
+    the stage) is clamped by Blender's default slider range; ``--widen-sliders`` (for stages of
+    other tools) keeps it. A Blender that stops clamping shows up here."""
+    import shutil
+
+    from pxr import Usd, UsdSkel, Vt
+
+    source = builds["blendshapes"].parent
+    copy = tmp_path / "signed"
+    shutil.copytree(source, copy, ignore=shutil.ignore_patterns("glb", "*.glb"))
+    stage = Usd.Stage.Open(str(copy / builds["blendshapes"].name))
+    anim = UsdSkel.Animation(stage.GetPrimAtPath(f"/World/Characters/{CHARACTERS[0]}/{CHARACTERS[0]}_pose"))
+    names = list(anim.GetBlendShapesAttr().Get())
+    weights = np.array(anim.GetBlendShapeWeightsAttr().Get(0.0))
+    weights[:2] = 1.5, -0.5  # r0_c00_pos, r0_c00_neg
+    for time in (Usd.TimeCode.Default(), Usd.TimeCode(0.0)):
+        anim.GetBlendShapeWeightsAttr().Set(Vt.FloatArray.FromNumpy(weights.astype(np.float32)), time)
+    stage.GetRootLayer().Save()
+    for flags, expect in (((), (1.0, 0.0)), (("--widen-sliders",), (1.5, -0.5))):
+        got = blender_import(copy / builds["blendshapes"].name, *flags)
+        skin = next(m for m in got["meshes"] if CHARACTERS[0] in m["ancestors"] and names[0] in m["shape_keys"])
+        assert (skin["shape_keys"][names[0]], skin["shape_keys"][names[1]]) == pytest.approx(expect, abs=1e-5)
+        assert (skin["shape_key_curves"][names[0]], skin["shape_key_curves"][names[1]]) == pytest.approx((1.5, -0.5))
 
 
 def test_every_glb_of_a_build_passes_the_khronos_validator(builds):

@@ -95,9 +95,18 @@ def test_scene_stage_layout_and_validation(crowd, tmp_path, fmt):
 
 
 def test_blendshape_mode_bakes_to_the_mesh_points(crowd, model, tmp_path):
+    """Baked blend-shape heads equal mesh mode's, also for a character whose coefficients go past
+    the default 6 SD scale (its shapes' scale is raised, nothing is clamped)."""
+    from dataclasses import replace
+
     from pxr import Usd
 
+    from crowdgen.export.usd import BLEND_SHAPE_SCALE
+
     template, chars = crowd
+    theta = chars[0].theta.copy()
+    theta[[5, 47]] = 7.3, -9.6  # r0_c05, r1_c07: beyond 6 SD
+    chars = [replace(chars[0], theta=theta, parts=_parts(model, theta))] + chars[1:]
     write_scene_usd(chars, tmp_path / "mesh", template=template, fmt="usda")
     write_scene_usd(chars, tmp_path / "bs", template=template, fmt="usda", mode="blendshapes", model=model)
     assert validate_usd(tmp_path / "bs" / "scene.usda") == []
@@ -113,8 +122,71 @@ def test_blendshape_mode_bakes_to_the_mesh_points(crowd, model, tmp_path):
         assert np.abs(points - ref).max() < 1e-5  # float32 rounding only
         if part == "skin":
             assert np.abs(rest - ref).max() > 1e-3  # the weights did move the mean head
+    shapes = head.GetPrimAtPath("/Head/skin").GetChildren()
+    scales = {s.GetName(): s.GetCustomDataByKey("crowdgen:scale") for s in shapes}
+    assert scales["r0_c05_pos"] == 8.0 and scales["r0_c05_neg"] == -8.0 and scales["r1_c07_pos"] == 10.0
+    assert scales["r0_c04_pos"] == BLEND_SHAPE_SCALE
     write_scene_usd(chars, tmp_path / "bsz", template=template, fmt="usdz", mode="blendshapes", model=model)
     assert validate_usd(tmp_path / "bsz" / "scene.usdz") == []
+    assert_weights_in_unit_range(tmp_path / "bsz" / "scene.usdz", chars, model)
+
+
+def _parts(model, theta):
+    from crowdgen.export import face_parts
+
+    v, t = model.decode(theta)
+    return face_parts(model, v, t)
+
+
+def assert_weights_in_unit_range(path, chars, model):
+    """Every blend-shape weight of the stage (default and time 0) is in [0, 1], each coefficient
+    is a ``_pos``/``_neg`` pair of which one weight is 0, and the weights give θ back."""
+    from pxr import Usd, UsdSkel
+
+    from crowdgen.export.usd import geometry_coefficients
+
+    stage = Usd.Stage.Open(str(path))
+    anims = [UsdSkel.Animation(p) for p in stage.Traverse()
+             if p.IsA(UsdSkel.Animation) and UsdSkel.Animation(p).GetBlendShapesAttr().HasValue()]
+    assert len(anims) == len(chars)
+    n_regions = model.theta_size // (2 * model.n_components)
+    for anim in anims:
+        names = list(anim.GetBlendShapesAttr().Get())
+        assert len(names) == 2 * n_regions * model.n_components
+        assert names[0::2] == [n[:-4] + "_pos" for n in names[1::2]] and names[1].endswith("_neg")
+        for time in (Usd.TimeCode.Default(), Usd.TimeCode(0.0)):
+            w = np.array(anim.GetBlendShapeWeightsAttr().Get(time))
+            assert len(w) == len(names) and ((w >= 0) & (w <= 1)).all()
+            assert (np.minimum(w[0::2], w[1::2]) == 0).all()
+    for ch in chars:
+        assert np.abs(geometry_coefficients(path, ch.name) - ch.theta[:len(ch.theta) // 2]).max() < 1e-5
+
+
+def test_blend_shape_weights_are_in_unit_range_and_refused_outside(model):
+    from crowdgen.body.usd import check_blend_shape_weights
+    from crowdgen.errors import CrowdgenError
+    from crowdgen.export.usd import (blend_shape_scales, decode_blend_shape_weights,
+                                     encode_blend_shape_weights)
+
+    rng = np.random.default_rng(0)
+    thetas = [rng.normal(0, 2, model.theta_size) for _ in range(20)]
+    scales = blend_shape_scales(model, thetas)
+    assert scales.min() == 6.0 and scales.max() == np.ceil(max(np.abs(t[:320]).max() for t in thetas))
+    for theta in thetas:
+        v, _ = model.split_theta(theta)
+        w = encode_blend_shape_weights(v, scales)
+        assert w.dtype == np.float32 and w.min() >= 0 and w.max() <= 1
+        assert np.abs(decode_blend_shape_weights(w, scales) - v).max() < 1e-5
+    with pytest.raises(CrowdgenError, match="beyond its blend-shape scale"):
+        encode_blend_shape_weights(v * 10, scales)
+    bad = thetas[0].copy()
+    bad[3] = np.nan
+    with pytest.raises(CrowdgenError, match="NaN"):
+        blend_shape_scales(model, [bad])
+    assert check_blend_shape_weights([0.0, 0.5, 1.0]).tolist() == [0.0, 0.5, 1.0]
+    for values in ([1.5], [-0.01], [np.nan]):
+        with pytest.raises(CrowdgenError, match="outside"):
+            check_blend_shape_weights(values)
 
 
 @pytest.mark.parametrize("fmt", FORMATS)

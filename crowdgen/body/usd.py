@@ -41,12 +41,28 @@ def _material(stage, path: str, colour, texture: str | None, wrap: str = "clamp"
     return _define_material(stage, path, texture, colour, wrap)
 
 
+def check_blend_shape_weights(weights) -> np.ndarray:
+    """``weights`` as float32 after checking each is a number in [0, 1]: the range of
+    Blender's shape-key sliders (it clamps imported values to it) and of game engines'
+    blend-shape / morph-target weights. Signed or larger coefficients are split into
+    shapes of their own (``crowdgen.export.usd.encode_blend_shape_weights``)."""
+    values = np.asarray(weights, dtype=np.float32)
+    bad = ~((values >= 0.0) & (values <= 1.0))
+    if bad.any():
+        raise CrowdgenError(f"{int(bad.sum())} blend-shape weights outside [0, 1] (first: "
+                            f"{float(values[bad][0])}); DCCs and engines clamp them")
+    return values
+
+
 def write_skeleton(stage, path: str, body, *, skel_name: str = "Skel", anim_name: str = "Pose",
-                   blend_shapes: tuple[list[str], np.ndarray] | None = None):
+                   blend_shapes: tuple[list[str], np.ndarray] | None = None, time_samples: bool = False):
     """The Skeleton (rest = bind pose) at ``<path>/<skel_name>`` and, for a non-rest pose
-    or when ``blend_shapes`` = (names, weights) is given, its SkelAnimation
-    ``<path>/<anim_name>`` (blend-shape weights authored as default and at time 0, the
-    form Blender's importer reads as shape-key values)."""
+    or when ``blend_shapes`` = (names, weights in [0, 1]) is given, its SkelAnimation
+    ``<path>/<anim_name>``. Weights are authored as default and at time 0, and so are the
+    joint transforms with ``time_samples``: Blender's importer reads joint transforms only
+    from time samples (without them it leaves the armature in its rest pose). Stages
+    for DCCs (the crowd stage, :func:`write_character_usd`) set it; baking such a stage
+    (``UsdSkel.BakeSkinning``) writes the skinned points at time 0, not as defaults."""
     from pxr import UsdSkel, Vt
 
     sk = body.skeleton
@@ -61,13 +77,21 @@ def write_skeleton(stage, path: str, body, *, skel_name: str = "Skel", anim_name
         if body.params.pose != "rest":
             anim.CreateJointsAttr(joints)
             q = quaternions(sk.local[:, :3, :3])  # x, y, z, w: the memory order of GfQuatf
-            anim.CreateTranslationsAttr(Vt.Vec3fArray.FromNumpy(sk.local[:, :3, 3].astype(np.float32)))
-            anim.CreateRotationsAttr(Vt.QuatfArray.FromNumpy(q.astype(np.float32)))
-            anim.CreateScalesAttr(Vt.Vec3hArray.FromNumpy(np.ones((len(joints), 3), dtype=np.float16)))
+            for attr, value in ((anim.CreateTranslationsAttr(), Vt.Vec3fArray.FromNumpy(
+                                    sk.local[:, :3, 3].astype(np.float32))),
+                                (anim.CreateRotationsAttr(), Vt.QuatfArray.FromNumpy(q.astype(np.float32))),
+                                (anim.CreateScalesAttr(), Vt.Vec3hArray.FromNumpy(
+                                    np.ones((len(joints), 3), dtype=np.float16)))):
+                attr.Set(value)
+                if time_samples:
+                    attr.Set(value, 0.0)
         if blend_shapes is not None:
             names, weights = blend_shapes
+            values = check_blend_shape_weights(weights)
+            if len(values) != len(names):
+                raise CrowdgenError(f"{len(values)} blend-shape weights for {len(names)} shapes")
             anim.CreateBlendShapesAttr(list(names))
-            values = Vt.FloatArray.FromNumpy(np.asarray(weights, dtype=np.float32))
+            values = Vt.FloatArray.FromNumpy(values)
             attr = anim.CreateBlendShapeWeightsAttr()
             attr.Set(values)
             attr.Set(values, 0.0)
@@ -89,7 +113,7 @@ def prim_names(name: str | None) -> dict[str, str]:
 def write_body_usd(stage, prim_path: str, body, material_paths: Mapping[str, str] | None = None,
                    texture_paths: Mapping[str, str] | None = None, *, name: str | None = None,
                    blend_shapes: tuple[list[str], np.ndarray] | None = None, extent_body=None,
-                   skel_name: str | None = None):
+                   skel_name: str | None = None, time_samples: bool = False):
     """Author ``body`` at ``prim_path`` (see the module docstring); returns the SkelRoot.
 
     ``material_paths`` maps part names to existing Material prims to bind (shared
@@ -98,7 +122,8 @@ def write_body_usd(stage, prim_path: str, body, material_paths: Mapping[str, str
     to the layer). ``name`` names the children after a character (:func:`prim_names`);
     ``blend_shapes`` (names, weights) go on the SkelAnimation; ``extent_body`` (default
     ``body``) gives the SkelRoot's extentsHint; ``skel_name`` overrides the Skeleton's
-    name (a skeleton that a referenced asset defines). Caller sets the stage's up axis (Y)
+    name (a skeleton that a referenced asset defines); ``time_samples`` authors the pose at
+    time 0 as well (:func:`write_skeleton`: what Blender reads). Caller sets the stage's up axis (Y)
     and metersPerUnit (1).
     """
     from pxr import Gf, Sdf, UsdGeom, UsdShade, UsdSkel, Vt
@@ -109,7 +134,7 @@ def write_body_usd(stage, prim_path: str, body, material_paths: Mapping[str, str
     names["skel"] = skel_name or names["skel"]
     root = UsdSkel.Root.Define(stage, prim_path)
     skel = write_skeleton(stage, prim_path, body, skel_name=names["skel"], anim_name=names["anim"],
-                          blend_shapes=blend_shapes)
+                          blend_shapes=blend_shapes, time_samples=time_samples)
     for part, joints, weights in zip(body.parts, body.joints, body.weights):
         name = part.name
         mesh = UsdGeom.Mesh.Define(stage, f"{prim_path}/{names['mesh'].format(part=name)}")
@@ -162,7 +187,9 @@ def write_blend_shapes(stage, prim_path: str, body, shapes) -> list[str]:
     Each becomes a ``UsdSkel.BlendShape`` under every part of ``<prim>`` that
     carries head vertices (skin, eyes, teeth), bound with ``skel:blendShapes``.
     Weights go on a SkelAnimation (``blendShapes`` = the returned names, in order;
-    for a posed body, on ``<prim>/Pose``). Returns the shape names.
+    for a posed body, on ``<prim>/Pose``), each in [0, 1] (:func:`check_blend_shape_weights`;
+    a shape that must move both ways is two shapes, ``+offsets`` and ``−offsets``, as the
+    crowd stage's ``_pos`` / ``_neg``). Returns the shape names.
     """
     from pxr import UsdSkel, Vt
 
@@ -211,8 +238,10 @@ def write_character_usd(path: str | os.PathLike, body, *, name: str = "Character
     stage = Usd.Stage.CreateInMemory()
     UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
     UsdGeom.SetStageMetersPerUnit(stage, 1.0)
-    root = write_body_usd(stage, f"/{name}", body, texture_paths=textures)
+    root = write_body_usd(stage, f"/{name}", body, texture_paths=textures, time_samples=True)
     stage.SetDefaultPrim(root.GetPrim())
+    stage.SetStartTimeCode(0)  # the pose (if any) is sampled at time 0
+    stage.SetEndTimeCode(0)
     stage.GetRootLayer().Export(str(path))
     return path
 

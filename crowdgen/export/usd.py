@@ -45,6 +45,15 @@ TEXTURE_DIR = "textures"
 #: Parts whose looks a crowd shares (one look per distinct texture: the eyes of one iris colour);
 #: every other part's look is per character.
 SHARED_PARTS = ("eyes", "teeth")
+#: Blend-shape mode authors every weight in [0, 1] (Blender's shape-key slider range, the
+#: convention of game engines): θ's geometry coefficient ``v[r, c]`` (population SDs, either
+#: sign) drives two shapes, ``r{r}_c{c:02d}_pos`` with offsets ``+s · sdev · basis`` and
+#: ``_neg`` with ``−s · sdev · basis``, weights ``max(v, 0) / s`` and ``max(−v, 0) / s``.
+#: ``s`` is this many SDs unless a character of the stage goes further on that component
+#: (then its |v| rounded up to a whole SD): nothing is ever clamped.
+BLEND_SHAPE_SCALE = 6.0
+#: Suffixes of the two shapes of a coefficient and their signs.
+BLEND_SHAPE_SIGNS = (("pos", 1.0), ("neg", -1.0))
 
 
 def _pxr():
@@ -493,7 +502,8 @@ def write_scene_usd(characters: Sequence[StageCharacter], out_dir: str | os.Path
     if mode == "blendshapes":
         if model is None:
             raise CrowdgenError("blend-shape mode needs the face model")
-        asset = BodyAsset(model) if with_body else HeadAsset(model)
+        scales = blend_shape_scales(model, [c.theta for c in characters if c.theta is not None])
+        asset = BodyAsset(model, scales=scales) if with_body else HeadAsset(model, scales)
         layers[BODY_ASSET_STEM if with_body else HEAD_ASSET_STEM] = asset.stage()
     asset_path = f"./{BODY_ASSET_STEM if with_body else HEAD_ASSET_STEM}.usdc"
 
@@ -523,7 +533,7 @@ def write_scene_usd(characters: Sequence[StageCharacter], out_dir: str | os.Path
             else:
                 _author_character_meshes(stage, root, ch.name, ch.parts, texture_paths[ch.name], shared_materials)
             points.append(ch.bounds() @ m[:3, :3].T + m[:3, 3])
-        if asset is not None:
+        if asset is not None or with_body:  # poses and weights are sampled at time 0
             stage.SetStartTimeCode(0)
             stage.SetEndTimeCode(0)
         _author_camera(stage, np.concatenate(points) if points else np.zeros((1, 3)))
@@ -540,27 +550,101 @@ def _author_body(stage, root: str, ch: StageCharacter, textures: dict[str, str],
     UsdGeom = _pxr()[4]
     UsdGeom.Scope.Define(stage, f"{root}/Looks")
     write_body_usd(stage, root, ch.body, {p: str(m.GetPath()) for p, m in shared_materials.items()}, textures,
-                   name=ch.name)
+                   name=ch.name, time_samples=True)
 
 
 # ------------------------------------------------------- blend-shape head
+def blend_shape_scales(model, thetas: Sequence[np.ndarray] = (), base: float = BLEND_SHAPE_SCALE) -> np.ndarray:
+    """(regions, components) scale ``s`` of every coefficient's pair of shapes, in SDs:
+    ``base``, raised to ``ceil(max |v|)`` where a θ of ``thetas`` goes beyond it, so every
+    weight ``|v| / s`` is in [0, 1]. A θ with a NaN or infinite coefficient is refused."""
+    from crowdgen.face.regions import REGIONS
+
+    scales = np.full((len(REGIONS), model.n_components), float(base))
+    for theta in thetas:
+        v, _ = model.split_theta(theta)
+        if not np.isfinite(v).all():
+            raise CrowdgenError("θ holds a NaN or infinite geometry coefficient: no blend-shape weight for it")
+        scales = np.maximum(scales, np.ceil(np.abs(v)))
+    return scales
+
+
+def encode_blend_shape_weights(v: np.ndarray, scales: np.ndarray) -> np.ndarray:
+    """Weights in [0, 1] of coefficients ``v`` (regions, components), in the order of
+    :attr:`HeadAsset.shape_names`: for each coefficient its ``_pos`` then its ``_neg`` weight."""
+    v, scales = np.asarray(v, dtype=np.float64), np.asarray(scales, dtype=np.float64)
+    if v.shape != scales.shape:
+        raise CrowdgenError(f"{v.shape} coefficients for {scales.shape} blend-shape scales")
+    if not np.isfinite(v).all() or (np.abs(v) > scales).any():
+        worst = float(np.nanmax(np.abs(v) / scales)) if np.isfinite(v).all() else float("nan")
+        raise CrowdgenError(f"a geometry coefficient is beyond its blend-shape scale (|v| / s = {worst:.3g}): "
+                            "the stage's scales come from blend_shape_scales over its characters")
+    pairs = np.stack([np.maximum(v, 0.0), np.maximum(-v, 0.0)], axis=-1) / scales[..., None]
+    return pairs.ravel().astype(np.float32)
+
+
+def decode_blend_shape_weights(weights: np.ndarray, scales: np.ndarray) -> np.ndarray:
+    """The coefficients ``v`` (regions, components) back from :func:`encode_blend_shape_weights`'s
+    weights: ``v = s · (w_pos − w_neg)``."""
+    scales = np.asarray(scales, dtype=np.float64)
+    pairs = np.asarray(weights, dtype=np.float64).reshape(*scales.shape, 2)
+    return scales * (pairs[..., 0] - pairs[..., 1])
+
+
+def geometry_coefficients(path: str | os.PathLike, character: str) -> np.ndarray:
+    """θ's geometry coefficients ``v`` (regions × components, flattened: θ's first half) of a
+    character, read back from a blend-shape stage: every shape of the character's head meshes
+    carries customData ``crowdgen = {coefficient: "r{r}_c{c:02d}", scale: ±s}`` (its offsets are
+    ``scale`` SDs of that component), and ``v = Σ weight · scale`` over the coefficient's shapes."""
+    from pxr import Usd, UsdSkel
+
+    stage = Usd.Stage.Open(str(path))
+    root = stage.GetPrimAtPath(f"/World/Characters/{prim_name(character)}")
+    if not root:
+        raise CrowdgenError(f"no character {character!r} in the stage", where=str(path))
+    scale, coefficient, weights = {}, {}, None
+    for prim in Usd.PrimRange(root):
+        if prim.IsA(UsdSkel.BlendShape):
+            data = prim.GetCustomDataByKey("crowdgen") or {}
+            if "coefficient" in data:
+                coefficient[prim.GetName()], scale[prim.GetName()] = data["coefficient"], float(data["scale"])
+        elif prim.IsA(UsdSkel.Animation) and UsdSkel.Animation(prim).GetBlendShapesAttr().HasValue():
+            anim = UsdSkel.Animation(prim)
+            weights = dict(zip(anim.GetBlendShapesAttr().Get(), anim.GetBlendShapeWeightsAttr().Get(0.0)))
+    if weights is None or not coefficient:
+        raise CrowdgenError(f"character {character!r} has no face blend shapes (a mesh-mode stage?)", where=str(path))
+    rc = {shape: tuple(int(x) for x in name[1:].split("_c")) for shape, name in coefficient.items()}
+    v = np.zeros((max(r for r, _ in rc.values()) + 1, max(c for _, c in rc.values()) + 1))
+    for shape, w in weights.items():
+        if shape not in rc:
+            raise CrowdgenError(f"blend shape {shape!r} of {character!r} has no crowdgen:coefficient", where=str(path))
+        v[rc[shape]] += float(w) * scale[shape]
+    return v.ravel()
+
+
 class HeadAsset:
     """The shared head: a SkelRoot with one joint and per-part meshes whose blend
-    shapes are the region PCA geometry bases, one shape per (region, component).
+    shapes are the region PCA geometry bases, two shapes per (region, component).
 
-    Shape ``r{r}_c{c:02d}`` moves the vertices of region r by ``basis[:, c] · sdev[c]``
-    (metres), so its weight is θ's geometry coefficient ``v[r, c]`` (in SDs) and the
-    skinned points are ``mean + basis @ (v_r · sdev)`` — ``model.decode_geometry(θ)``.
+    Coefficient ``v[r, c]`` (θ's, in SDs) drives ``r{r}_c{c:02d}_pos``, offsets
+    ``+s · basis[:, c] · sdev[c]`` (metres), and ``r{r}_c{c:02d}_neg``, offsets
+    ``−s · basis[:, c] · sdev[c]``, with weights ``max(v, 0) / s`` and ``max(−v, 0) / s``,
+    all in [0, 1] (``s`` = ``scales[r, c]``, :func:`blend_shape_scales`). The skinned
+    points are ``mean + basis @ (v_r · sdev)`` — ``model.decode_geometry(θ)``.
     """
 
-    def __init__(self, model):
+    def __init__(self, model, scales: np.ndarray | None = None):
         from crowdgen.export.parts import METRES_PER_UNIT
         from crowdgen.face.regions import REGIONS
         from crowdgen.face.topology import split_by_uv
 
         self.model = model
         m = model.n_components
-        self.shape_names = [f"r{r}_c{c:02d}" for r in range(len(REGIONS)) for c in range(m)]
+        self.scales = blend_shape_scales(model) if scales is None else np.asarray(scales, dtype=np.float64)
+        if self.scales.shape != (len(REGIONS), m) or not (self.scales > 0).all():
+            raise CrowdgenError(f"blend-shape scales must be ({len(REGIONS)}, {m}) positive numbers")
+        self.coefficient_names = [f"r{r}_c{c:02d}" for r in range(len(REGIONS)) for c in range(m)]
+        self.shape_names = [f"{n}_{suffix}" for n in self.coefficient_names for suffix, _ in BLEND_SHAPE_SIGNS]
         n = len(model.v0)
         mean = np.empty((n, 3))
         region_of = np.empty(n, dtype=np.int64)
@@ -572,10 +656,10 @@ class HeadAsset:
             region_of[idx], slot[idx] = r, np.arange(len(idx))
             basis = model.arrays[f"pca_geom_basis_{r}"].astype(np.float64)
             sdev = model.arrays[f"pca_geom_sdev_{r}"].astype(np.float64)
-            offsets.append((basis * sdev).reshape(len(idx), 3, m) * METRES_PER_UNIT)  # (n_r, 3, m)
+            offsets.append((basis * sdev).reshape(len(idx), 3, m) * METRES_PER_UNIT)  # (n_r, 3, m): one SD
         self.mean_dm = mean  # the PCA mean head (decimetres, head-model rows)
         self.sources = {}  # head-model row of each vertex of a part
-        self.parts = []
+        self.parts = []  # (part, mean points m, triangles, uv, [(shape, vertices, offsets m, coefficient, ±s)])
         for pname, index in PARTS:
             sel = model.triangle_part == index
             src, uv_index, tris = split_by_uv(model.triangles[sel], model.triangle_uv[sel])
@@ -587,14 +671,17 @@ class HeadAsset:
             for r in np.unique(region_of[src]):
                 k = np.flatnonzero(region_of[src] == r)
                 block = offsets[r][slot[src[k]]]  # (len(k), 3, m)
-                shapes += [(f"r{r}_c{c:02d}", k, block[:, :, c]) for c in range(m)]
+                for c in range(m):
+                    for suffix, sign in BLEND_SHAPE_SIGNS:
+                        scale = sign * float(self.scales[r, c])
+                        shapes.append((f"r{r}_c{c:02d}_{suffix}", k, block[:, :, c] * scale, f"r{r}_c{c:02d}", scale))
             self.sources[pname] = src
             self.parts.append((pname, mean[src] * METRES_PER_UNIT, tris, uv, shapes))
 
     def weights(self, theta: np.ndarray) -> np.ndarray:
-        """Blend-shape weights of one character, in :attr:`shape_names` order."""
+        """Blend-shape weights of one character, in :attr:`shape_names` order, all in [0, 1]."""
         v, _ = self.model.split_theta(theta)
-        return v.ravel().astype(np.float32)
+        return encode_blend_shape_weights(v, self.scales)
 
     def stage(self):
         """The head asset stage: ``/Head`` SkelRoot (default prim), ``/Head/Skel``, meshes."""
@@ -634,10 +721,11 @@ class HeadAsset:
                     Vt.FloatArray.FromNumpy(weights.astype(np.float32).ravel()))
             binding.CreateGeomBindTransformAttr(Gf.Matrix4d(1.0) if geom_bind is None else _gf_matrix(geom_bind))
             targets = []
-            for sname, k, offs in shapes:
+            for sname, k, offs, coefficient, scale in shapes:
                 shape = UsdSkel.BlendShape.Define(stage, f"{path}/{sname}")
                 shape.CreateOffsetsAttr(Vt.Vec3fArray.FromNumpy(offs.astype(np.float32)))
                 shape.CreatePointIndicesAttr(Vt.IntArray.FromNumpy(k.astype(np.int32)))
+                _set_custom_data(shape.GetPrim(), {"coefficient": coefficient, "scale": scale})
                 targets.append(shape.GetPath())
             binding.CreateBlendShapesAttr([s[0] for s in shapes])
             binding.CreateBlendShapeTargetsRel().SetTargets(targets)
@@ -653,7 +741,9 @@ class HeadAsset:
         head.GetReferences().AddReference(asset_path)
         anim = UsdSkel.Animation.Define(stage, f"{head_path}/Anim")
         anim.CreateBlendShapesAttr(self.shape_names)
-        weights = Vt.FloatArray.FromNumpy(self.weights(ch.theta))
+        from crowdgen.body.usd import check_blend_shape_weights
+
+        weights = Vt.FloatArray.FromNumpy(check_blend_shape_weights(self.weights(ch.theta)))
         attr = anim.CreateBlendShapeWeightsAttr()
         attr.Set(weights)
         attr.Set(weights, 0.0)  # a time sample: what Blender's importer reads as shape-key values
@@ -674,9 +764,9 @@ class BodyAsset:
     ``/Body`` (SkelRoot, default prim) holds ``Skel`` — the game-engine rig, bound at a
     reference body (default macro, mean head, rest pose) — and the head meshes
     ``head_skin``, ``head_eyes``, ``head_teeth`` at the PCA mean head with the face blend
-    shapes of :class:`HeadAsset` (shape ``r{r}_c{c:02d}``, weight = θ's ``v[r, c]``) and the
-    rig's skin weights of the head vertices. The heavy part of a character (320 shapes)
-    is authored once.
+    shapes of :class:`HeadAsset` (shapes ``r{r}_c{c:02d}_pos`` / ``_neg``, weights in [0, 1]
+    that give back θ's ``v[r, c]`` as ``s · (w_pos − w_neg)``) and the rig's skin weights of
+    the head vertices. The heavy part of a character (640 shapes) is authored once.
 
     A character references the asset and authors what is its own: the ``Skel``'s bind
     and rest transforms (its fitted skeleton), a ``<name>_pose`` SkelAnimation (its pose
@@ -686,11 +776,11 @@ class BodyAsset:
     Baked, the head is the character's synthesized head on its body, as in mesh mode.
     """
 
-    def __init__(self, model, body_model=None):
+    def __init__(self, model, body_model=None, scales: np.ndarray | None = None):
         from crowdgen.body.model import BodyParams, build_body, load_body_model
         from crowdgen.face.macro import Macro
 
-        self.head = HeadAsset(model)
+        self.head = HeadAsset(model, scales)
         self.shape_names = self.head.shape_names
         body_model = body_model or load_body_model()
         self.reference = build_body(Macro(), BodyParams(), self.head.mean_dm, 0, face_model=model, model=body_model)
@@ -737,7 +827,8 @@ class BodyAsset:
         body = ch.body
         write_body_usd(stage, root, body.without_head(), {p: str(m.GetPath()) for p, m in shared_materials.items()},
                        textures, name=ch.name, skel_name="Skel",
-                       blend_shapes=(self.shape_names, self.head.weights(ch.theta)), extent_body=body)
+                       blend_shapes=(self.shape_names, self.head.weights(ch.theta)), extent_body=body,
+                       time_samples=True)
         skin_mat = UsdShade.Material(stage.GetPrimAtPath(f"{root}/Looks/{ch.name}_skin_mat"))
         bind = _gf_matrix(self.head_bind(body))
         for pname, *_ in self.head.parts:
