@@ -79,13 +79,17 @@ def test_bad_resolution_is_refused(model):
         FaceRenderer(model, 5)
 
 
-def test_repeated_renders_reuse_compiled_shaders(renderer, face_arrays):
-    # pyrender keyed its shader cache by a ctypes pointer that never compares equal, so every
-    # render compiled new programs and leaked ~1-5 MB (crowdgen.render.gl_fixes)
+def test_repeated_renders_reuse_compiled_shaders_and_gl_storage(renderer, face_arrays):
+    # the GL context handle was a fresh ctypes pointer on every call, never equal to the last:
+    # pyrender compiled new programs on every render (1-5 MB each) and PyOpenGL's per-context
+    # storage grew a dictionary per call, slowing every lookup (crowdgen.render.gl_fixes)
+    import OpenGL.contextdata as contextdata
+
     vertices, texture = face_arrays
     renderer.render(vertices, texture)
     cache = renderer._renderer._renderer._program_cache._program_cache
-    size = len(cache)
+    size, storages = len(cache), len(contextdata.storedPointers) + len(contextdata.storedWeakPointers)
     for k in range(3):
         renderer.render(vertices + 1e-3 * k, texture)
     assert len(cache) == size
+    assert len(contextdata.storedPointers) + len(contextdata.storedWeakPointers) == storages

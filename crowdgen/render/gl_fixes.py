@@ -1,56 +1,47 @@
-"""A fix for pyrender 0.1.45's shader-program cache (the render memory leak).
+"""A fix for PyOpenGL's per-context storage under OSMesa/EGL (render leak and slowdown).
 
-pyrender keys compiled shader programs by ``(OpenGL.contextdata.getContext(),
-shader names, defines)``. On OSMesa (and EGL) that context is a fresh ctypes
-pointer object on every call, and ctypes pointers compare by identity, so the
-key never matches: **every render compiled and kept new shader programs**. On
-this machine that was +0.83 MB of resident memory per render of an unchanged
-scene (400 renders: 228 → 558 MB) plus a shader compile each time; long-lived
-crowd workers grew without bound.
+``OpenGL.contextdata.getContext()`` returns the current context as a ctypes
+pointer object, a *fresh* one on every call. ctypes pointers hash by address but
+compare by identity, so every dictionary keyed by them misses:
 
-:func:`install` replaces ``ShaderProgramCache.get_program`` with a version that
-keys by the context's address (an int), so each program is compiled once per
-context. It is idempotent and applied when :mod:`crowdgen.render.renderer` is
-imported; ``benchmarks/bench_face_model.py`` prints the memory per render.
+* pyrender keys its compiled shader programs by it, so **every render compiled
+  and kept new shader programs**: +0.83 MB resident per render of an unchanged
+  scene (400 renders: 228 → 558 MB), +5.3 MB and ~50 ms per realistic face render;
+* PyOpenGL's own ``contextdata`` storage (``setValue``, used whenever GL keeps a
+  reference to a Python array) added a new per-context dictionary on each call,
+  all with the same hash, so each lookup walked all of them: a render slowed from
+  30 to 41 ms over 300 renders and kept slowing down.
+
+:func:`install` makes ``getContext`` return the context's address (an int), so
+both caches key by a stable value. It is idempotent; the renderers call it
+before they create a GL context. ``benchmarks/bench_face_model.py`` prints the
+memory per render and ``tests/test_render.py`` checks both caches stay flat.
 """
 from __future__ import annotations
 
 import ctypes
-import os
 
 
-def context_key() -> int:
-    """A stable, hashable id of the current OpenGL context (its address)."""
-    import OpenGL.contextdata
-
-    ctx = OpenGL.contextdata.getContext()
+def as_key(context):
+    """A stable, hashable id for a GL context handle (its address when it is a pointer)."""
+    if context is None or isinstance(context, int):
+        return context
     try:
-        return int(ctypes.cast(ctx, ctypes.c_void_p).value or 0)
+        return int(ctypes.cast(context, ctypes.c_void_p).value or 0)
     except (TypeError, ctypes.ArgumentError):
-        return hash(ctx)  # already a plain value (e.g. an int handle)
-
-
-def _get_program(self, vertex_shader, fragment_shader, geometry_shader=None, defines=None):
-    from pyrender.shader_program import ShaderProgram
-
-    defines = dict(defines or {})
-    files = [f for f in (vertex_shader, fragment_shader, geometry_shader) if f is not None]
-    key = (context_key(), tuple(os.path.basename(f) for f in files), tuple(sorted(defines.items())))
-    program = self._program_cache.get(key)
-    if program is None:
-        paths = [os.path.join(self.shader_dir, f) if f is not None else None
-                 for f in (vertex_shader, fragment_shader, geometry_shader)]
-        program = self._program_cache[key] = ShaderProgram(
-            vertex_shader=paths[0], fragment_shader=paths[1], geometry_shader=paths[2], defines=defines)
-    return program
+        return context
 
 
 def install() -> None:
-    """Patch pyrender's program cache (once)."""
-    from pyrender import shader_program
+    """Patch ``OpenGL.contextdata.getContext`` (once)."""
+    import OpenGL.contextdata as contextdata
 
-    cache_cls = shader_program.ShaderProgramCache
-    if getattr(cache_cls.get_program, "_crowdgen_fixed", False):
+    if getattr(contextdata.getContext, "_crowdgen_fixed", False):
         return
-    _get_program._crowdgen_fixed = True
-    cache_cls.get_program = _get_program
+    original = contextdata.getContext
+
+    def stable_get_context(context=None):
+        return as_key(original(context))
+
+    stable_get_context._crowdgen_fixed = True
+    contextdata.getContext = stable_get_context

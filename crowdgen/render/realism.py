@@ -238,6 +238,9 @@ def ambient_occlusion(points: np.ndarray, normals: np.ndarray, triangles: np.nda
     maps of the mesh (orthographic, one per direction), in [0, 1]."""
     import pyrender  # noqa: PLC0415
 
+    from crowdgen.render import gl_fixes  # noqa: PLC0415
+
+    gl_fixes.install()
     dirs = _sphere_directions(n_directions)
     centre = 0.5 * (points.min(axis=0) + points.max(axis=0))
     radius = float(np.linalg.norm(points - centre, axis=1).max()) * 1.02

@@ -90,7 +90,7 @@ class FaceRenderer:
 
         from crowdgen.render import gl_fixes
 
-        gl_fixes.install()  # else pyrender compiles (and leaks) shader programs on every render
+        gl_fixes.install()  # else every render compiles new shader programs and slows PyOpenGL's storage
         self._pyrender = pyrender
         self.model = model
         self.resolution = resolution
