@@ -39,7 +39,8 @@ def contact_sheet(entries: Sequence[dict], renders: Sequence[np.ndarray]) -> byt
     for ax, e, img in zip(axes.ravel(), entries, renders):
         ax.imshow(img)
         targets = e["impressions"]
-        scores = " ".join(f"{t[:5]} {e['scores_before'].get(t, float('nan')):.2f}→{e['scores_after'].get(t, float('nan')):.2f}"
+        # full type names for one target; several are shortened so that the title fits a tile
+        scores = " ".join(f"{t if len(targets) == 1 else t[:5]} {e['scores_before'].get(t, float('nan')):.2f}→{e['scores_after'].get(t, float('nan')):.2f}"
                           for t in targets) or "no target"
         ax.set_title(f"{e['name']}\n{_fmt_impressions(targets)}\n{scores}", fontsize=7)
     fig.tight_layout()
