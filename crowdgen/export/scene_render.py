@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from crowdgen.errors import CrowdgenError
+from crowdgen.face.topology import vertex_normals
 
 STAGE_NAMES = ("scene.usda", "scene.usdc", "scene.usdz")
 CAMERAS = ("characters", "stage")
@@ -57,16 +58,6 @@ def find_stage(path: str | os.PathLike) -> Path:
     if not path.is_file():
         raise CrowdgenError("no such stage or build folder", where=str(path))
     return path
-
-
-def _normals(points: np.ndarray, tris: np.ndarray) -> np.ndarray:
-    a, b, c = (points[tris[:, i]] for i in range(3))
-    fn = np.cross(b - a, c - a)
-    out = np.zeros_like(points)
-    for k in range(3):
-        np.add.at(out, tris[:, k], fn)
-    length = np.linalg.norm(out, axis=1, keepdims=True)
-    return np.where(length > 1e-12, out / np.maximum(length, 1e-12), (0.0, 1.0, 0.0))
 
 
 def _triangulate(counts: np.ndarray, indices: np.ndarray) -> np.ndarray:
@@ -169,7 +160,7 @@ def stage_meshes(path: str | os.PathLike) -> list[SceneMesh]:
         else:
             n = None
         if n is None:
-            n = _normals(world, tris)
+            n = vertex_normals(world, tris, fallback=(0.0, 1.0, 0.0))
         st = UsdGeom.PrimvarsAPI(prim).GetPrimvar("st")
         uv = None
         if st and st.GetInterpolation() in (UsdGeom.Tokens.vertex, UsdGeom.Tokens.varying):

@@ -117,12 +117,15 @@ def split_by_uv(triangles: np.ndarray, triangle_uv: np.ndarray) -> tuple[np.ndar
     return unique[:, 0], unique[:, 1], inverse.reshape(-1, 3)
 
 
-def vertex_normals(vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:
-    """Area-weighted unit vertex normals (vectorised)."""
+def vertex_normals(vertices: np.ndarray, triangles: np.ndarray, fallback=None) -> np.ndarray:
+    """Area-weighted unit vertex normals (vectorised).
+
+    Vertices with no (or degenerate) faces get ``fallback`` when one is given."""
     a, b, c = (vertices[triangles[:, i]] for i in range(3))
     face_n = np.cross(b - a, c - a)
     normals = np.zeros_like(vertices)
     for i in range(3):
         np.add.at(normals, triangles[:, i], face_n)
     length = np.linalg.norm(normals, axis=1, keepdims=True)
-    return normals / np.maximum(length, 1e-12)
+    unit = normals / np.maximum(length, 1e-12)
+    return unit if fallback is None else np.where(length > 1e-12, unit, fallback)
