@@ -1,9 +1,6 @@
 """Fast tests of crowdgen.body: the head carried exactly, the seam, weights, glTF skin, UsdSkel, presets."""
 from __future__ import annotations
 
-import json
-import struct
-
 import numpy as np
 import pytest
 
@@ -12,6 +9,7 @@ from crowdgen.body.gltf import body_gltf, write_body_glb
 from crowdgen.body.usd import validation_errors, write_character_usd
 from crowdgen.export.validate import validator_available
 from crowdgen.face import Face, Macro
+from gltf_reading import read_glb
 
 
 @pytest.fixture(scope="module")
@@ -85,23 +83,6 @@ def test_parts_weights_and_skeleton(character):
     assert 1.5 < body.metrics["height_m"] < 1.9
 
 
-def _read_glb(data: bytes):
-    magic, version, length = struct.unpack_from("<4sII", data)
-    assert (magic, version, length) == (b"glTF", 2, len(data))
-    n_json = struct.unpack_from("<I", data, 12)[0]
-    doc = json.loads(data[20:20 + n_json])
-    binary = data[28 + n_json:]
-    dtypes = {5126: np.float32, 5121: np.uint8, 5123: np.uint16, 5125: np.uint32}
-    widths = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT4": 16}
-
-    def accessor(i):
-        acc = doc["accessors"][i]
-        view = doc["bufferViews"][acc["bufferView"]]
-        raw = np.frombuffer(binary, dtypes[acc["componentType"]], acc["count"] * widths[acc["type"]],
-                            view["byteOffset"])
-        return raw.reshape(acc["count"], -1)
-
-    return doc, accessor
 
 
 def test_gltf_skin_round_trip(character):
@@ -110,7 +91,7 @@ def test_gltf_skin_round_trip(character):
     from crowdgen.body.skeleton import axis_angle, rigid, skin_points
 
     body = character["body"]
-    doc, accessor = _read_glb(glb_bytes(*body_gltf(body, "char_007")))
+    doc, accessor = read_glb(glb_bytes(*body_gltf(body, "char_007")))
     skin = doc["skins"][0]
     ibm = np.swapaxes(accessor(skin["inverseBindMatrices"]).reshape(-1, 4, 4), 1, 2).astype(np.float64)
     world = {}

@@ -14,6 +14,7 @@ from crowdgen.export.validate import validator_available
 from crowdgen.jobs import BuildOptions, build
 from crowdgen.jobs.preview import make_preview_job
 from crowdgen.recipe import parse_text
+from gltf_reading import read_glb
 
 PHRASE = "office: 1 silly man, 1 smart woman, 1 confident boss"
 NAMES = ("silly_man_0", "smart_woman_0", "confident_boss_0")
@@ -54,24 +55,6 @@ def bodies(builds, model):
     return out
 
 
-def read_glb(data: bytes):
-    """(JSON document, accessor(i) → (count, width) array) of GLB bytes."""
-    import struct
-
-    n_json = struct.unpack_from("<I", data, 12)[0]
-    doc = json.loads(data[20:20 + n_json])
-    binary = data[28 + n_json:]
-    dtypes = {5126: np.float32, 5121: np.uint8, 5123: np.uint16, 5125: np.uint32}
-    widths = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT4": 16}
-
-    def accessor(i):
-        acc = doc["accessors"][i]
-        view = doc["bufferViews"][acc["bufferView"]]
-        raw = np.frombuffer(binary, dtypes[acc["componentType"]], acc["count"] * widths[acc["type"]],
-                            view["byteOffset"])
-        return raw.reshape(acc["count"], -1)
-
-    return doc, accessor
 
 
 def _points(stage, path):
