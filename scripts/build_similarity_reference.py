@@ -41,20 +41,16 @@ def describe(scorer: RenderScorer, face, framing=None, sh=None) -> np.ndarray:
 def build(out: Path, n: int) -> None:
     model = load_face_model()
     t0 = time.perf_counter()
-    from crowdgen.reconstruct.fit import detect_landmarks, eye_frame, to_eye_frame
-    from crowdgen.errors import ImageError
+    from crowdgen.reconstruct.fit import detection_offset
 
     descs, offsets = [], []
     with RenderScorer(model) as scorer:
         for s in range(n):
             res = scorer.render(random_face(model, s))
             descs.append(extract_features(res.image, landmarks68=res.landmarks).descriptor)
-            try:
-                det = detect_landmarks(res.image)
-            except ImageError:
-                continue
-            _, axis, iod = eye_frame(res.landmarks)
-            offsets.append(to_eye_frame(det - res.landmarks, axis, iod))
+            offset = detection_offset(res.image, res.landmarks)
+            if offset is not None:
+                offsets.append(offset)
     desc = np.stack(descs)
     offset = np.mean(offsets, axis=0)
     pair = identity_distance(desc[:, None], desc[None])[np.triu_indices(n, 1)]

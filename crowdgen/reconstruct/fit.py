@@ -180,6 +180,17 @@ def from_eye_frame(vec: np.ndarray, axis: np.ndarray, iod: float) -> np.ndarray:
     return iod * (vec[:, :1] * axis + vec[:, 1:] * np.array([-axis[1], axis[0]]))
 
 
+def detection_offset(image: np.ndarray, landmarks: np.ndarray) -> np.ndarray | None:
+    """dlib's detections minus the given (68, 2) ``landmarks`` of a render, in the eye frame of
+    ``landmarks`` (IOD units); None when dlib finds no face."""
+    try:
+        det = detect_landmarks(image)
+    except ImageError:
+        return None
+    _, axis, iod = eye_frame(landmarks)
+    return to_eye_frame(det - landmarks, axis, iod)
+
+
 _BIAS: dict[tuple, np.ndarray] = {}
 
 
@@ -215,12 +226,9 @@ def detector_bias(model: FaceModel, n_faces: int = 16) -> np.ndarray:
         for seed in range(n_faces):
             face = random_face(model, 900_000 + seed)
             res = renderer.render(model.geometry(face), model.texture(face))
-            try:
-                det = detect_landmarks(res.image)
-            except ImageError:
-                continue
-            _, axis, iod = eye_frame(res.landmarks)
-            offsets.append(to_eye_frame(det - res.landmarks, axis, iod))
+            offset = detection_offset(res.image, res.landmarks)
+            if offset is not None:
+                offsets.append(offset)
     _BIAS[key] = np.mean(offsets, axis=0) if offsets else np.zeros((68, 2))
     return _BIAS[key]
 
