@@ -36,18 +36,23 @@ def save_checked_npz(path: str | os.PathLike, arrays: dict[str, np.ndarray], met
     arrs["sha256"] = np.array(digest(arrs))
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    for name in sorted(arrs):
+        if arrs[name].dtype == object:
+            raise ValueError(f"array {name!r} has dtype object (would need pickle)")
     tmp = path.with_name(path.name + f".tmp{os.getpid()}")
-    with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED) as zf:
-        for name in sorted(arrs):
-            if arrs[name].dtype == object:
-                raise ValueError(f"array {name!r} has dtype object (would need pickle)")
-            buf = io.BytesIO()
-            np.lib.format.write_array(buf, np.asarray(arrs[name], order="C"), allow_pickle=False)
-            info = zipfile.ZipInfo(name + ".npy", date_time=(1980, 1, 1, 0, 0, 0))
-            info.compress_type = zipfile.ZIP_DEFLATED
-            info.external_attr = 0o644 << 16
-            zf.writestr(info, buf.getvalue())
-    os.replace(tmp, path)
+    try:
+        with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED) as zf:
+            for name in sorted(arrs):
+                buf = io.BytesIO()
+                np.lib.format.write_array(buf, np.asarray(arrs[name], order="C"), allow_pickle=False)
+                info = zipfile.ZipInfo(name + ".npy", date_time=(1980, 1, 1, 0, 0, 0))
+                info.compress_type = zipfile.ZIP_DEFLATED
+                info.external_attr = 0o644 << 16
+                zf.writestr(info, buf.getvalue())
+        os.replace(tmp, path)
+    except BaseException:  # a full disk or an interrupt leaves no partial file behind
+        tmp.unlink(missing_ok=True)
+        raise
     return path
 
 

@@ -122,21 +122,27 @@ def _height_grid(key: int, model):
     """z(x, y) of the front skin around the brows: rays from the front on a 1 mm grid."""
     from scipy.interpolate import RegularGridInterpolator  # noqa: PLC0415
 
+    from crowdgen.face.derived import cached_arrays  # noqa: PLC0415
     from crowdgen.face.hair import _ray_far_hits  # noqa: PLC0415
 
     eye_y = float(model.arrays["anchor_eyes"][:, 1].mean())
     xs = np.arange(-0.80, 0.801, 0.01)
     ys = np.arange(eye_y - 0.05, eye_y + 0.45, 0.01)
-    gx, gy = np.meshgrid(xs, ys, indexing="ij")
-    skin_tris = model.v0[model.triangles[model.triangle_part == 0]]
-    near = ((skin_tris[:, :, 1].max(axis=1) > ys[0] - 0.1) & (skin_tris[:, :, 1].min(axis=1) < ys[-1] + 0.1)
-            & (skin_tris[:, :, 2].max(axis=1) > 0.4))
-    origins = np.column_stack([gx.ravel(), gy.ravel(), np.full(gx.size, 3.0)])
-    hit = _ray_far_hits(origins, np.tile([0.0, 0.0, -1.0], (gx.size, 1)), skin_tris[near], nearest=True)
-    z = (3.0 - hit).reshape(gx.shape)
-    bad = ~np.isfinite(z)
-    if bad.any():
-        z[bad] = np.nanmin(z)
+
+    def cast() -> dict[str, np.ndarray]:
+        gx, gy = np.meshgrid(xs, ys, indexing="ij")
+        skin_tris = model.v0[model.triangles[model.triangle_part == 0]]
+        near = ((skin_tris[:, :, 1].max(axis=1) > ys[0] - 0.1) & (skin_tris[:, :, 1].min(axis=1) < ys[-1] + 0.1)
+                & (skin_tris[:, :, 2].max(axis=1) > 0.4))
+        origins = np.column_stack([gx.ravel(), gy.ravel(), np.full(gx.size, 3.0)])
+        hit = _ray_far_hits(origins, np.tile([0.0, 0.0, -1.0], (gx.size, 1)), skin_tris[near], nearest=True)
+        z = (3.0 - hit).reshape(gx.shape)
+        bad = ~np.isfinite(z)
+        if bad.any():
+            z[bad] = np.nanmin(z)
+        return {"z": z}
+
+    z = cached_arrays(model, "brow_height_grid", cast, depends=(__name__, "crowdgen.face.hair"))["z"]
     return RegularGridInterpolator((xs, ys), z, bounds_error=False, fill_value=None)
 
 

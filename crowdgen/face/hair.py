@@ -161,6 +161,7 @@ def _ray_far_hits(origin: np.ndarray, dirs: np.ndarray, tris: np.ndarray, neares
 
 @lru_cache(maxsize=4)
 def _rig_cached(key: int, model) -> HeadRig:
+    from crowdgen.face.derived import cached_arrays  # noqa: PLC0415
     from crowdgen.face.topology import vertex_normals  # noqa: PLC0415
 
     v = model.v0
@@ -181,15 +182,20 @@ def _rig_cached(key: int, model) -> HeadRig:
     rel = tv - centre
     tri_phi = np.degrees(np.arctan2(rel[..., 0], rel[..., 2]))  # (F, 3)
     tri_theta = np.degrees(np.arccos(np.clip(rel[..., 1] / np.linalg.norm(rel, axis=2), -1, 1)))
-    radius = np.full((N_PHI + 1, N_THETA), np.nan)
-    near_pole = tri_theta.min(axis=1) < 12.0
-    wide = np.degrees(np.ptp(np.unwrap(np.radians(tri_phi), axis=1), axis=1)) > 20.0
-    for j, ph in enumerate(phi[:-1]):
-        dphi = np.abs(((tri_phi - ph) + 180.0) % 360.0 - 180.0)
-        cand = (dphi.min(axis=1) < 6.0) | near_pole | wide
-        dirs = _directions(np.full(N_THETA, ph), theta)
-        radius[j] = _ray_far_hits(centre, dirs, tv[cand])
-    radius[-1] = radius[0]
+
+    def cast() -> dict[str, np.ndarray]:
+        radius = np.full((N_PHI + 1, N_THETA), np.nan)
+        near_pole = tri_theta.min(axis=1) < 12.0
+        wide = np.degrees(np.ptp(np.unwrap(np.radians(tri_phi), axis=1), axis=1)) > 20.0
+        for j, ph in enumerate(phi[:-1]):
+            dphi = np.abs(((tri_phi - ph) + 180.0) % 360.0 - 180.0)
+            cand = (dphi.min(axis=1) < 6.0) | near_pole | wide
+            dirs = _directions(np.full(N_THETA, ph), theta)
+            radius[j] = _ray_far_hits(centre, dirs, tv[cand])
+        radius[-1] = radius[0]
+        return {"radius": radius}
+
+    radius = cached_arrays(model, "skull_radius_grid", cast, depends=(__name__,))["radius"]
     skin_idx = np.flatnonzero(skin)
     normals = vertex_normals(v, model.triangles[model.triangle_part == 0])[skin_idx]
     return HeadRig(centre, phi, theta, radius, brow_y, eye_y, chin_y, top_y, skin_idx,

@@ -19,6 +19,7 @@ strips, shading (SH diffuse × occlusion + a soft specular), composing the albed
 """
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -28,6 +29,7 @@ from scipy.spatial import cKDTree
 
 from crowdgen.face import brows as brows_mod
 from crowdgen.face import hair as hair_mod
+from crowdgen.face.derived import cached_arrays
 from crowdgen.face.model import Appearance
 from crowdgen.face.regions import REGIONS
 from crowdgen.face.texture import rasterize_uv, smooth_noise
@@ -169,17 +171,23 @@ def skin_overlay(model, app: Appearance) -> SkinOverlay:
 @lru_cache(maxsize=4)
 def _eye_directions(key: int, model) -> tuple[np.ndarray, np.ndarray]:
     """Texels of the eye texture and the direction of each from its eyeball's centre."""
-    sel = model.triangle_part == 1
-    tri_v = model.triangles[sel]
-    tri_uv = model.uvs[model.triangle_uv[sel]]
-    box = model.arrays["eye_uv_box"].astype(np.float64)
-    local = (tri_uv - box[:2]) / (box[2:] - box[:2])
-    flat, tri, bary = rasterize_uv(local, EYE_TEXTURE_SIZE)
-    v0 = model.v0
-    eyes = model.arrays["anchor_eyes"]
-    centre = np.where((v0[tri_v[tri, 0], 0] > 0)[:, None], eyes[0], eyes[1])
-    pos = np.einsum("pk,pkd->pd", bary, v0[tri_v[tri]]) - centre
-    return flat, pos / np.linalg.norm(pos, axis=1, keepdims=True)
+
+    def compute() -> dict[str, np.ndarray]:
+        sel = model.triangle_part == 1
+        tri_v = model.triangles[sel]
+        tri_uv = model.uvs[model.triangle_uv[sel]]
+        box = model.arrays["eye_uv_box"].astype(np.float64)
+        local = (tri_uv - box[:2]) / (box[2:] - box[:2])
+        flat, tri, bary = rasterize_uv(local, EYE_TEXTURE_SIZE)
+        v0 = model.v0
+        eyes = model.arrays["anchor_eyes"]
+        centre = np.where((v0[tri_v[tri, 0], 0] > 0)[:, None], eyes[0], eyes[1])
+        pos = np.einsum("pk,pkd->pd", bary, v0[tri_v[tri]]) - centre
+        return {"texels": flat, "directions": pos / np.linalg.norm(pos, axis=1, keepdims=True)}
+
+    out = cached_arrays(model, "eye_texel_directions", compute, params={"size": EYE_TEXTURE_SIZE},
+                        depends=(__name__, "crowdgen.face.texture"))
+    return out["texels"], out["directions"]
 
 
 @lru_cache(maxsize=32)
@@ -285,23 +293,31 @@ def ambient_occlusion(points: np.ndarray, normals: np.ndarray, triangles: np.nda
 
 @lru_cache(maxsize=8)
 def _ao_cached(key: int, model, style: str) -> tuple[np.ndarray, np.ndarray | None]:
-    from crowdgen.render.renderer import vertex_normals  # noqa: PLC0415
-
     v = model.v0
-    tris = [model.triangles]
-    pts = [v]
-    hair = hair_mod.build_hair(model, style, 0, (0.1, 0.1, 0.1)) if style != "auto" else None
-    if hair is not None:
-        tris.append(hair.triangles + len(v))
-        pts.append(hair.positions)
-    points = np.concatenate(pts)
-    triangles = np.concatenate(tris)
-    normals = np.concatenate([vertex_normals(v, model.triangles)] +
-                             ([vertex_normals(hair.positions, hair.triangles)] if hair is not None else []))
-    ao = ambient_occlusion(points, normals, triangles)
-    ao = ao / np.percentile(ao[: len(v)][model.part == 0], 95)
-    ao = np.clip(ao, 0, 1)
-    return ao[: len(v)], (ao[len(v):] if hair is not None else None)
+
+    def compute() -> dict[str, np.ndarray]:
+        from crowdgen.render.renderer import vertex_normals  # noqa: PLC0415
+
+        tris = [model.triangles]
+        pts = [v]
+        hair = hair_mod.build_hair(model, style, 0, (0.1, 0.1, 0.1)) if style != "auto" else None
+        if hair is not None:
+            tris.append(hair.triangles + len(v))
+            pts.append(hair.positions)
+        points = np.concatenate(pts)
+        triangles = np.concatenate(tris)
+        normals = np.concatenate([vertex_normals(v, model.triangles)] +
+                                 ([vertex_normals(hair.positions, hair.triangles)] if hair is not None else []))
+        ao = ambient_occlusion(points, normals, triangles)
+        ao = ao / np.percentile(ao[: len(v)][model.part == 0], 95)
+        return {"ao": np.clip(ao, 0, 1), "has_hair": np.array(hair is not None)}
+
+    out = cached_arrays(model, "ambient_occlusion", compute,
+                        params={"style": style, "directions": AO_DIRECTIONS, "resolution": AO_RESOLUTION,
+                                "gl_platform": os.environ.get("PYOPENGL_PLATFORM", "")},
+                        depends=(__name__, "crowdgen.face.hair", "crowdgen.render.renderer", "crowdgen.render.gl_fixes"))
+    ao = out["ao"]
+    return ao[: len(v)], (ao[len(v):] if bool(out["has_hair"]) else None)
 
 
 def occlusion(model, style: str) -> tuple[np.ndarray, np.ndarray | None]:
