@@ -115,6 +115,42 @@ def _dask_client(scheduler):
                             hint="start one with `dask scheduler` and workers with `dask worker ADDRESS`") from None
 
 
+_MALLOC_TUNED = False
+
+
+def _untrim_malloc() -> None:
+    """Give glibc malloc its usual thresholds back in a Dask worker.
+
+    Dask's nanny starts workers with ``MALLOC_TRIM_THRESHOLD_=65536``
+    (``distributed.nanny.pre-spawn-environ``). Setting it also freezes malloc's mmap
+    threshold at 128 KiB, so every array above that size is mmapped and unmapped
+    afresh, and a synthesis job ran 30% slower (2.05 s vs 1.55 s a job, 2 workers,
+    ``docs/performance.md``). Raising both thresholds at run time (``mallopt``) restores
+    the speed on any cluster, whoever started its workers. A no-op off glibc.
+    """
+    global _MALLOC_TUNED
+    if _MALLOC_TUNED:
+        return
+    _MALLOC_TUNED = True
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL("libc.so.6")
+        m_trim_threshold, m_top_pad, m_mmap_threshold = -1, -2, -3  # <malloc.h>
+        libc.mallopt(m_mmap_threshold, 32 * 1024 * 1024)
+        libc.mallopt(m_trim_threshold, 64 * 1024 * 1024)
+        libc.mallopt(m_top_pad, 16 * 1024 * 1024)
+    except (OSError, AttributeError):  # not glibc
+        pass
+
+
+def _dask_execute(fn: Callable, spec: JobSpec):
+    _untrim_malloc()
+    return execute(fn, spec)
+
+
 def _dask(fn: Callable, specs: Sequence[JobSpec], scheduler) -> Iterator[tuple[str, object]]:
     import uuid
 
@@ -122,7 +158,7 @@ def _dask(fn: Callable, specs: Sequence[JobSpec], scheduler) -> Iterator[tuple[s
 
     client, own = _dask_client(scheduler)
     tag = uuid.uuid4().hex[:8]
-    futures = {client.submit(execute, fn, spec, key=f"crowdgen-{spec.name}-{tag}", pure=False): spec.name
+    futures = {client.submit(_dask_execute, fn, spec, key=f"crowdgen-{spec.name}-{tag}", pure=False): spec.name
                for spec in specs}
     try:
         for future in as_completed(list(futures)):
