@@ -82,6 +82,8 @@ def main() -> int:
     ap.add_argument("--n-jobs", type=int, default=1)
     ap.add_argument("--limit", type=int, default=None, help="only the first N faces (a quick check; no file)")
     ap.add_argument("--no-rating-prior", dest="rating_prior", action="store_false")
+    ap.add_argument("--dump", type=Path, default=None,
+                    help="also write every face's θ, macro θ and ratings here (.npz; CC BY-NC-SA, not shipped)")
     args = ap.parse_args()
 
     from crowdgen.face import load_face_model
@@ -147,6 +149,10 @@ def main() -> int:
           f"({'with' if args.rating_prior else 'without'} the rating prior)")
     for path, err in failed[:10]:
         print(f"  failed: {path}: {err}", file=sys.stderr)
+    if args.dump is not None:
+        np.savez(args.dump, theta=theta, theta_macro=np.stack([records[i]["theta_macro"] for i in keep]),
+                 index=keep, rating_names=np.array(R.attributes), ratings=R.values)
+        print(f"per-face dump: {args.dump}")
     if args.limit is not None:
         print("--limit given: no priors file written")
         return 0
@@ -163,6 +169,18 @@ def main() -> int:
     count = (labels == 1).sum(0).astype(np.int64)
     directions = np.stack([type_mean[k] - type_mean[IMPRESSION_TYPES.index(OPPOSITE[t])]
                            for k, t in enumerate(IMPRESSION_TYPES)])
+    # Photographic demographics: the offsets regressed on rated gender (0-1) and age (decades)
+    # over the adults (children's faces would bend the age slope). The age term keeps only its
+    # geometry: its texture part paints red cheek patches at old age (docs/impressions.md).
+    rated_gender, rated_age = R.column("gender") / 100.0, R.column("age")
+    adult = rated_age >= 18.0
+    centre = np.array([rated_gender[adult].mean(), rated_age[adult].mean()])
+    X = np.column_stack([np.ones(adult.sum()), rated_gender[adult] - centre[0], (rated_age[adult] - centre[1]) / 10.0])
+    coef, *_ = np.linalg.lstsq(X, offset[adult], rcond=None)
+    demographic_age = coef[2].copy()
+    demographic_age[model.n_components * 8:] = 0.0
+    print(f"demographic offsets from {int(adult.sum())} adults: |gender| {np.linalg.norm(coef[1]):.2f}, "
+          f"|age per decade| {np.linalg.norm(demographic_age):.2f} (geometry), centre {centre.round(2).tolist()}")
     macro_cols = np.column_stack([gender, [records[i]["age"] for i in keep],
                                   np.stack([records[i]["ethnicity"] for i in keep])])
     beta = np.stack([records[i]["beta"] for i in keep])
@@ -175,6 +193,8 @@ def main() -> int:
         "type_macro_mean": np.stack([macro_cols[labels[:, k] == 1].mean(0) for k in range(T)]),
         "type_attribute_mean": np.stack([beta[labels[:, k] == 1].mean(0) for k in range(T)]),
         "attribute_names": np.array(DEFAULT_ATTRIBUTES),
+        "demographic_gender": coef[1], "demographic_age": demographic_age, "demographic_centre": centre,
+        "demographic_age_range": np.array([18.0, float(rated_age[adult].max())]),
     }
     meta = {
         "format": PRIORS_FORMAT,
@@ -185,6 +205,9 @@ def main() -> int:
         "members": "top tercile of each type's combined score over the reconstructed faces",
         "direction": "type_mean[type] - type_mean[opposite type]",
         "offset": "θ of the reconstruction minus θ of its macro identity with no attributes",
+        "demographics": "least-squares fit over adult faces (rated age >= 18): offset = c + demographic_gender * "
+                        "(rated gender/100 - centre[0]) + demographic_age * (rated age - centre[1]) / 10; "
+                        "the age term's texture half is zeroed",
         "theta": "photo-textured θ of each reconstruction (v_1..v_8 then t_1..t_8, whitened)",
         "n_components": model.n_components, "regions": list(model.meta.get("regions", [])) or None,
         "type_macro_mean_columns": ["gender", "age", "african", "asian", "caucasian"],
