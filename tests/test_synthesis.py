@@ -110,11 +110,11 @@ def test_prior_move_keeps_the_characters_identity_and_head_position(model):
     # drawn absolute blocks carried another face's sex, age and head height: a woman's mouth
     # region jumped 1.7 dm and tore the face; offsets from her own macro θ keep it in place
     from crowdgen.reconstruct import load_priors
-    from crowdgen.synthesis.api import prior_base
+    from crowdgen.synthesis.api import face_theta, prior_base
 
     priors = load_priors()
     woman = Face(Macro(gender=0.0, age=0.55, african=0.0, asian=1.0, caucasian=0.0))
-    theta = model.encode_face(woman)
+    theta = face_theta(model, woman)
     region_of = np.array([s.region_index for s in model.attributes])
     movable = np.ones(len(region_of), dtype=bool)
     sampler = MoveSampler(model._delta_theta_table, region_of, np.full(8, 1 / 8), priors, {"hostile": 1.0},
@@ -128,6 +128,39 @@ def test_prior_move_keeps_the_characters_identity_and_head_position(model):
         moved = np.linalg.norm(model.decode_geometry(p.theta) - start, axis=1)
         assert moved.max() < 0.3  # decimetres: a feature's shape changes, the head does not jump
         assert np.median(moved) < 0.02
+
+
+def test_demographic_offset_is_a_centred_linear_fit_with_clamped_geometry_only_age():
+    from crowdgen.reconstruct import load_priors
+
+    pri = load_priors()
+    g0, a0 = pri.demographic_centre
+    np.testing.assert_allclose(pri.demographic_offset(g0, a0), 0.0, atol=1e-12)
+    man, woman = pri.demographic_offset(g0 + 0.5, a0), pri.demographic_offset(g0 - 0.5, a0)
+    np.testing.assert_allclose(man, -woman, atol=1e-12)
+    half = pri.n_components * len(REGIONS)
+    old = pri.demographic_offset(g0, 60.0) - pri.demographic_offset(g0, 40.0)
+    assert np.abs(old[:half]).sum() > 0 and not old[half:].any()  # age: geometry only
+    lo, hi = pri.demographic_age_range
+    np.testing.assert_array_equal(pri.demographic_offset(0.3, hi + 30), pri.demographic_offset(0.3, hi))
+    np.testing.assert_array_equal(pri.demographic_offset(0.3, 5.0), pri.demographic_offset(0.3, lo))
+
+
+def test_parametric_inputs_start_from_macro_plus_photographic_demographics(model, tmp_path):
+    from crowdgen.synthesis.api import demographic_offset, face_theta, resolve_input
+
+    woman = Face(Macro(gender=0.0, age=0.6, african=1.0, asian=0.0, caucasian=0.0))
+    theta, face = resolve_input(model, woman)
+    np.testing.assert_allclose(theta, model.encode_face(woman) + demographic_offset(model, woman))
+    plain, _ = resolve_input(model, woman, photo_demographics=False)
+    np.testing.assert_array_equal(plain, model.encode_face(woman))
+    # a face file without θ is parametric; a given θ is used as it is
+    (tmp_path / "face.json").write_text(json.dumps({"face": woman.to_dict()}))
+    np.testing.assert_allclose(resolve_input(model, tmp_path / "face.json")[0], theta)
+    np.testing.assert_array_equal(resolve_input(model, theta)[0], theta)
+    # the offset reshapes features without moving the head: nothing jumps
+    moved = np.linalg.norm(model.decode_geometry(face_theta(model, woman)) - model.decode_geometry(plain), axis=1)
+    assert np.median(moved) < 0.02 and moved.max() < 0.1  # decimetres: 0.5 mm median, 2.5 mm at most here
 
 
 @pytest.fixture(scope="module")

@@ -174,11 +174,12 @@ def kept_face(spec: JobSpec):
     """The input face as a result: θ (locked attributes applied), decoded mesh and texture, scores."""
     from types import SimpleNamespace
 
+    from crowdgen.synthesis.api import face_theta
     from crowdgen.synthesis.evaluator import FaceEvaluator
 
     t0 = time.perf_counter()
     model, impression_model, renderer = _evaluator_parts()
-    theta = model.encode_face(spec.face)
+    theta = face_theta(model, spec.face)
     for name, beta in spec.locked:
         theta = theta + model.check_beta(name, beta) * model.attribute_delta_theta(name)
     evaluator = FaceEvaluator(model, impression_model, renderer)

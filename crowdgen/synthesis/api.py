@@ -99,15 +99,35 @@ def _priors(model: FaceModel):
     return priors, "ok"
 
 
-def prior_base(model: FaceModel, theta_input: np.ndarray, input_face: Face | None, priors) -> np.ndarray | None:
-    """θ that Prior-Move's offsets are added to: the input's macro identity with no attributes.
+def demographic_offset(model: FaceModel, face: Face) -> np.ndarray:
+    """θ offset that photographed faces of ``face``'s gender and age show beyond MakeHuman's
+    macro (:meth:`~crowdgen.reconstruct.priors.ImpressionPriors.demographic_offset`); zeros
+    when no usable priors are installed."""
+    priors, _ = _priors(model)
+    if priors is None or not priors.has_demographics:
+        return np.zeros(model.theta_size)
+    return priors.demographic_offset(face.macro.gender, face.macro.age_years)
+
+
+def face_theta(model: FaceModel, face: Face, photo_demographics: bool = True) -> np.ndarray:
+    """θ a parametric face starts a synthesis from: its macro identity and attributes
+    (:meth:`FaceModel.encode_face`) plus, with ``photo_demographics``, the photographic
+    demographic offset of its gender and age (``docs/impressions.md``)."""
+    theta = model.encode_face(face)
+    return theta + demographic_offset(model, face) if photo_demographics else theta
+
+
+def prior_base(model: FaceModel, theta_input: np.ndarray, input_face: Face | None, priors,
+               photo_demographics: bool = True) -> np.ndarray | None:
+    """θ that Prior-Move's offsets are added to: the input's macro identity with no attributes
+    (and its demographic offset, as the input has).
 
     For an input known only by θ (no macro), the input minus the mean offset of all
     reconstructed faces stands in for it."""
     if priors is None:
         return None
     if input_face is not None:
-        return model.encode_face(replace(input_face, attributes={}))
+        return face_theta(model, replace(input_face, attributes={}), photo_demographics)
     return theta_input - priors.offset_mean(None)
 
 
@@ -117,10 +137,13 @@ def _similarity(input_descriptor: np.ndarray):
     return SimilarityCost(input_descriptor)
 
 
-def resolve_input(model: FaceModel, face) -> tuple[np.ndarray, Face | None]:
-    """θ of the input: a Face, a face/synthesis JSON file, or θ itself."""
+def resolve_input(model: FaceModel, face, photo_demographics: bool = True) -> tuple[np.ndarray, Face | None]:
+    """θ of the input: a Face, a face/synthesis JSON file, or θ itself.
+
+    A parametric face (a Face, or a JSON file with a ``face`` but no ``theta``) is
+    :func:`face_theta`; a given θ is used as it is."""
     if isinstance(face, Face):
-        return model.encode_face(face), face
+        return face_theta(model, face, photo_demographics), face
     if isinstance(face, np.ndarray):
         model.split_theta(face)
         return face.astype(np.float64), None
@@ -142,7 +165,7 @@ def resolve_input(model: FaceModel, face) -> tuple[np.ndarray, Face | None]:
             parsed = Face.from_dict(data["face"]) if isinstance(data.get("face"), dict) else None
             return theta, parsed
         parsed = Face.from_dict(data["face"])
-        return model.encode_face(parsed), parsed
+        return face_theta(model, parsed, photo_demographics), parsed
     raise CrowdgenError(f"unsupported input face of type {type(face).__name__}")
 
 
@@ -160,7 +183,7 @@ def synthesize(face, impressions, lam: float = 0.5, seed: int = 0, locked: dict[
     model = load_face_model()
     weights = parse_impressions(impressions)
     locked = dict(locked or {})
-    theta_input, input_face = resolve_input(model, face)
+    theta_input, input_face = resolve_input(model, face, config.photo_demographics)
 
     names = model.attribute_names
     index = {n: i for i, n in enumerate(names)}
@@ -200,7 +223,7 @@ def synthesize(face, impressions, lam: float = 0.5, seed: int = 0, locked: dict[
     sampler = MoveSampler(
         model._delta_theta_table, np.array([s.region_index for s in model.attributes]),
         stats.for_targets(weights), priors, weights, model.n_components, config, movable,
-        prior_base=prior_base(model, theta_input, input_face, priors),
+        prior_base=prior_base(model, theta_input, input_face, priors, config.photo_demographics),
     )
     rng = np.random.default_rng(seed)
     v0, t0 = evaluator.decode(theta)

@@ -53,6 +53,9 @@ class SynthesisConfig:
     plausibility_quantile: float = 0.99  # population quantile of each region's ‖θ_b‖ beyond which it grows
     sampler: str = "data-driven"  # or "baseline"
     render_resolution: int = 224
+    # a parametric input face starts from its macro θ plus the photographic demographic offset
+    # of its gender and age (crowdgen.reconstruct.priors; docs/impressions.md)
+    photo_demographics: bool = True
 
     def __post_init__(self):
         if not 0.0 <= self.alpha <= 1.0:
