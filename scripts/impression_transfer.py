@@ -86,6 +86,20 @@ ACCEPTANCE = ("mouth corners up", "inner brows lowered", "smile expression", "br
 REQUIRED_TYPES = ("smart", "silly", "confident", "unconfident")
 
 
+def face_arrays(model, face: Face, photo: bool):
+    """(vertices, texture) of a base head: MakeHuman's macro and attributes, plus with ``photo``
+    the photographic demographic offset that synthesis starts from (crowdgen.synthesis.api.face_theta)."""
+    v, t = model.geometry(face), model.texture(face)
+    if photo:
+        from crowdgen.synthesis.api import demographic_offset  # noqa: PLC0415
+
+        off = demographic_offset(model, face)
+        zero = np.zeros_like(off)
+        v = v + model.decode_geometry(off) - model.decode_geometry(zero)
+        t = t + model.decode_texture(off) - model.decode_texture(zero)
+    return v, t
+
+
 def shifted(framing, dx: float, dy: float, resolution: int):
     scale = 2.0 * framing.half_size / resolution
     return dataclasses.replace(framing, centre=framing.centre + np.array([-dx * scale, dy * scale]))
@@ -94,8 +108,9 @@ def shifted(framing, dx: float, dy: float, resolution: int):
 class Probe:
     """Renders and scores faces the same way in the realistic and the legacy pipeline."""
 
-    def __init__(self, legacy: bool, resolution: int = 224):
+    def __init__(self, legacy: bool, resolution: int = 224, photo: bool = False):
         self.legacy = legacy
+        self.photo = photo and not legacy  # add the photographic demographic offset (the product's start faces)
         self.model = load_face_model()
         self.imp = load_default_model()
         self.cal = load_calibration()
@@ -116,14 +131,13 @@ class Probe:
         return frame_face(self.model, vertices, face=face)
 
     def arrays(self, face: Face, edit=None):
-        v, t = self.model.geometry(face), self.model.texture(face)
+        v, t = face_arrays(self.model, face, self.photo)
         if isinstance(edit, str) and edit.startswith("expr:"):
             from crowdgen.face.expressions import expression_delta  # noqa: PLC0415
 
             v = v + expression_delta(self.model, edit[5:], face.macro)
         elif edit:
-            f2 = dataclasses.replace(face, attributes={**face.attributes, **edit})
-            v, t = self.model.geometry(f2), self.model.texture(f2)
+            v, t = face_arrays(self.model, dataclasses.replace(face, attributes={**face.attributes, **edit}), self.photo)
         return v, t
 
     def images(self, v, t, framing, shots):
@@ -180,13 +194,13 @@ def base_heads() -> list[tuple[str, Face]]:
     return heads
 
 
-def measure(legacy: bool, jitter: int, quick: bool = False) -> dict:
-    probe = Probe(legacy)
+def measure(legacy: bool, jitter: int, quick: bool = False, photo: bool = False) -> dict:
+    probe = Probe(legacy, photo=photo)
     k = 1 if legacy or len(probe.pattern) == 1 else jitter
     heads = base_heads()
     omi_desc, threshold, _ = omi_threshold()
     rng = np.random.default_rng(0)
-    out = {"legacy": legacy, "jitter": k, "heads": [], "threshold": threshold}
+    out = {"legacy": legacy, "photo_demographics": probe.photo, "jitter": k, "heads": [], "threshold": threshold}
     images = []
     for label, face in heads:
         v, t = probe.arrays(face)
@@ -233,6 +247,10 @@ def summarise(res: dict) -> dict:
     men = [x["gender"] for x in h if x["gender_true"] > 0.5]
     women = [x["gender"] for x in h if x["gender_true"] < 0.5]
     sweep = np.array([a for x in h for a in x["age_sweep"]])
+    # within-head r: each head's sweep centred on its own means (OMI's adult men are rated 8 years
+    # older than its women, so the model's age level differs between heads of the same macro age)
+    centred = np.concatenate([np.asarray(x["age_sweep"]) - np.asarray(x["age_sweep"]).mean(axis=0) for x in h])
+    per_head = [float(np.corrcoef(np.asarray(x["age_sweep"]).T)[0, 1]) for x in h]
     noise1 = np.array([x["noise_single"] for x in h])
     noisek = np.array([x["noise_jitter"] for x in h])
     noise2 = np.array([x.get("noise_jitter2", x["noise_single"]) for x in h])
@@ -240,6 +258,9 @@ def summarise(res: dict) -> dict:
         "gender_gap": float(np.mean(men) - np.mean(women)),
         "gender_men": float(np.mean(men)), "gender_women": float(np.mean(women)),
         "age_r": float(np.corrcoef(sweep[:, 0], sweep[:, 1])[0, 1]),
+        "age_r_within": float(np.corrcoef(centred[:, 0], centred[:, 1])[0, 1]),
+        "age_r_heads": per_head,
+        "age_pred_levels": [float(np.mean(np.asarray(x["age_sweep"])[:, 1])) for x in h],
         "age_pred_range": (float(sweep[:, 1].min()), float(sweep[:, 1].max())),
         "age_pred_base": float(np.mean([x["age"] for x in h])),
         "inside": int(sum(x["inside"] for x in h)), "n": len(h),
@@ -284,25 +305,27 @@ def contact_sheet(images, labels, path: Path, title: str) -> None:
     sheet.save(path)
 
 
-def sheet_images(legacy: bool, resolution: int = 256):
+def sheet_images(legacy: bool, resolution: int = 256, photo: bool = False):
     model = load_face_model()
     with FaceRenderer(model, resolution) as renderer:
         out = []
         for _, face in base_heads():
-            v, t = model.geometry(face), model.texture(face)
+            v, t = face_arrays(model, face, photo and not legacy)
             fr = frame_face(model, v) if legacy else frame_face(model, v, face=face)
             out.append(renderer.render(v, t, framing=fr).image)
     return out
 
 
-def markdown(after: dict, before: dict | None, cost: dict, diag: dict | None = None) -> str:
+def markdown(after: dict, before: dict | None, cost: dict, diag: dict | None = None,
+             macro: dict | None = None) -> str:
     sa = summarise(after)
     sb = summarise(before) if before else None
+    sm = summarise(macro) if macro else None
     floor = sa["noise_floor"]
     rows = edit_table(after, floor)
 
     def col(key, fmt, sb_=sb):
-        return (fmt.format(sb_[key]) if sb_ else "—", fmt.format(sa[key]))
+        return (fmt.format(sb_[key]) if sb_ else "—", fmt.format(sm[key]) if sm else "—", fmt.format(sa[key]))
 
     lines = [SECTION, "",
              "`python scripts/impression_transfer.py` regenerates this section and the sheets below "
@@ -310,28 +333,38 @@ def markdown(after: dict, before: dict | None, cost: dict, diag: dict | None = N
              f"mixes, {Macro(age=BASE_AGE).age_years:.0f} years, 224 px renders with mesh landmarks). "
              "*Before*: the bare renderer of commit 582c349 (its landmarks and CG calibration); "
              "*after*: hair, brow strips, skin detail, iris and catchlight, occlusion and specular "
-             "(`crowdgen.render.realism`), refitted landmarks and calibration.", "",
-             "![before](img/realism_before.png)", "", "![after](img/realism_after.png)", "",
-             "| measure | target | before | after |", "|---|---|---|---|"]
+             "(`crowdgen.render.realism`), refitted landmarks and calibration. *After, photo demographics*: "
+             "the same renderer on the faces synthesis starts from, MakeHuman's macro θ plus the photographic "
+             "demographic offset of their gender and age (`ImpressionPriors.demographic_offset`: the "
+             "reconstructed OMI faces' offsets regressed on their rated gender and age; the age term is "
+             "geometry only). The edit table and the noise figures are measured on these.", "",
+             "![before](img/realism_before.png)", "", "![after, macro only](img/realism_macro_only.png)", "",
+             "![after](img/realism_after.png)", "",
+             "| measure | target | before | after, macro only | after, photo demographics |", "|---|---|---|---|---|"]
     g = col("gender_gap", "{:.1f}")
-    lines.append(f"| predicted OMI gender, men − women (points) | ≥ 30 | {g[0]} | {g[1]} "
+    men_women = (f" ({sm['gender_men']:.0f} vs {sm['gender_women']:.0f})" if sm else "")
+    lines.append(f"| predicted OMI gender, men − women (points) | ≥ 30 | {g[0]} | {g[1]}{men_women} | {g[2]} "
                  f"({sa['gender_men']:.0f} vs {sa['gender_women']:.0f}) |")
     a = col("age_r", "{:.2f}")
-    lines.append(f"| predicted age vs macro age, r over 20–77 y (6 heads × 6 ages) | ≥ 0.7 | {a[0]} | {a[1]} "
-                 f"(predicted {sa['age_pred_range'][0]:.0f}–{sa['age_pred_range'][1]:.0f} y) |")
-    ins_b = f"{sb['inside']}/{sb['n']}" if sb else "—"
-    lines.append(f"| heads inside the photo population (NN distance < {after['threshold']:.3f}) | ≥ 5/6 | {ins_b} | "
-                 f"{sa['inside']}/{sa['n']} (distances {', '.join(f'{d:.2f}' for d in sa['nn'])}) |")
+    lines.append(f"| predicted age vs macro age, r over 20–77 y (6 heads × 6 ages pooled) | ≥ 0.7 | {a[0]} | {a[1]} | "
+                 f"{a[2]} (predicted {sa['age_pred_range'][0]:.0f}–{sa['age_pred_range'][1]:.0f} y) |")
+    aw = col("age_r_within", "{:.2f}")
+    heads_r = ", ".join(f"{r:.2f}" for r in sa["age_r_heads"])
+    lines.append(f"| the same, within heads (each head's sweep centred) | — | {aw[0]} | {aw[1]} | {aw[2]} "
+                 f"(per head {heads_r}) |")
+    ins = [f"{x['inside']}/{x['n']}" if x else "—" for x in (sb, sm)]
+    lines.append(f"| heads inside the photo population (NN distance < {after['threshold']:.3f}) | ≥ 5/6 | {ins[0]} | "
+                 f"{ins[1]} | {sa['inside']}/{sa['n']} (distances {', '.join(f'{d:.2f}' for d in sa['nn'])}) |")
     n1 = col("noise_single_mean", "{:.3f}")
     nk = col("noise_jitter_mean", "{:.3f}")
-    lines.append(f"| score noise, SD of Cp (mean over types and heads), one render | — | {n1[0]} | {n1[1]} "
+    lines.append(f"| score noise, SD of Cp (mean over types and heads), one render | — | {n1[0]} | {n1[1]} | {n1[2]} "
                  f"(worst type {sa['noise_single_max']:.3f}) |")
-    lines.append(f"| score noise, jitter-averaged (2 renders) | — | — | {sa['noise_jitter2_mean']:.3f} "
+    lines.append(f"| score noise, jitter-averaged (2 renders) | — | — | — | {sa['noise_jitter2_mean']:.3f} "
                  f"(worst type {sa['noise_jitter2_max']:.3f}) |")
-    lines.append(f"| score noise, jitter-averaged ({after['jitter']} renders) | ≤ 0.05 | — | {nk[1]} "
+    lines.append(f"| score noise, jitter-averaged ({after['jitter']} renders) | ≤ 0.05 | — | {nk[1]} | {nk[2]} "
                  f"(worst type {sa['noise_jitter_max']:.3f}) |")
-    lines.append(f"| photo-relative friendly, mean p | — | {col('friendly_photo', '{:.3f}')[0]} | "
-                 f"{col('friendly_photo', '{:.3f}')[1]} |")
+    fp = col("friendly_photo", "{:.3f}")
+    lines.append(f"| photo-relative friendly, mean p | — | {fp[0]} | {fp[1]} | {fp[2]} |")
     lines += ["", "Edit responses: median change of the CG-relative probability p_cg over the six heads, and on "
               "how many heads the change has the expected sign and exceeds twice the jitter-averaged noise "
               "floor of that type (for \"0\" rows: stays within it). Acceptance edits first.", "",
@@ -353,7 +386,7 @@ def markdown(after: dict, before: dict | None, cost: dict, diag: dict | None = N
     if diag:
         ph, sw = diag["photo"], np.array(diag["swap"])
         shape_effect = float(np.mean(np.abs(sw[:, 2] - sw[:, 1])))
-        lines += ["", "Where the model reads gender (why the gap stays short of 30): on OMI photographs "
+        lines += ["", "Where the model reads gender (why MakeHuman's macro alone falls short of 30): on OMI photographs "
                   f"({diag['photo_n']['women']} women, {diag['photo_n']['men']} men) painting everything but the "
                   f"inner face grey (no hair, no background) moves predicted gender only from "
                   f"{ph['women'][0]:.0f} to {ph['women'][1]:.0f} (women) and {ph['men'][0]:.0f} to "
@@ -361,8 +394,9 @@ def markdown(after: dict, before: dict | None, cost: dict, diag: dict | None = N
                   f"under a fixed appearance (same hair, brows, skin cues) moves it by {shape_effect:.0f} points on "
                   "average, while the appearance layers barely change the gap (men − women without: " +
                   ", ".join(f"{k} {v:.1f}" for k, v in diag["ablation"].items()) +
-                  "): what limits the gap is the MakeHuman head shape as this descriptor reads it, not its "
-                  "appearance."]
+                  "): what limited the gap was the MakeHuman head shape as this descriptor reads it, not its "
+                  "appearance. The photographic demographic offset adds the shape (and skin) differences that "
+                  "photographed men and women show beyond MakeHuman's gender slider."]
     lines += ["", f"Cost per render (this run, 2 shared CPU cores, OSMesa): realistic render "
               f"{cost['render_ms']:.0f} ms vs bare {cost['legacy_render_ms']:.0f} ms; features "
               f"(chip + descriptor + geometry) {cost['features_ms']:.0f} ms; a jitter-averaged evaluation "
@@ -485,13 +519,22 @@ def main() -> None:
                     help="measurements of the 'before' pipeline (from a --legacy run)")
     ap.add_argument("--no-docs", action="store_true", help="do not touch docs/")
     ap.add_argument("--quick", action="store_true", help="fewer renders (smoke test)")
+    ap.add_argument("--macro-only", action="store_true",
+                    help="base heads without the photographic demographic offset (for 'after, macro only')")
+    ap.add_argument("--macro", type=Path, default=IMG / "realism_macro_only.json",
+                    help="measurements of the macro-only heads (from a --macro-only run)")
     ap.add_argument("--jitter", type=int, default=JITTER)
     args = ap.parse_args()
     t0 = time.perf_counter()
-    res = measure(args.legacy, args.jitter, args.quick)
+    res = measure(args.legacy, args.jitter, args.quick, photo=not args.macro_only)
     print(json.dumps({k: v for k, v in summarise(res).items() if k != "noise_floor"}, indent=1, default=float))
     if args.json:
         args.json.write_text(json.dumps(_jsonable(res), indent=1) + "\n")
+    if args.macro_only:
+        if not args.no_docs:
+            contact_sheet(sheet_images(False), [lab for lab, _ in base_heads()], IMG / "realism_macro_only.png",
+                          "after, macro only: realism layers on MakeHuman's macro heads")
+        return
     if args.legacy:
         if not args.no_docs:
             contact_sheet(sheet_images(True), [lab for lab, _ in base_heads()], IMG / "realism_before.png",
@@ -499,9 +542,10 @@ def main() -> None:
         return
     if not args.no_docs:
         before = json.loads(args.before.read_text()) if args.before.is_file() else None
-        contact_sheet(sheet_images(False), [lab for lab, _ in base_heads()], IMG / "realism_after.png",
-                      "after: hair, brows, skin detail, eyes, occlusion, specular")
-        write_section(markdown(res, before, timing(), diagnostics()))
+        macro = json.loads(args.macro.read_text()) if args.macro.is_file() else None
+        contact_sheet(sheet_images(False, photo=True), [lab for lab, _ in base_heads()], IMG / "realism_after.png",
+                      "after: realism layers on the synthesis start faces (macro + photographic demographics)")
+        write_section(markdown(res, before, timing(), diagnostics(), macro))
         print("wrote", DOC, "and", IMG / "realism_after.png")
     print(f"{time.perf_counter() - t0:.0f} s")
 
