@@ -17,6 +17,7 @@ workers computing the same entry at once are harmless.
 from __future__ import annotations
 
 import hashlib
+import importlib
 import json
 import os
 import sys
@@ -60,7 +61,7 @@ def model_fingerprint(model) -> str:
 def _source_digest(modules: Iterable[str]) -> str:
     h = hashlib.sha256()
     for name in sorted(set(modules)):
-        module = sys.modules.get(name) or __import__(name, fromlist=["_"])
+        module = sys.modules.get(name) or importlib.import_module(name)  # names are the callers' literals
         h.update(name.encode() + Path(module.__file__).read_bytes())
     return h.hexdigest()[:16]
 
