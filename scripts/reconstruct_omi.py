@@ -36,15 +36,20 @@ from crowdgen.reconstruct.priors import LICENSE, PRIORS_FORMAT, PRIORS_PATH  # n
 _WORKER = {}
 
 
+def ethnicity_shares(values) -> np.ndarray:
+    """(African, Asian, European) shares from OMI's ratings: black, asian, white + ½(middle-eastern +
+    hispanic), each at least 1, normalised (``values``: a dict of scalars or of columns)."""
+    white = np.asarray(values["white"]) + 0.5 * (np.asarray(values["middle-eastern"]) + np.asarray(values["hispanic"]))
+    shares = np.maximum(np.stack([np.asarray(values["black"]), np.asarray(values["asian"]), white], axis=-1), 1.0)
+    return shares / shares.sum(axis=-1, keepdims=True)
+
+
 def rating_prior(values: dict[str, float]) -> dict:
     """Macro prior from one face's mean ratings (OMI 0-100 scales; age read as years)."""
     from crowdgen.face.macro import years_to_age
 
-    black, asian = values["black"], values["asian"]
-    white = values["white"] + 0.5 * (values["middle-eastern"] + values["hispanic"])
-    shares = np.maximum([black, asian, white], 1.0)
     return {"gender": (values["gender"] / 100.0, 0.03), "age": (years_to_age(values["age"]), 0.03),
-            "ethnicity": (tuple(shares / shares.sum()), 0.7)}
+            "ethnicity": (tuple(ethnicity_shares(values)), 0.7)}
 
 
 def _reconstruct_chunk(items, bias, use_prior):
@@ -169,18 +174,24 @@ def main() -> int:
     count = (labels == 1).sum(0).astype(np.int64)
     directions = np.stack([type_mean[k] - type_mean[IMPRESSION_TYPES.index(OPPOSITE[t])]
                            for k, t in enumerate(IMPRESSION_TYPES)])
-    # Photographic demographics: the offsets regressed on rated gender (0-1) and age (decades)
-    # over the adults (children's faces would bend the age slope). The age term keeps only its
-    # geometry: its texture part paints red cheek patches at old age (docs/impressions.md).
+    # Photographic demographics: the offsets regressed on rated gender (0-1), age (decades) and
+    # ethnicity shares (African, Asian; European the reference) over the adults (children's faces
+    # would bend the age slope). Only the geometry is kept: a photo colours just the 17% of texels
+    # it covers, under its camera's white balance, so the texture terms paint masks with edges on
+    # the front of the face (red cheek patches at old age, an orange face for African shares,
+    # pale patches on women and a darker mid-face on men; docs/impressions.md).
     rated_gender, rated_age = R.column("gender") / 100.0, R.column("age")
+    shares = ethnicity_shares({k: R.column(k) for k in ("black", "asian", "white", "middle-eastern", "hispanic")})
     adult = rated_age >= 18.0
-    centre = np.array([rated_gender[adult].mean(), rated_age[adult].mean()])
-    X = np.column_stack([np.ones(adult.sum()), rated_gender[adult] - centre[0], (rated_age[adult] - centre[1]) / 10.0])
-    coef, *_ = np.linalg.lstsq(X, offset[adult], rcond=None)
-    demographic_age = coef[2].copy()
-    demographic_age[model.n_components * 8:] = 0.0
-    print(f"demographic offsets from {int(adult.sum())} adults: |gender| {np.linalg.norm(coef[1]):.2f}, "
-          f"|age per decade| {np.linalg.norm(demographic_age):.2f} (geometry), centre {centre.round(2).tolist()}")
+    predictors = np.column_stack([rated_gender, rated_age / 10.0, shares[:, 0], shares[:, 1]])[adult]
+    centre = predictors.mean(axis=0)
+    coef, *_ = np.linalg.lstsq(np.column_stack([np.ones(adult.sum()), predictors - centre]), offset[adult], rcond=None)
+    centre[1] *= 10.0  # years
+    coef[:, model.n_components * 8:] = 0.0
+    demographic_age, demographic_ethnicity = coef[2], coef[3:5]
+    print(f"demographic offsets (geometry) from {int(adult.sum())} adults: |gender| {np.linalg.norm(coef[1]):.2f}, "
+          f"|age per decade| {np.linalg.norm(demographic_age):.2f}, |African| {np.linalg.norm(demographic_ethnicity[0]):.2f}, "
+          f"|Asian| {np.linalg.norm(demographic_ethnicity[1]):.2f}, centre {centre.round(2).tolist()}")
     macro_cols = np.column_stack([gender, [records[i]["age"] for i in keep],
                                   np.stack([records[i]["ethnicity"] for i in keep])])
     beta = np.stack([records[i]["beta"] for i in keep])
@@ -193,7 +204,8 @@ def main() -> int:
         "type_macro_mean": np.stack([macro_cols[labels[:, k] == 1].mean(0) for k in range(T)]),
         "type_attribute_mean": np.stack([beta[labels[:, k] == 1].mean(0) for k in range(T)]),
         "attribute_names": np.array(DEFAULT_ATTRIBUTES),
-        "demographic_gender": coef[1], "demographic_age": demographic_age, "demographic_centre": centre,
+        "demographic_gender": coef[1], "demographic_age": demographic_age, "demographic_ethnicity": demographic_ethnicity,
+        "demographic_centre": centre,
         "demographic_age_range": np.array([18.0, float(rated_age[adult].max())]),
     }
     meta = {
@@ -206,8 +218,9 @@ def main() -> int:
         "direction": "type_mean[type] - type_mean[opposite type]",
         "offset": "θ of the reconstruction minus θ of its macro identity with no attributes",
         "demographics": "least-squares fit over adult faces (rated age >= 18): offset = c + demographic_gender * "
-                        "(rated gender/100 - centre[0]) + demographic_age * (rated age - centre[1]) / 10; "
-                        "the age term's texture half is zeroed",
+                        "(rated gender/100 - centre[0]) + demographic_age * (rated age - centre[1]) / 10 + "
+                        "demographic_ethnicity @ (African, Asian share - centre[2:4]); shares as for the macro "
+                        "prior; geometry only (texture halves zeroed)",
         "theta": "photo-textured θ of each reconstruction (v_1..v_8 then t_1..t_8, whitened)",
         "n_components": model.n_components, "regions": list(model.meta.get("regions", [])) or None,
         "type_macro_mean_columns": ["gender", "age", "african", "asian", "caucasian"],

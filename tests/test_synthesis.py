@@ -130,20 +130,25 @@ def test_prior_move_keeps_the_characters_identity_and_head_position(model):
         assert np.median(moved) < 0.02
 
 
-def test_demographic_offset_is_a_centred_linear_fit_with_clamped_geometry_only_age():
+def test_demographic_offset_is_a_centred_geometry_only_linear_fit_with_clamped_age():
     from crowdgen.reconstruct import load_priors
 
     pri = load_priors()
-    g0, a0 = pri.demographic_centre
-    np.testing.assert_allclose(pri.demographic_offset(g0, a0), 0.0, atol=1e-12)
-    man, woman = pri.demographic_offset(g0 + 0.5, a0), pri.demographic_offset(g0 - 0.5, a0)
+    g0, a0, af0, as0 = pri.demographic_centre
+    centre_mix = (af0, as0, 1.0 - af0 - as0)
+    np.testing.assert_allclose(pri.demographic_offset(g0, a0, centre_mix), 0.0, atol=1e-12)
+    man, woman = pri.demographic_offset(g0 + 0.5, a0, centre_mix), pri.demographic_offset(g0 - 0.5, a0, centre_mix)
     np.testing.assert_allclose(man, -woman, atol=1e-12)
     half = pri.n_components * len(REGIONS)
-    old = pri.demographic_offset(g0, 60.0) - pri.demographic_offset(g0, 40.0)
-    assert np.abs(old[:half]).sum() > 0 and not old[half:].any()  # age: geometry only
+    old = pri.demographic_offset(g0, 60.0, centre_mix) - pri.demographic_offset(g0, 40.0, centre_mix)
+    assert np.abs(old[:half]).sum() > 0 and not old[half:].any()  # geometry only
+    assert not man[half:].any() and not pri.demographic_offset(g0, a0, (1, 0, 0))[half:].any()
     lo, hi = pri.demographic_age_range
-    np.testing.assert_array_equal(pri.demographic_offset(0.3, hi + 30), pri.demographic_offset(0.3, hi))
-    np.testing.assert_array_equal(pri.demographic_offset(0.3, 5.0), pri.demographic_offset(0.3, lo))
+    mix = (0.2, 0.3, 0.5)
+    np.testing.assert_array_equal(pri.demographic_offset(0.3, hi + 30, mix), pri.demographic_offset(0.3, hi, mix))
+    np.testing.assert_array_equal(pri.demographic_offset(0.3, 5.0, mix), pri.demographic_offset(0.3, lo, mix))
+    # shares are normalised: only the mix matters
+    np.testing.assert_allclose(pri.demographic_offset(0.3, 40, (2, 3, 5)), pri.demographic_offset(0.3, 40, mix))
 
 
 def test_parametric_inputs_start_from_macro_plus_photographic_demographics(model, tmp_path):
@@ -160,7 +165,7 @@ def test_parametric_inputs_start_from_macro_plus_photographic_demographics(model
     np.testing.assert_array_equal(resolve_input(model, theta)[0], theta)
     # the offset reshapes features without moving the head: nothing jumps
     moved = np.linalg.norm(model.decode_geometry(face_theta(model, woman)) - model.decode_geometry(plain), axis=1)
-    assert np.median(moved) < 0.02 and moved.max() < 0.1  # decimetres: 0.5 mm median, 2.5 mm at most here
+    assert np.median(moved) < 0.02 and moved.max() < 0.1  # decimetres: 1.4 mm median, 7 mm at most here
 
 
 @pytest.fixture(scope="module")

@@ -15,13 +15,14 @@ the optimiser's Prior-Move therefore draws offsets and adds them to the
 character's own macro θ (:meth:`ImpressionPriors.sample_offset`).
 
 *Photographic demographics* (:meth:`ImpressionPriors.demographic_offset`): a least-
-squares fit, over the adult reconstructions, of the offsets on the rated gender
-and age. MakeHuman's macro sliders under-express the sex differences that
+squares fit, over the adult reconstructions, of the offsets on the rated gender,
+age and ethnicity shares. MakeHuman's macro sliders under-express the sex differences that
 photographed faces show (as the 68 landmarks and the photo texture carry them):
 with them alone the impression model put CG men only 17 points above CG women on
 OMI's gender scale. A character's starting face is its macro θ plus this offset
-(``docs/impressions.md``). The age term is geometry only: its texture part paints
-red patches on the cheeks when extrapolated to old age.
+(``docs/impressions.md``). Only the geometry is kept: a photo colours just the
+texels it covers, under its camera's white balance, and the texture terms painted
+masks with edges on the front of the face.
 
 The file ``crowdgen/data/impression_priors.npz`` is derived from One Million
 Impressions and is therefore **CC BY-NC-SA 4.0** (non-commercial, share-alike); see
@@ -66,25 +67,31 @@ class ImpressionPriors:
     offset_type_sd: np.ndarray | None = None     # (8, D)
     offset_overall_mean: np.ndarray | None = None
     offset_overall_sd: np.ndarray | None = None
+    # photographic demographics, geometry part only (the texture halves are zero)
     demographic_gender: np.ndarray | None = None  # (D,) θ offset per unit of macro gender (0 woman … 1 man)
-    demographic_age: np.ndarray | None = None     # (D,) θ offset per decade of age (geometry part only)
-    demographic_centre: np.ndarray | None = None  # (gender, age in years) of the fitted population
+    demographic_age: np.ndarray | None = None     # (D,) θ offset per decade of age
+    demographic_ethnicity: np.ndarray | None = None  # (2, D) per unit share of African, Asian (European: reference)
+    demographic_centre: np.ndarray | None = None  # (gender, age in years, African, Asian share) of the fitted faces
     demographic_age_range: np.ndarray | None = None  # (youngest, oldest) rated age fitted (years)
 
     @property
     def has_demographics(self) -> bool:
         return self.demographic_gender is not None
 
-    def demographic_offset(self, gender: float, age_years: float) -> np.ndarray:
-        """θ offset that photographed faces of this gender and age show beyond their macro
-        θ: ``b_g·(gender − ḡ) + b_a·(clip(age, range) − ā)/10`` (zero at the population centre)."""
+    def demographic_offset(self, gender: float, age_years: float, ethnicity) -> np.ndarray:
+        """θ offset that photographed faces of this gender, age and ethnicity mix (African,
+        Asian, European shares) show beyond their macro θ: ``b_g·(g − ḡ) + b_a·(clip(age) −
+        ā)/10 + B_e·(shares − s̄)`` (zero at the population centre)."""
         if not self.has_demographics:
             raise AssetError("these impression priors hold no demographic offsets; "
                              "rebuild them with scripts/reconstruct_omi.py")
-        g0, a0 = self.demographic_centre
+        g0, a0, af0, as0 = self.demographic_centre
         lo, hi = self.demographic_age_range
         age = float(np.clip(age_years, lo, hi))
-        return self.demographic_gender * (float(gender) - g0) + self.demographic_age * (age - a0) / 10.0
+        shares = np.asarray(ethnicity, dtype=np.float64)
+        shares = shares / shares.sum()
+        return (self.demographic_gender * (float(gender) - g0) + self.demographic_age * (age - a0) / 10.0
+                + (shares[0] - af0) * self.demographic_ethnicity[0] + (shares[1] - as0) * self.demographic_ethnicity[1])
 
     # ----------------------------------------------------------- indexing
     def _type(self, name: str | None) -> int | None:
@@ -201,10 +208,11 @@ def load_priors(path: str | os.PathLike | None = None, model=None) -> Impression
             raise AssetError(f"impression priors: offset statistics have shape {arrs['offset_type_mean'].shape}",
                              where=str(path))
         pri = replace(pri, **{k: np.asarray(arrs[k], dtype=np.float64) for k in offsets})
-    demographics = ("demographic_gender", "demographic_age", "demographic_centre", "demographic_age_range")
+    demographics = ("demographic_gender", "demographic_age", "demographic_ethnicity", "demographic_centre",
+                    "demographic_age_range")
     if all(k in arrs for k in demographics):
         shapes = tuple(arrs[k].shape for k in demographics)
-        if shapes != ((d,), (d,), (2,), (2,)):
+        if shapes != ((d,), (d,), (2, d), (4,), (2,)):
             raise AssetError(f"impression priors: demographic offsets have shapes {shapes}", where=str(path))
         pri = replace(pri, **{k: np.asarray(arrs[k], dtype=np.float64) for k in demographics})
     if model is not None and not pri.compatible_with(model):

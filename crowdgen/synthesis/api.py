@@ -100,13 +100,13 @@ def _priors(model: FaceModel):
 
 
 def demographic_offset(model: FaceModel, face: Face) -> np.ndarray:
-    """θ offset that photographed faces of ``face``'s gender and age show beyond MakeHuman's
+    """θ offset that photographed faces of ``face``'s gender, age and ethnicity show beyond MakeHuman's
     macro (:meth:`~crowdgen.reconstruct.priors.ImpressionPriors.demographic_offset`); zeros
     when no usable priors are installed."""
     priors, _ = _priors(model)
     if priors is None or not priors.has_demographics:
         return np.zeros(model.theta_size)
-    return priors.demographic_offset(face.macro.gender, face.macro.age_years)
+    return priors.demographic_offset(face.macro.gender, face.macro.age_years, face.macro.ethnicity)
 
 
 def face_theta(model: FaceModel, face: Face, photo_demographics: bool = True) -> np.ndarray:
