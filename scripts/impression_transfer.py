@@ -335,9 +335,9 @@ def markdown(after: dict, before: dict | None, cost: dict, diag: dict | None = N
              "*after*: hair, brow strips, skin detail, iris and catchlight, occlusion and specular "
              "(`crowdgen.render.realism`), refitted landmarks and calibration. *After, photo demographics*: "
              "the same renderer on the faces synthesis starts from, MakeHuman's macro θ plus the photographic "
-             "demographic offset of their gender and age (`ImpressionPriors.demographic_offset`: the "
-             "reconstructed OMI faces' offsets regressed on their rated gender and age; the age term is "
-             "geometry only). The edit table and the noise figures are measured on these.", "",
+             "demographic offset of their gender, age and ethnicity (`ImpressionPriors.demographic_offset`: the "
+             "reconstructed OMI faces' shape offsets regressed on their ratings; geometry only). The edit "
+             "table and the noise figures are measured on these.", "",
              "![before](img/realism_before.png)", "", "![after, macro only](img/realism_macro_only.png)", "",
              "![after](img/realism_after.png)", "",
              "| measure | target | before | after, macro only | after, photo demographics |", "|---|---|---|---|---|"]
