@@ -19,7 +19,6 @@ import numpy as np
 from crowdgen.face.landmarks import FIVE_FROM_68
 from crowdgen.errors import ImageError
 from crowdgen.impression import dlib_models
-from crowdgen.impression.dlib_torch import descriptors
 from crowdgen.impression.geometry import geometry_features
 
 DESCRIPTOR_DIM = 128
@@ -108,7 +107,10 @@ def descriptor_from_five(img: np.ndarray, five: np.ndarray) -> np.ndarray:
 
     shape = _shape(dlib, np.asarray(five, dtype=np.float64))
     chip = dlib.get_face_chip(img, shape, size=150, padding=0.25)
-    # the torch port of dlib's network: same weights, same output to < 1e-6, ~13× faster
+    # the torch port of dlib's network: same weights, same output to < 1e-6, ~13× faster;
+    # imported here, so that importing this module does not load torch (~1 s)
+    from crowdgen.impression.dlib_torch import descriptors  # noqa: PLC0415
+
     return descriptors(chip)[0]
 
 
