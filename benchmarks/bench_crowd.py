@@ -4,8 +4,9 @@ peak memory per worker, cached re-run.
     .venv/bin/python benchmarks/bench_crowd.py [--max-iterations 30] [--json out.json]
 
 Jobs run the real synthesis (``crowdgen.synthesis.synthesize``) with a modest budget;
-every run starts from an empty cache except the last, a full ``build`` whose jobs all
-come from the cache. Figures are printed, not asserted.
+every run starts from an empty cache except the last two: a full ``build --force`` whose
+jobs all come from the cache (the export redone), and a plain re-run that finds the
+folder up to date. Figures are printed, not asserted.
 """
 from __future__ import annotations
 
@@ -74,15 +75,18 @@ def main() -> int:
                 rows[-1]["cluster_start_s"] = round(start, 2)
         out = tmp / "out"
         build(recipe, out, BuildOptions(cache_dir=tmp / "cache-loky 2 workers", max_iterations=args.max_iterations))
-        t0 = time.perf_counter()
-        summary = build(recipe, out, BuildOptions(cache_dir=tmp / "cache-loky 2 workers",
-                                                  max_iterations=args.max_iterations))
-        cached = time.perf_counter() - t0
-        print(f"{'cached re-run (build)':24s} {cached:7.1f} s  {len(summary.cached)} from cache, "
-              f"{len(summary.computed)} computed (jobs {summary.run_seconds:.1f} s, "
-              f"export {summary.seconds - summary.run_seconds:.1f} s)")
-        rows.append({"run": "cached re-run", "wall_s": round(cached, 2), "cached": len(summary.cached),
-                     "computed": len(summary.computed), "jobs_s": round(summary.run_seconds, 2)})
+        for label, force in (("cached re-run (build)", True), ("up-to-date re-run", False)):
+            t0 = time.perf_counter()
+            summary = build(recipe, out, BuildOptions(cache_dir=tmp / "cache-loky 2 workers",
+                                                      max_iterations=args.max_iterations, force=force))
+            wall = time.perf_counter() - t0
+            what = ("nothing written: the folder holds this build" if summary.up_to_date else
+                    f"{len(summary.cached)} from cache, {len(summary.computed)} computed (jobs "
+                    f"{summary.run_seconds:.1f} s, export {summary.seconds - summary.run_seconds:.1f} s)")
+            print(f"{label:24s} {wall:7.1f} s  {what}")
+            rows.append({"run": label, "wall_s": round(wall, 2), "cached": len(summary.cached),
+                         "computed": len(summary.computed), "jobs_s": round(summary.run_seconds, 2),
+                         "up_to_date": summary.up_to_date})
     one, two = rows[0]["wall_s"], rows[1]["wall_s"]
     print(f"speed-up 1 → 2 loky workers: {one / two:.2f}× (load average now {os.getloadavg()[0]:.1f})")
     if not args.skip_dask:

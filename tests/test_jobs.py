@@ -37,6 +37,27 @@ def test_rerun_hits_the_cache_and_gives_the_same_stage(tmp_path):
     assert manifest["n_computed"] == 0 and "scene.usda" in manifest["files"]
 
 
+def test_rebuilding_the_same_build_into_its_folder_writes_nothing(tmp_path):
+    recipe = parse_text(PHRASE)
+    out = tmp_path / "out"
+    build(recipe, out, options(tmp_path))
+    stamps = {p: p.stat().st_mtime_ns for p in out.rglob("*") if p.is_file()}
+    again = build(recipe, out, options(tmp_path))
+    assert again.up_to_date and again.computed == [] and again.exit_code == 0
+    assert {p: p.stat().st_mtime_ns for p in out.rglob("*") if p.is_file()} == stamps
+    # anything that changes the output rebuilds: an option, the recipe, a missing file, --force
+    assert not build(recipe, out, options(tmp_path, fmt="usdc")).up_to_date
+    assert (out / "scene.usdc").is_file() and not (out / "scene.usda").exists()
+    assert build(recipe, out, options(tmp_path, fmt="usdc")).up_to_date
+    edited = parse_text(PHRASE.replace("1 silly man", "2 silly men"))
+    assert not build(edited, out, options(tmp_path, fmt="usdc")).up_to_date
+    (out / "characters" / "silly_man_1.json").unlink()
+    rebuilt = build(edited, out, options(tmp_path, fmt="usdc"))
+    assert not rebuilt.up_to_date and (out / "characters" / "silly_man_1.json").is_file()
+    assert len(rebuilt.cached) == 6
+    assert not build(edited, out, options(tmp_path, fmt="usdc", force=True)).up_to_date
+
+
 def test_corrupt_cache_entry_is_recomputed_and_reported(tmp_path):
     recipe = parse_text("office: 2 guards")
     build(recipe, tmp_path / "a", options(tmp_path))

@@ -13,9 +13,15 @@ Output folder layout (see docs/usd.md)::
 Everything is written into a staging folder inside the output folder and renamed
 into place at the end; files of an earlier build that this one does not write are
 removed (only those listed in its ``build.json``).
+
+A build whose inputs all equal those of the build already in the folder (the
+``build_key`` in its ``build.json``: every job's cache key, the layout, the options,
+the export and body code and models) and whose files are all there writes nothing
+and returns at once (``up_to_date``); ``force`` rebuilds anyway.
 """
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import shutil
@@ -52,6 +58,7 @@ class BuildOptions:
     progress: bool = False
     allow_outside: bool = False
     max_retries: int = 2
+    force: bool = False  # rebuild even when the folder already holds this exact build
 
 
 @dataclass
@@ -67,6 +74,7 @@ class BuildSummary:
     seconds: float
     run_seconds: float
     reports: list[RunReport] = field(default_factory=list)
+    up_to_date: bool = False  # the folder already held this exact build: nothing was written
 
     @property
     def exit_code(self) -> int:
@@ -102,6 +110,52 @@ def _character_record(job, spec: JobSpec, result: CharacterResult) -> dict:
             "scores_before": result.scores_before, "scores_after": result.scores_after,
             "identity_distance": result.identity_distance, "iterations": result.iterations,
             "cost_trace": result.cost_trace, "theta": [float(x) for x in result.theta]}
+
+
+#: code an output file depends on beyond the characters' job keys (which cover the synthesis,
+#: render, impression code, the face model and the shipped data)
+_EXPORT_CODE = ("export", "body", "recipe", "jobs/build.py", "report.py", "face/hair.py", "face/brows.py")
+
+
+def build_key(jobs, specs: dict, template, recipe, options: "BuildOptions", job_fn: Callable) -> str:
+    """Content hash of everything a build's output files depend on."""
+    import dataclasses
+
+    import crowdgen
+    from crowdgen.body.model import default_model_path as body_model_path
+    from crowdgen.jobs.spec import job_key, model_versions
+
+    root = Path(crowdgen.__file__).parent
+    code = hashlib.sha256()
+    for name in _EXPORT_CODE:
+        target = root / name
+        for f in (sorted(target.rglob("*.py")) if target.is_dir() else [target]):
+            code.update(str(f.relative_to(root)).encode() + f.read_bytes())
+    payload = {
+        "format": 1,
+        "jobs": [[j.name, job_key(specs[j.name], job_fn)] for j in jobs],
+        "layout": [[j.name, j.prim_name, j.group, j.index, j.role, list(j.position), j.yaw, j.spawn] for j in jobs],
+        "template": dataclasses.asdict(dataclasses.replace(template, path=None)),
+        "recipe": {"name": recipe.name, "variety": recipe.variety},
+        "options": {"fmt": options.fmt, "usd_mode": options.usd_mode, "glb": options.glb, "report": options.report,
+                    "max_iterations": options.max_iterations},
+        "code": code.hexdigest(), "versions": model_versions(), "body_model": body_model_path().name,
+    }
+    return hashlib.sha256(json.dumps(payload, sort_keys=True, default=str).encode()).hexdigest()
+
+
+def _previous_build(out: Path, key: str) -> dict | None:
+    """The manifest of the build in ``out`` if it is this exact, complete build with all its files."""
+    try:
+        manifest = json.loads((out / MANIFEST).read_text())
+    except (OSError, ValueError):
+        return None
+    if not isinstance(manifest, dict) or manifest.get("build_key") != key or manifest.get("failures"):
+        return None
+    files = manifest.get("files")
+    if not isinstance(files, list) or not all(isinstance(f, str) and (out / f).is_file() for f in files):
+        return None
+    return manifest
 
 
 def _output_dir(out: Path) -> Path:
@@ -211,6 +265,14 @@ def build(recipe, out: str | os.PathLike, options: BuildOptions | None = None, *
     model = load_face_model()
     cache = ResultCache(o.cache_dir) if o.use_cache else None
     specs = {j.name: _spec(j, model, o.max_iterations) for j in jobs}
+    from crowdgen.jobs.spec import synthesis_job
+
+    key = build_key(jobs, specs, template, recipe, o, o.job_fn or synthesis_job)
+    previous = None if (o.force or not o.use_cache) else _previous_build(out, key)
+    if previous is not None:
+        return BuildSummary(out=out, stage=out / previous["stage"], names=[j.name for j in jobs], computed=[],
+                            cached=[], corrupt=[], failures={}, variety=list(previous.get("variety", [])),
+                            seconds=time.perf_counter() - t0, run_seconds=0.0, up_to_date=True)
     run_kw = dict(n_jobs=o.n_jobs, scheduler=o.scheduler, cache=cache, progress=o.progress,
                   max_retries=o.max_retries, log=log)
     report = run_jobs(list(specs.values()), o.job_fn, **run_kw)
@@ -294,7 +356,7 @@ def build(recipe, out: str | os.PathLike, options: BuildOptions | None = None, *
 
             write_report(staging, model, entries, summary)
         summary["seconds"] = time.perf_counter() - t0
-        manifest = {"format": "crowdgen.build/1", **summary,
+        manifest = {"format": "crowdgen.build/1", **summary, "build_key": key,
                     "computed": sorted(set().union(*[r.computed for r in reports])),
                     "cached": report.cached, "corrupt_cache_entries": report.corrupt,
                     "worker_peak_rss_mb": max([e["worker"].get("peak_rss_mb", 0) for e in entries if e["worker"]],

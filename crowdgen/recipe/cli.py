@@ -69,7 +69,7 @@ def cmd_build(args) -> int:
     options = BuildOptions(n_jobs=args.jobs, scheduler=args.scheduler, fmt=args.format, usd_mode=args.usd_mode,
                            max_iterations=args.max_iterations, cache_dir=args.cache, use_cache=not args.no_cache,
                            glb=not args.no_glb, report=not args.no_report, progress=not args.quiet,
-                           allow_outside=args.allow_outside, job_fn=job_fn)
+                           allow_outside=args.allow_outside, job_fn=job_fn, force=args.force)
     previous = signal.signal(signal.SIGTERM, _terminate)
     try:
         summary = build(recipe, args.out, options)
@@ -79,6 +79,10 @@ def cmd_build(args) -> int:
         return 130
     finally:
         signal.signal(signal.SIGTERM, previous)
+    if summary.up_to_date:
+        print(f"{summary.stage}: up to date, {len(summary.names)} characters (the folder holds this exact build; "
+              f"--force rebuilds) in {summary.seconds:.1f} s")
+        return 0
     print(f"{summary.stage}: {len(summary.names) - len(summary.failures)} of {len(summary.names)} characters "
           f"({len(summary.computed)} computed, {len(summary.cached)} cached) in {summary.seconds:.1f} s")
     for name, message in summary.failures.items():
@@ -109,7 +113,9 @@ def register(sub) -> None:
     b.add_argument("--usd-mode", default="mesh", choices=("mesh", "blendshapes"))
     b.add_argument("--max-iterations", type=int, default=None, help="optimizer budget per character (overrides the recipe)")
     b.add_argument("--cache", default=None, metavar="DIR", help="character cache (default ~/.cache/crowdgen/characters)")
-    b.add_argument("--no-cache", action="store_true", help="recompute every character")
+    b.add_argument("--no-cache", action="store_true", help="recompute every character (implies --force)")
+    b.add_argument("--force", action="store_true",
+                   help="rebuild even when the output folder already holds this exact build")
     b.add_argument("--no-glb", action="store_true", help="skip the .glb files")
     b.add_argument("--no-report", action="store_true", help="skip report.md and its images")
     b.add_argument("--quiet", action="store_true", help="no progress bar")
