@@ -21,7 +21,7 @@ from crowdgen.face.expressions import EXPRESSIONS, expression_delta
 from crowdgen.face.model import appearance_for
 from crowdgen.impression import IMPRESSION_TYPES, load_default_model
 from crowdgen.synthesis import SynthesisConfig, synthesize
-from crowdgen.synthesis.api import _renderer
+from crowdgen.synthesis.api import _renderer, face_theta
 from crowdgen.synthesis.evaluator import FaceEvaluator
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -34,6 +34,7 @@ BASES = {
     "young man, asian/caucasian, 25": Macro(gender=1.0, age=0.5, african=0.0, asian=0.6, caucasian=0.4),
 }
 MULTI = ["smart+hostile", "friendly+silly", "confident+humorous"]
+LAMBDA_TARGETS = ("friendly", "hostile")  # starts low / starts high on the λ face
 
 
 def tile(image: np.ndarray, lines: list[str], width: int = 224) -> Image.Image:
@@ -81,7 +82,7 @@ def main() -> None:
                                                  f"{r.scores_after[impression]:.2f}  id {r.identity_distance:.2f}"]))
         # the input as the optimizer sees it: same framing, hair, brows and light
         probe = FaceEvaluator(model, load_default_model(), _renderer(224))
-        theta_in = model.encode_face(face)
+        theta_in = face_theta(model, face)  # what synthesis starts from (macro + photographic demographics)
         probe.fix_framing(theta_in, appearance=appearance_for(face))
         base_img = probe.evaluate_arrays(*probe.decode(theta_in)).image
         rows.append([tile(base_img, [label, "input"])] + row)
@@ -100,10 +101,11 @@ def main() -> None:
     flat = gains <= 0.01
     md += ["", f"Mean gain of the target probability: {gains.mean():.3f}; improved in "
                f"{int((~flat).sum())}/{gains.size} runs. Of the {int(flat.sum())} runs without a gain, "
-               f"{int((flat & (before >= 0.85)).sum())} started at p ≥ 0.85 (little to gain for the identity "
-               f"it would cost) and {int((flat & (before < 0.1)).sum())} started below 0.1 and found no move "
-               "that raised p enough to pay for the identity change: the classifier's CG-relative score is "
-               "flat there, and the chain's best state stayed the input.", ""]
+               f"{int((flat & (before >= 0.8)).sum())} started at p ≥ 0.8 (little to gain for the identity "
+               f"it would cost), {int((flat & (before < 0.1)).sum())} started below 0.1 and found no move "
+               "that raised p enough to pay for the identity change (the classifier's CG-relative score is "
+               "flat there, and the chain's best state stayed the input), and "
+               f"{int((flat & (before >= 0.1) & (before < 0.8)).sum())} started in between.", ""]
 
     # 2. multi-impression
     face = Face(BASES["man, caucasian, 35"])
@@ -119,27 +121,35 @@ def main() -> None:
            "| targets | probabilities before → after | identity distance | iterations |", "|---|---|---|---|", *lines, ""]
 
     # 3. effect of λ: one face, several seeds (with one seed the chains often coincide: the same
-    # proposals, and λ rarely flips an accept/reject decision when Cs is small)
-    tiles, lines = [], []
+    # proposals, and λ rarely flips an accept/reject decision when Cs is small). Two targets: one
+    # the face starts low on (a large gain to trade against identity) and one it already shows.
+    tiles, lines, trend = [], [], []
     lams, seeds = (0.1, 0.3, 0.5, 1.0), (700, 701, 702)
-    for lam in lams:
-        runs = [synthesize(face, "hostile", lam=lam, seed=s, config=config) for s in seeds]
-        r = runs[0]
-        tiles.append(tile(r.renders["front"], [f"hostile, lambda {lam}",
-                                               f"p {r.scores_after['hostile']:.2f} id {r.identity_distance:.2f}"]))
-        p_after = [x.scores_after["hostile"] for x in runs]
-        ids = [x.identity_distance for x in runs]
-        lines.append(f"| {lam} | {r.scores_before['hostile']:.2f} → {np.mean(p_after):.2f} "
-                     f"({', '.join(f'{v:.2f}' for v in p_after)}) | {np.mean(ids):.3f} "
-                     f"({', '.join(f'{v:.2f}' for v in ids)}) |")
-    grid([tiles]).save(IMG / "results_lambda.png")
-    md += ["## Effect of λ (hostile, man, caucasian, 35)", "", "![lambda](img/results_lambda.png)", "",
+    for target in LAMBDA_TARGETS:
+        mean_ids = []
+        for lam in lams:
+            runs = [synthesize(face, target, lam=lam, seed=s, config=config) for s in seeds]
+            r = runs[0]
+            tiles.append(tile(r.renders["front"], [f"{target}, lambda {lam}",
+                                                   f"p {r.scores_after[target]:.2f} id {r.identity_distance:.2f}"]))
+            p_after = [x.scores_after[target] for x in runs]
+            ids = [x.identity_distance for x in runs]
+            mean_ids.append(float(np.mean(ids)))
+            lines.append(f"| {target} | {lam} | {r.scores_before[target]:.2f} → {np.mean(p_after):.2f} "
+                         f"({', '.join(f'{v:.2f}' for v in p_after)}) | {np.mean(ids):.3f} "
+                         f"({', '.join(f'{v:.2f}' for v in ids)}) |")
+        trend.append(f"{target} {' → '.join(f'{d:.3f}' for d in mean_ids)}")
+    grid([tiles[:len(lams)], tiles[len(lams):]]).save(IMG / "results_lambda.png")
+    md += ["## Effect of λ (man, caucasian, 35)", "", "![lambda](img/results_lambda.png)", "",
            f"Seeds {', '.join(map(str, seeds))}; the pictures are seed {seeds[0]}.", "",
-           "| λ | hostile probability, mean (per seed) | identity distance, mean (per seed) |", "|---|---|---|",
+           "| target | λ | probability, mean (per seed) | identity distance, mean (per seed) |", "|---|---|---|---|",
            *lines, "",
-           "λ weighs the identity term: a smaller λ lets the face move further from the input for a "
-           "stronger impression, a larger one keeps it closer. With the same seed two values of λ "
-           "often give the same chain, because λ only matters where it flips an accept/reject decision.", ""]
+           "λ weighs the identity term against the impression. Mean identity distance from λ = "
+           f"{lams[0]} to {lams[-1]}: {'; '.join(trend)}. Where the gain on offer is small (a type the "
+           "face already shows) a larger λ keeps the face closer; where it is large, the impression term "
+           "outweighs λ·Cs at every λ tried here and the distance falls little. With the same seed two "
+           "values of λ often give the same chain, because λ only matters where it flips an "
+           "accept/reject decision.", ""]
 
     # 4. influence of expression
     evaluator = FaceEvaluator(model, load_default_model(), _renderer(224))
