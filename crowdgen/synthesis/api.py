@@ -112,7 +112,7 @@ def demographic_offset(model: FaceModel, face: Face) -> np.ndarray:
 def face_theta(model: FaceModel, face: Face, photo_demographics: bool = True) -> np.ndarray:
     """θ a parametric face starts a synthesis from: its macro identity and attributes
     (:meth:`FaceModel.encode_face`) plus, with ``photo_demographics``, the photographic
-    demographic offset of its gender and age (``docs/impressions.md``)."""
+    demographic offset of its gender, age and ethnicity (shape only; ``docs/impressions.md``)."""
     theta = model.encode_face(face)
     return theta + demographic_offset(model, face) if photo_demographics else theta
 
