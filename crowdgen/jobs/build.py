@@ -114,7 +114,7 @@ def _character_record(job, spec: JobSpec, result: CharacterResult) -> dict:
 
 #: code an output file depends on beyond the characters' job keys (which cover the synthesis,
 #: render, impression code, the face model and the shipped data)
-_EXPORT_CODE = ("export", "body", "recipe", "jobs/build.py", "report.py", "face/hair.py", "face/brows.py")
+_EXPORT_CODE = ("export", "body", "recipe", "face", "jobs/build.py", "report.py")
 
 
 def build_key(jobs, specs: dict, template, recipe, options: "BuildOptions", job_fn: Callable) -> str:
