@@ -76,3 +76,44 @@ def load_checked_npz(path: str | os.PathLike, fmt: str | None = None, what: str 
     if fmt is not None and meta.get("format") != fmt:
         raise AssetError(f"not a {fmt} file (format {meta.get('format')!r})", where=str(path))
     return arrs, meta
+
+
+# ----------------------------------------------------- large cached model files
+# The face and body models are built into the user's cache (tens of MB): a plain .npz with a
+# JSON ``__meta__`` array and a ``<file>.sha256`` sidecar, so the check is one hash of the bytes.
+
+def save_sidecar_npz(path: str | os.PathLike, arrays: dict[str, np.ndarray], meta: dict) -> Path:
+    """Write ``arrays`` + ``meta`` atomically as ``path`` with a ``path.sha256`` sidecar."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    buffer = io.BytesIO()
+    np.savez(buffer, __meta__=np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8), **arrays)
+    data = buffer.getvalue()
+    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
+    try:
+        tmp.write_bytes(data)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    path.with_name(path.name + ".sha256").write_text(hashlib.sha256(data).hexdigest() + "\n")
+    return path
+
+
+def load_sidecar_npz(path: str | os.PathLike, what: str) -> tuple[dict[str, np.ndarray], dict]:
+    """(arrays, meta) of a :func:`save_sidecar_npz` file; :class:`AssetError` naming ``what``
+    if it or its sidecar cannot be read or the checksum does not match."""
+    path = Path(path)
+    sidecar = path.with_name(path.name + ".sha256")
+    try:
+        data = path.read_bytes()
+        expected = sidecar.read_text().strip()
+    except OSError as exc:
+        raise AssetError(f"cannot read {what}: {exc.strerror}", where=str(path)) from exc
+    if hashlib.sha256(data).hexdigest() != expected:
+        raise AssetError(f"{what} file is corrupt (checksum mismatch)", where=str(path),
+                         hint="delete it; it is rebuilt on next use")
+    with np.load(io.BytesIO(data), allow_pickle=False) as npz:
+        arrays = {k: npz[k] for k in npz.files}
+    meta = json.loads(arrays.pop("__meta__").tobytes())
+    return arrays, meta

@@ -19,9 +19,7 @@ one character in a few tens of milliseconds:
 from __future__ import annotations
 
 import hashlib
-import io
 import json
-import os
 import time
 from dataclasses import dataclass, field, replace
 from importlib import metadata
@@ -32,6 +30,7 @@ import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
 from crowdgen.body import assets as body_assets, clothing as clothing_mod, skeleton as skel_mod
+from crowdgen.checked_npz import load_sidecar_npz, save_sidecar_npz
 from crowdgen.errors import AssetError, CrowdgenError, ValueRangeError
 from crowdgen.export.parts import METRES_PER_UNIT, MeshPart
 from crowdgen.face import assets as face_assets, macro as macro_mod, topology as topo_mod
@@ -243,30 +242,11 @@ class BodyModel:
 
 
 def save_model(arrays: dict[str, np.ndarray], meta: dict, path: Path) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    buffer = io.BytesIO()
-    np.savez(buffer, __meta__=np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8), **arrays)
-    data = buffer.getvalue()
-    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
-    path.with_name(path.name + ".sha256").write_text(hashlib.sha256(data).hexdigest() + "\n")
+    save_sidecar_npz(path, arrays, meta)
 
 
 def load_model_file(path: Path) -> BodyModel:
-    sidecar = path.with_name(path.name + ".sha256")
-    try:
-        data = path.read_bytes()
-        expected = sidecar.read_text().strip()
-    except OSError as exc:
-        raise AssetError(f"cannot read body model: {exc.strerror}", where=str(path)) from exc
-    if hashlib.sha256(data).hexdigest() != expected:
-        raise AssetError("body model file is corrupt (checksum mismatch)", where=str(path),
-                         hint="delete it; it is rebuilt on next use")
-    with np.load(io.BytesIO(data), allow_pickle=False) as npz:
-        arrays = {k: npz[k] for k in npz.files}
-    meta = json.loads(arrays.pop("__meta__").tobytes())
-    return BodyModel(arrays, meta)
+    return BodyModel(*load_sidecar_npz(path, "body model"))
 
 
 _DEFAULT: BodyModel | None = None

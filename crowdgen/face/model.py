@@ -12,8 +12,6 @@ pure array operations over them:
 from __future__ import annotations
 
 import hashlib
-import json
-import os
 import time
 from dataclasses import dataclass, field, replace
 from functools import cached_property
@@ -21,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from crowdgen.checked_npz import load_sidecar_npz, save_sidecar_npz
 from crowdgen.errors import AssetError, ValueRangeError, unknown_name
 from crowdgen.face import brows as brows_mod
 from crowdgen.face import build as build_mod
@@ -360,33 +359,12 @@ def default_model_path(config: build_mod.BuildConfig | None = None) -> Path:
 
 def save_model(arrays: dict[str, np.ndarray], meta: dict, path: Path) -> None:
     """Write the model atomically with a SHA-256 checksum sidecar."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
-    with open(tmp, "wb") as fh:
-        np.savez(fh, __meta__=np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8), **arrays)
-    digest = hashlib.sha256(tmp.read_bytes()).hexdigest()
-    os.replace(tmp, path)
-    path.with_name(path.name + ".sha256").write_text(digest + "\n")
+    save_sidecar_npz(path, arrays, meta)
 
 
 def load_model_file(path: Path) -> FaceModel:
     """Load a model file, refusing it if its checksum does not match."""
-    path = Path(path)
-    sidecar = path.with_name(path.name + ".sha256")
-    try:
-        data = path.read_bytes()
-        expected = sidecar.read_text().strip()
-    except OSError as exc:
-        raise AssetError(f"cannot read face model: {exc.strerror}", where=str(path)) from exc
-    if hashlib.sha256(data).hexdigest() != expected:
-        raise AssetError("face model file is corrupt (checksum mismatch)", where=str(path),
-                         hint="delete it; it is rebuilt on next use")
-    import io
-
-    with np.load(io.BytesIO(data), allow_pickle=False) as npz:
-        arrays = {k: npz[k] for k in npz.files}
-    meta = json.loads(arrays.pop("__meta__").tobytes())
-    return FaceModel(arrays, meta)
+    return FaceModel(*load_sidecar_npz(path, "face model"))
 
 
 _DEFAULT: FaceModel | None = None
