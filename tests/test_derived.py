@@ -9,6 +9,7 @@ import pytest
 
 from crowdgen import checked_npz
 from crowdgen.face import derived
+from damage import flip_byte
 
 
 @pytest.fixture()
@@ -47,9 +48,7 @@ def test_damaged_entry_is_recomputed_and_replaced(model, derived_tmp):
     compute, calls = _counting(np.arange(10.0))
     derived.cached_arrays(model, "probe", compute, depends=(__name__,))
     (path,) = derived_tmp.glob("probe-*.npz")
-    data = bytearray(path.read_bytes())
-    data[len(data) // 2] ^= 0xFF
-    path.write_bytes(bytes(data))
+    flip_byte(path)
     out = derived.cached_arrays(model, "probe", compute, depends=(__name__,))
     assert len(calls) == 2
     np.testing.assert_array_equal(out["x"], np.arange(10.0))

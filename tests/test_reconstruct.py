@@ -1,5 +1,3 @@
-import shutil
-
 import numpy as np
 import pytest
 
@@ -7,6 +5,7 @@ from crowdgen.errors import AssetError, UnknownNameError
 from crowdgen.face import Face, Macro
 from crowdgen.reconstruct import Reconstructor, load_priors, reconstruct
 from crowdgen.reconstruct.priors import PRIORS_PATH
+from damage import damaged_copy
 
 
 @pytest.fixture(scope="module")
@@ -102,10 +101,6 @@ def test_priors_load_sample_and_refuse_corruption(tmp_path, model):
     np.testing.assert_allclose(pri.direction("friendly"), -pri.direction("hostile"))
     with pytest.raises(UnknownNameError):
         pri.mean("grumpy")
-    bad = tmp_path / "priors.npz"
-    shutil.copy(PRIORS_PATH, bad)
-    data = bytearray(bad.read_bytes())
-    data[len(data) // 3] ^= 0x5A
-    bad.write_bytes(bytes(data))
+    bad = damaged_copy(PRIORS_PATH, tmp_path / "priors.npz", at=1 / 3, mask=0x5A)
     with pytest.raises(AssetError):
         load_priors(bad)

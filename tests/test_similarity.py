@@ -1,5 +1,3 @@
-import shutil
-
 import numpy as np
 import pytest
 
@@ -9,6 +7,7 @@ from crowdgen.face.sampling import random_face
 from crowdgen.impression.features import extract_features
 from crowdgen.render import frame_face
 from crowdgen.similarity import REFERENCE_PATH, SimilarityCost, identity_distance, load_reference
+from damage import damaged_copy
 
 
 @pytest.fixture(scope="module")
@@ -60,11 +59,7 @@ def test_reference_set_metadata(model):
 
 
 def test_corrupt_reference_is_refused(tmp_path):
-    bad = tmp_path / "ref.npz"
-    shutil.copy(REFERENCE_PATH, bad)
-    data = bytearray(bad.read_bytes())
-    data[len(data) // 2] ^= 0xFF
-    bad.write_bytes(bytes(data))
+    bad = damaged_copy(REFERENCE_PATH, tmp_path / "ref.npz")
     with pytest.raises(AssetError):
         load_reference(bad)
     with pytest.raises(AssetError):
