@@ -24,7 +24,7 @@ import numpy as np
 
 from crowdgen.body.skeleton import quaternions
 from crowdgen.errors import CrowdgenError
-from crowdgen.export.parts import srgb_to_linear, texture_wraps, write_atomic
+from crowdgen.export.parts import texture_wraps, write_atomic
 
 
 
@@ -221,7 +221,7 @@ def write_blend_shapes(stage, prim_path: str, body, shapes) -> list[str]:
 
 def write_character_usd(path: str | os.PathLike, body, *, name: str = "Character") -> Path:
     """A standalone stage (``.usda``/``.usdc``) holding one body, textures as PNG beside it."""
-    from pxr import Usd, UsdGeom
+    from crowdgen.export.usd import metric_stage
 
     path = Path(path)
     if path.suffix not in (".usda", ".usdc", ".usd"):
@@ -235,9 +235,7 @@ def write_character_usd(path: str | os.PathLike, body, *, name: str = "Character
             file = path.with_name(f"{path.stem}_{part.name}.png")
             write_atomic(file, _png(part.texture))
             textures[part.name] = f"./{file.name}"
-    stage = Usd.Stage.CreateInMemory()
-    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
-    UsdGeom.SetStageMetersPerUnit(stage, 1.0)
+    stage = metric_stage()
     root = write_body_usd(stage, f"/{name}", body, texture_paths=textures, time_samples=True)
     stage.SetDefaultPrim(root.GetPrim())
     stage.SetStartTimeCode(0)  # the pose (if any) is sampled at time 0

@@ -79,11 +79,27 @@ def png_bytes(image: np.ndarray) -> bytes:
 
 
 # --------------------------------------------------------------- authoring
-def _new_stage(path: Path | None = None):
-    Gf, Kind, Sdf, Usd, UsdGeom, *_ = _pxr()
+def metric_stage(path: Path | None = None):
+    """A new stage, Y up, in metres: in memory, or a new layer file at ``path``."""
+    _, _, _, Usd, UsdGeom, *_ = _pxr()
     stage = Usd.Stage.CreateNew(str(path)) if path is not None else Usd.Stage.CreateInMemory()
     UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
     UsdGeom.SetStageMetersPerUnit(stage, 1.0)
+    return stage
+
+
+def _skel_root_stage(root_path: str):
+    """An in-memory :func:`metric_stage` whose default prim is a SkelRoot at ``root_path``."""
+    UsdSkel = _pxr()[6]
+    stage = metric_stage()
+    root = UsdSkel.Root.Define(stage, root_path)
+    stage.SetDefaultPrim(root.GetPrim())
+    return stage, root
+
+
+def _new_stage(path: Path | None = None):
+    _, Kind, _, Usd, UsdGeom, *_ = _pxr()
+    stage = metric_stage(path)
     world = UsdGeom.Xform.Define(stage, "/World")
     stage.SetDefaultPrim(world.GetPrim())
     Usd.ModelAPI(world.GetPrim()).SetKind(Kind.Tokens.assembly)
@@ -685,12 +701,8 @@ class HeadAsset:
 
     def stage(self):
         """The head asset stage: ``/Head`` SkelRoot (default prim), ``/Head/Skel``, meshes."""
-        Gf, _, Sdf, Usd, UsdGeom, _, UsdSkel, _, Vt = _pxr()
-        stage = Usd.Stage.CreateInMemory()
-        UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
-        UsdGeom.SetStageMetersPerUnit(stage, 1.0)
-        root = UsdSkel.Root.Define(stage, "/Head")
-        stage.SetDefaultPrim(root.GetPrim())
+        Gf, _, _, _, _, _, UsdSkel, _, Vt = _pxr()
+        stage, _ = _skel_root_stage("/Head")
         skel = UsdSkel.Skeleton.Define(stage, "/Head/Skel")
         skel.CreateJointsAttr(["root"])
         skel.CreateBindTransformsAttr(Vt.Matrix4dArray([Gf.Matrix4d(1.0)]))
@@ -799,14 +811,10 @@ class BodyAsset:
 
     def stage(self):
         """The asset stage: ``/Body`` SkelRoot (default prim), ``/Body/Skel``, the head meshes."""
-        _, Kind, _, Usd, UsdGeom, _, UsdSkel, _, _ = _pxr()
+        _, Kind, _, Usd, *_ = _pxr()
         from crowdgen.body.usd import write_skeleton
 
-        stage = Usd.Stage.CreateInMemory()
-        UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
-        UsdGeom.SetStageMetersPerUnit(stage, 1.0)
-        root = UsdSkel.Root.Define(stage, "/Body")
-        stage.SetDefaultPrim(root.GetPrim())
+        stage, root = _skel_root_stage("/Body")
         Usd.ModelAPI(root.GetPrim()).SetKind(Kind.Tokens.component)
         skel = write_skeleton(stage, "/Body", self.reference)
         self.head.author_meshes(stage, "/Body", skel.GetPath(), self.influences, self.head_bind(self.reference),
