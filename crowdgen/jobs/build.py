@@ -34,8 +34,8 @@ from typing import Callable
 
 from crowdgen.errors import CrowdgenError
 from crowdgen.jobs.cache import ResultCache
-from crowdgen.jobs.runner import RunReport, run_jobs
-from crowdgen.jobs.spec import CharacterResult, JobSpec
+from crowdgen.jobs.runner import RunReport, check_n_jobs, run_jobs
+from crowdgen.jobs.spec import CharacterResult, JobSpec, synthesis_job
 from crowdgen.jobs.variety import too_close
 
 MAX_VARIETY_ROUNDS = 3
@@ -234,28 +234,35 @@ def _publish(staging: Path, out: Path) -> list[str]:
     return new
 
 
-def build(recipe, out: str | os.PathLike, options: BuildOptions | None = None, *, log=None) -> BuildSummary:
-    """Build a recipe (a :class:`~crowdgen.recipe.Recipe`) into ``out``."""
-    from crowdgen.body import load_body_model
-    from crowdgen.body.crowd import body_custom_data, character_body, standing_point
-    from crowdgen.export.usd import FORMATS, MODES, StageCharacter, check_format, write_scene_usd
-    from crowdgen.face import load_face_model
-    from crowdgen.face.model import appearance_for
-    from crowdgen.face.sampling import seed_from
-    from crowdgen.recipe.expand import expand
-    from crowdgen.recipe.scenes import recipe_scene
+def check_options(o: BuildOptions) -> None:
+    """Refuse options out of range (format, USD mode, budget, worker count) before any work."""
+    from crowdgen.export.usd import MODES, check_format
     from crowdgen.recipe.schema import MAX_ITERATIONS
 
-    o = options or BuildOptions()
-    t0 = time.perf_counter()
     check_format(o.fmt)
     if o.usd_mode not in MODES:
         from crowdgen.errors import unknown_name
 
         raise unknown_name("USD mode", o.usd_mode, MODES)
+    check_n_jobs(o.n_jobs)
     if o.max_iterations is not None and not 0 <= o.max_iterations <= MAX_ITERATIONS:
         raise CrowdgenError(f"--max-iterations must be in [0, {MAX_ITERATIONS}], got {o.max_iterations}")
-    assert o.fmt in FORMATS
+
+
+def build(recipe, out: str | os.PathLike, options: BuildOptions | None = None, *, log=None) -> BuildSummary:
+    """Build a recipe (a :class:`~crowdgen.recipe.Recipe`) into ``out``."""
+    from crowdgen.body import load_body_model
+    from crowdgen.body.crowd import body_custom_data, character_body, standing_point
+    from crowdgen.export.usd import StageCharacter, write_scene_usd
+    from crowdgen.face import load_face_model
+    from crowdgen.face.model import appearance_for
+    from crowdgen.face.sampling import seed_from
+    from crowdgen.recipe.expand import expand
+    from crowdgen.recipe.scenes import recipe_scene
+
+    o = options or BuildOptions()
+    t0 = time.perf_counter()
+    check_options(o)
     out = Path(out)
     if out.exists() and not out.is_dir():
         _output_dir(out)  # the error for a file in the way, before anything is computed
@@ -265,8 +272,6 @@ def build(recipe, out: str | os.PathLike, options: BuildOptions | None = None, *
     model = load_face_model()
     cache = ResultCache(o.cache_dir) if o.use_cache else None
     specs = {j.name: _spec(j, model, o.max_iterations) for j in jobs}
-    from crowdgen.jobs.spec import synthesis_job
-
     key = build_key(jobs, specs, template, recipe, o, o.job_fn or synthesis_job)
     previous = None if (o.force or not o.use_cache) else _previous_build(out, key)
     if previous is not None:

@@ -16,6 +16,7 @@
 """
 from __future__ import annotations
 
+import functools
 import os
 import sys
 import time
@@ -52,6 +53,11 @@ class RunReport:
     @property
     def ok(self) -> bool:
         return not self.failures
+
+
+def check_n_jobs(n_jobs: int) -> None:
+    if not 1 <= n_jobs <= MAX_JOBS:
+        raise CrowdgenError(f"--jobs must be between 1 and {MAX_JOBS}, got {n_jobs}")
 
 
 def _sequential(fn: Callable, specs: Sequence[JobSpec]) -> Iterator[tuple[str, object]]:
@@ -115,9 +121,7 @@ def _dask_client(scheduler):
                             hint="start one with `dask scheduler` and workers with `dask worker ADDRESS`") from None
 
 
-_MALLOC_TUNED = False
-
-
+@functools.cache
 def _untrim_malloc() -> None:
     """Give glibc malloc its usual thresholds back in a Dask worker.
 
@@ -126,12 +130,9 @@ def _untrim_malloc() -> None:
     threshold at 128 KiB, so every array above that size is mmapped and unmapped
     afresh, and a synthesis job ran 30% slower (2.05 s vs 1.55 s a job, 2 workers,
     ``docs/performance.md``). Raising both thresholds at run time (``mallopt``) restores
-    the speed on any cluster, whoever started its workers. A no-op off glibc.
+    the speed on any cluster, whoever started its workers. A no-op off glibc. Runs once
+    per process (cached).
     """
-    global _MALLOC_TUNED
-    if _MALLOC_TUNED:
-        return
-    _MALLOC_TUNED = True
     if not sys.platform.startswith("linux"):
         return
     try:
@@ -186,8 +187,7 @@ def run_jobs(specs: Iterable[JobSpec], job_fn: Callable | None = None, *, n_jobs
 
     fn = job_fn or synthesis_job
     specs = list(specs)
-    if not 1 <= n_jobs <= MAX_JOBS:
-        raise CrowdgenError(f"--jobs must be between 1 and {MAX_JOBS}, got {n_jobs}")
+    check_n_jobs(n_jobs)
     names = [s.name for s in specs]
     if len(set(names)) != len(names):
         raise CrowdgenError("job names must be unique")

@@ -49,27 +49,21 @@ def _terminate(signum, frame):  # SIGTERM → the same clean exit as Ctrl-C
 
 def cmd_build(args) -> int:
     from crowdgen.jobs import BuildOptions, build
+    from crowdgen.jobs.build import check_options
     from crowdgen.recipe import load_recipe
 
-    from crowdgen.jobs.runner import MAX_JOBS
-    from crowdgen.recipe.schema import MAX_ITERATIONS
-
-    if not 1 <= args.jobs <= MAX_JOBS:
-        raise CrowdgenError(f"--jobs must be between 1 and {MAX_JOBS}, got {args.jobs}")
-    if args.max_iterations is not None and not 0 <= args.max_iterations <= MAX_ITERATIONS:
-        raise CrowdgenError(f"--max-iterations must be in [0, {MAX_ITERATIONS}], got {args.max_iterations}")
+    options = BuildOptions(n_jobs=args.jobs, scheduler=args.scheduler, fmt=args.format, usd_mode=args.usd_mode,
+                           max_iterations=args.max_iterations, cache_dir=args.cache, use_cache=not args.no_cache,
+                           glb=not args.no_glb, report=not args.no_report, progress=not args.quiet,
+                           allow_outside=args.allow_outside, force=args.force)
+    check_options(options)  # before the recipe is read: an out-of-range option is named first
     recipe = load_recipe(args.recipe, allow_outside=args.allow_outside)
-    job_fn = None
     if args.job == "preview":
         from crowdgen.jobs.preview import make_preview_job
 
         if not 0 <= args.preview_delay <= 60:
             raise CrowdgenError(f"--preview-delay must be in [0, 60] seconds, got {args.preview_delay}")
-        job_fn = make_preview_job(delay=args.preview_delay)
-    options = BuildOptions(n_jobs=args.jobs, scheduler=args.scheduler, fmt=args.format, usd_mode=args.usd_mode,
-                           max_iterations=args.max_iterations, cache_dir=args.cache, use_cache=not args.no_cache,
-                           glb=not args.no_glb, report=not args.no_report, progress=not args.quiet,
-                           allow_outside=args.allow_outside, job_fn=job_fn, force=args.force)
+        options.job_fn = make_preview_job(delay=args.preview_delay)
     previous = signal.signal(signal.SIGTERM, _terminate)
     try:
         summary = build(recipe, args.out, options)
