@@ -96,7 +96,7 @@ def drape_on_body(body):
     from dataclasses import replace
 
     from crowdgen.body.skeleton import skin_points
-    from crowdgen.export.parts import METRES_PER_UNIT, welded_normals
+    from crowdgen.export.parts import METRES_PER_UNIT, frozen_array, welded_normals
 
     names = [p.name for p in body.parts]
     if "hair" not in names:
@@ -123,8 +123,8 @@ def drape_on_body(body):
     bind = hair.positions[:n].copy()
     bind[moved] = np.linalg.solve(blend[moved, :3, :3], (draped[moved] - blend[moved, :3, 3])[:, :, None])[:, :, 0]
     nrm = welded_normals(bind, hair.triangles[: len(hair.triangles) // 2])
-    frozen = lambda x: (lambda a: (a.setflags(write=False), a)[1])(np.ascontiguousarray(x))  # noqa: E731
-    new = replace(hair, positions=frozen(np.concatenate([bind, bind])), normals=frozen(np.concatenate([nrm, -nrm])))
+    new = replace(hair, positions=frozen_array(np.concatenate([bind, bind])),
+                  normals=frozen_array(np.concatenate([nrm, -nrm])))
     parts = tuple(new if i == h else p for i, p in enumerate(body.parts))
     body.metrics["hair_draped_vertices"] = int(len(moved))
     return replace(body, parts=parts)

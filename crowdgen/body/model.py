@@ -32,7 +32,7 @@ from scipy.spatial import cKDTree
 from crowdgen.body import assets as body_assets, clothing as clothing_mod, skeleton as skel_mod
 from crowdgen.checked_npz import load_sidecar_npz, save_sidecar_npz
 from crowdgen.errors import AssetError, CrowdgenError, ValueRangeError
-from crowdgen.export.parts import METRES_PER_UNIT, MeshPart
+from crowdgen.export.parts import METRES_PER_UNIT, MeshPart, frozen_array
 from crowdgen.face import assets as face_assets, macro as macro_mod, topology as topo_mod
 from crowdgen.face import texture as tex
 from crowdgen.face.build import cache_dir
@@ -351,14 +351,14 @@ class Body:
         on_head = self.head_rows("skin") >= 0
         keep = ~on_head[skin.triangles].all(axis=1)
         used, tri = np.unique(skin.triangles[keep], return_inverse=True)
-        cut = replace(skin, positions=_frozen(skin.positions[used]), normals=_frozen(skin.normals[used]),
-                      uv=_frozen(skin.uv[used]), triangles=_frozen(tri.reshape(-1, 3), np.int64))
+        cut = replace(skin, positions=frozen_array(skin.positions[used]), normals=frozen_array(skin.normals[used]),
+                      uv=frozen_array(skin.uv[used]), triangles=frozen_array(tri.reshape(-1, 3), np.int64))
         drop = {self.part_index("eyes"), self.part_index("teeth")}
         rows = [k for k in range(len(self.parts)) if k not in drop]
         pick = lambda seq, new: tuple(new if k == i else seq[k] for k in rows)  # noqa: E731
-        return replace(self, parts=pick(self.parts, cut), sources=pick(self.sources, _frozen(self.sources[i][used])),
-                       joints=pick(self.joints, _frozen(self.joints[i][used])),
-                       weights=pick(self.weights, _frozen(self.weights[i][used])))
+        return replace(self, parts=pick(self.parts, cut), sources=pick(self.sources, frozen_array(self.sources[i][used])),
+                       joints=pick(self.joints, frozen_array(self.joints[i][used])),
+                       weights=pick(self.weights, frozen_array(self.weights[i][used])))
 
     def posed_parts(self) -> list[MeshPart]:
         """The parts deformed into the skeleton's pose (linear blend skinning)."""
@@ -366,14 +366,8 @@ class Body:
         out = []
         for part, j, w in zip(self.parts, self.joints, self.weights):
             p, n = skel_mod.skin_points(part.positions, j, w.astype(np.float64), mats, part.normals)
-            out.append(replace(part, positions=_frozen(p), normals=_frozen(n)))
+            out.append(replace(part, positions=frozen_array(p), normals=frozen_array(n)))
         return out
-
-
-def _frozen(a, dtype=None) -> np.ndarray:
-    out = np.array(a, dtype=dtype, copy=True)
-    out.setflags(write=False)
-    return out
 
 
 _FACE_CACHE: dict[int, tuple] = {}
@@ -503,9 +497,9 @@ def build_body(macro: Macro, body_params: BodyParams, head_vertices: np.ndarray,
                        (1.0, 1.0, 1.0)))
     parts, sources, joints, weights = [], [], [], []
     for name, src, pos, nrm, uv, t, texture, col in pieces:
-        parts.append(MeshPart(name=name, positions=_frozen((pos + offset_dm) * METRES_PER_UNIT), normals=_frozen(nrm),
-                              uv=_frozen(uv), triangles=_frozen(t, np.int64),
-                              texture=None if texture is None else _frozen(texture, np.uint8),
+        parts.append(MeshPart(name=name, positions=frozen_array((pos + offset_dm) * METRES_PER_UNIT), normals=frozen_array(nrm),
+                              uv=frozen_array(uv), triangles=frozen_array(t, np.int64),
+                              texture=None if texture is None else frozen_array(texture, np.uint8),
                               base_colour=tuple(float(c) for c in col)))
         if isinstance(src, tuple):  # a garment: rows of a helper
             h, rows = src
@@ -514,9 +508,9 @@ def build_body(macro: Macro, body_params: BodyParams, head_vertices: np.ndarray,
             src, j, w = src.sources, src.joints, src.weights
         else:
             j, w = a["joints"][src], a["weights"][src]
-        sources.append(_frozen(src, np.int64))
-        joints.append(_frozen(j))
-        weights.append(_frozen(w, np.float32))
+        sources.append(frozen_array(src, np.int64))
+        joints.append(frozen_array(j))
+        weights.append(frozen_array(w, np.float32))
 
     skeleton = skel_mod.fit_skeleton(model.rig, (verts + offset_dm) * METRES_PER_UNIT)
     if body_params.pose != "rest":
@@ -537,8 +531,8 @@ def build_body(macro: Macro, body_params: BodyParams, head_vertices: np.ndarray,
         metrics["seat_height_m"] = float(min(y[np.isin(j[:, 0], seat)].min() for y, j in zip(posed_y, joints)
                                              if np.isin(j[:, 0], seat).any()) - low)
     body = Body(parts=tuple(parts), sources=tuple(sources), joints=tuple(joints), weights=tuple(weights),
-                skeleton=skeleton, vertices_dm=_frozen(verts), head_index=model.head_index,
-                offset_dm=_frozen(offset_dm), macro=macro, params=body_params, clothing=clothing,
+                skeleton=skeleton, vertices_dm=frozen_array(verts), head_index=model.head_index,
+                offset_dm=frozen_array(offset_dm), macro=macro, params=body_params, clothing=clothing,
                 skin_colour=tuple(float(c) for c in colour), metrics=metrics)
     if hair is not None:  # long hair lies on the shoulders of the pose instead of through them
         from crowdgen.body.hair import drape_on_body

@@ -50,7 +50,8 @@ class MeshPart:
         return len(self.positions)
 
 
-def _frozen(array: np.ndarray, dtype=None) -> np.ndarray:
+def frozen_array(array: np.ndarray, dtype=None) -> np.ndarray:
+    """A read-only copy (the arrays of a MeshPart, a Body are shared, never edited)."""
     out = np.array(array, dtype=dtype, copy=True)
     out.setflags(write=False)
     return out
@@ -90,11 +91,11 @@ def face_parts(model, vertices: np.ndarray, albedo: np.ndarray, appearance=None)
         texture = textures[name]
         parts.append(MeshPart(
             name=name,
-            positions=_frozen(vertices[src] * METRES_PER_UNIT),
-            normals=_frozen(normals[src]),
-            uv=_frozen(uv),
-            triangles=_frozen(triangles, np.int64),
-            texture=None if texture is None else _frozen(texture, np.uint8),
+            positions=frozen_array(vertices[src] * METRES_PER_UNIT),
+            normals=frozen_array(normals[src]),
+            uv=frozen_array(uv),
+            triangles=frozen_array(triangles, np.int64),
+            texture=None if texture is None else frozen_array(texture, np.uint8),
             base_colour=(1.0, 1.0, 1.0) if texture is not None else tuple(float(c) for c in TEETH_COLOUR),
         ))
     if appearance is not None:
@@ -182,8 +183,8 @@ def hair_part(model, vertices: np.ndarray, appearance) -> MeshPart | None:
     if sheets is None:
         return None
     hair, positions, normals, uv, triangles = sheets
-    return MeshPart(name="hair", positions=_frozen(positions * METRES_PER_UNIT), normals=_frozen(normals),
-                    uv=_frozen(uv), triangles=_frozen(triangles, np.int64), texture=_frozen(hair.texture, np.uint8),
+    return MeshPart(name="hair", positions=frozen_array(positions * METRES_PER_UNIT), normals=frozen_array(normals),
+                    uv=frozen_array(uv), triangles=frozen_array(triangles, np.int64), texture=frozen_array(hair.texture, np.uint8),
                     base_colour=(1.0, 1.0, 1.0))
 
 
