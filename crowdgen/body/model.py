@@ -356,7 +356,8 @@ class Body:
         drop = {self.part_index("eyes"), self.part_index("teeth")}
         rows = [k for k in range(len(self.parts)) if k not in drop]
         pick = lambda seq, new: tuple(new if k == i else seq[k] for k in rows)  # noqa: E731
-        return replace(self, parts=pick(self.parts, cut), sources=pick(self.sources, frozen_array(self.sources[i][used])),
+        return replace(self, parts=pick(self.parts, cut),
+                       sources=pick(self.sources, frozen_array(self.sources[i][used])),
                        joints=pick(self.joints, frozen_array(self.joints[i][used])),
                        weights=pick(self.weights, frozen_array(self.weights[i][used])))
 
@@ -497,8 +498,8 @@ def build_body(macro: Macro, body_params: BodyParams, head_vertices: np.ndarray,
                        (1.0, 1.0, 1.0)))
     parts, sources, joints, weights = [], [], [], []
     for name, src, pos, nrm, uv, t, texture, col in pieces:
-        parts.append(MeshPart(name=name, positions=frozen_array((pos + offset_dm) * METRES_PER_UNIT), normals=frozen_array(nrm),
-                              uv=frozen_array(uv), triangles=frozen_array(t, np.int64),
+        parts.append(MeshPart(name=name, positions=frozen_array((pos + offset_dm) * METRES_PER_UNIT),
+                              normals=frozen_array(nrm), uv=frozen_array(uv), triangles=frozen_array(t, np.int64),
                               texture=None if texture is None else frozen_array(texture, np.uint8),
                               base_colour=tuple(float(c) for c in col)))
         if isinstance(src, tuple):  # a garment: rows of a helper
