@@ -7,7 +7,7 @@ cost about 5 s, which every fresh process paid: each crowd worker, each CLI call
 
 :func:`cached_arrays` keeps them next to the face model under
 ``$CROWDGEN_CACHE_DIR/derived`` (default ``~/.cache/crowdgen/derived``). The key is the
-model's content fingerprint, the quantity's name and parameters, and the source of
+model's content fingerprint (:meth:`FaceModel.fingerprint`), the quantity's name and parameters, and the source of
 the modules that compute it, so a code or model change recomputes. Files are
 checksummed (:mod:`crowdgen.checked_npz`): a damaged one is recomputed and replaced;
 an unwritable cache folder only costs the recomputation. Written atomically, so two
@@ -21,7 +21,6 @@ import importlib
 import json
 import os
 import sys
-import weakref
 from pathlib import Path
 from typing import Callable, Iterable
 
@@ -31,7 +30,6 @@ from crowdgen.checked_npz import load_checked_npz, save_checked_npz
 from crowdgen.errors import AssetError
 
 DERIVED_FORMAT = "crowdgen-derived-v1"
-_FINGERPRINTS: "weakref.WeakKeyDictionary[object, str]" = weakref.WeakKeyDictionary()  # model → fingerprint
 
 
 def derived_dir() -> Path:
@@ -44,22 +42,6 @@ def enabled() -> bool:
     return os.environ.get("CROWDGEN_DERIVED_CACHE", "1").strip().lower() not in ("0", "false", "no", "off")
 
 
-def model_fingerprint(model) -> str:
-    """SHA-256 prefix of the model's arrays and metadata (computed once per model object:
-    60 ms for the 55 MB of the default model)."""
-    held = _FINGERPRINTS.get(model)
-    if held is not None:
-        return held
-    h = hashlib.sha256(json.dumps(model.meta, sort_keys=True, default=str).encode())
-    for name in sorted(model.arrays):
-        a = np.ascontiguousarray(model.arrays[name])
-        h.update(f"{name}|{a.dtype.str}|{a.shape}|".encode())
-        h.update(a.tobytes())
-    fp = h.hexdigest()[:20]
-    _FINGERPRINTS[model] = fp  # held weakly: a model that is dropped is freed
-    return fp
-
-
 def _source_digest(modules: Iterable[str]) -> str:
     h = hashlib.sha256()
     for name in sorted(set(modules)):
@@ -69,7 +51,7 @@ def _source_digest(modules: Iterable[str]) -> str:
 
 
 def entry_path(model, name: str, params: dict, depends: Iterable[str]) -> Path:
-    key = json.dumps({"model": model_fingerprint(model), "name": name, "params": params,
+    key = json.dumps({"model": model.fingerprint(), "name": name, "params": params,
                       "code": _source_digest(depends), "format": DERIVED_FORMAT}, sort_keys=True)
     return derived_dir() / f"{name}-{hashlib.sha256(key.encode()).hexdigest()[:24]}.npz"
 

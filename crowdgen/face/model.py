@@ -120,6 +120,7 @@ class FaceModel:
     def __init__(self, arrays: dict[str, np.ndarray], meta: dict):
         self.arrays = arrays
         self.meta = meta
+        self._fingerprints: dict[bool, str] = {}
         a = arrays
         self.n_components = int(meta["config"]["n_components"])
         self.texture_size = int(meta["config"]["texture_size"])
@@ -338,6 +339,20 @@ class FaceModel:
         return Appearance.create(round(gender), round(age / 5.0) * 5.0, np.round(eth, 1) + 1e-3, round(tone, 1))
 
     # ------------------------------------------------------------ utilities
+    def fingerprint(self, theta_only: bool = False) -> str:
+        """SHA-256 (16 hex) of the model's arrays (``theta_only``: the θ (PCA) basis alone),
+        computed once per model. Data files built on the model record it; the derived-data
+        cache (:mod:`crowdgen.face.derived`) keys its entries by it."""
+        if theta_only not in self._fingerprints:
+            h = hashlib.sha256()
+            for name in sorted(self.arrays):
+                if theta_only and not name.startswith("pca_"):
+                    continue
+                h.update(name.encode())
+                h.update(np.ascontiguousarray(self.arrays[name]).tobytes())
+            self._fingerprints[theta_only] = h.hexdigest()[:16]
+        return self._fingerprints[theta_only]
+
     def texture_image(self, texture: np.ndarray) -> np.ndarray:
         return tex.texture_image(texture, self.texel_map)
 

@@ -30,14 +30,9 @@ REFERENCE_FORMAT = "crowdgen-similarity-reference/1"
 
 
 def model_fingerprint(model, theta_only: bool = False) -> str:
-    """SHA-256 (16 hex) of a face model's arrays; ``theta_only``: just the θ (PCA) basis."""
-    h = hashlib.sha256()
-    for name in sorted(model.arrays):
-        if theta_only and not name.startswith("pca_"):
-            continue
-        h.update(name.encode())
-        h.update(np.ascontiguousarray(model.arrays[name]).tobytes())
-    return h.hexdigest()[:16]
+    """SHA-256 (16 hex) of a face model's arrays; ``theta_only``: just the θ (PCA) basis
+    (:meth:`crowdgen.face.model.FaceModel.fingerprint`)."""
+    return model.fingerprint(theta_only)
 
 
 # --------------------------------------------------------------------------- metric
