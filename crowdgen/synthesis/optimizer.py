@@ -54,7 +54,7 @@ class SynthesisConfig:
     sampler: str = "data-driven"  # or "baseline"
     render_resolution: int = 224
     # a parametric input face starts from its macro θ plus the photographic demographic offset
-    # of its gender and age (crowdgen.reconstruct.priors; docs/impressions.md)
+    # of its gender, age and ethnicity, shape only (crowdgen.reconstruct.priors; docs/impressions.md)
     photo_demographics: bool = True
 
     def __post_init__(self):
