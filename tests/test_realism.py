@@ -126,3 +126,34 @@ def test_realistic_render_is_deterministic(model, renderer):
     h1 = build_hair(model, app.hair, app.seed, app.hair_colour)
     assert h1 is build_hair(model, app.hair, app.seed, app.hair_colour)
     np.testing.assert_allclose(h1.place(model.v0), h1.positions, atol=1e-9)  # anchors reproduce the mesh
+
+
+def test_age_folds_darken_the_lower_face_of_old_faces_only(model):
+    from crowdgen.render import realism
+
+    def overlay(age_years):
+        m = dataclasses.replace(WOMAN.macro, age=0.9 if age_years > 60 else 0.47)
+        face = dataclasses.replace(WOMAN, macro=m)
+        app = appearance_for(face, seed=7)
+        return realism.skin_overlay(model, app).multiply[:, 0], app
+
+    young, app_young = overlay(30)
+    old, app_old = overlay(77)
+    # the same person: only what follows the age differs
+    assert (app_young.hair, app_young.iris_colour) == (app_old.hair, app_old.iris_colour)
+    pos = realism.texel_geometry(model).pos
+    lm = model.v0[model.landmarks.ibug68]
+    ala, corner = lm[35], lm[54]
+    u = 0.1 * (lm[45, 0] - lm[36, 0])
+    # the band between the nose wing and the mouth corner, lateral to both, where the nasolabial
+    # fold runs (both sides), and the cheek well away from any fold
+    ax = np.abs(pos[:, 0])
+    fold = (ax > corner[0] + 0.2 * u) & (ax < corner[0] + 1.3 * u) & (pos[:, 1] > corner[1] + 0.2 * u)
+    fold &= (pos[:, 1] < ala[1]) & (pos[:, 2] > ala[2] - 3 * u)
+    cheek = (np.abs(ax - (corner[0] + 3.5 * u)) < 0.5 * u) & (np.abs(pos[:, 1] - lm[30, 1]) < 0.5 * u)
+    assert fold.sum() > 20 and cheek.sum() > 4
+    darker = young / np.maximum(old, 1e-6)
+    assert abs(np.median(darker[cheek]) - 1.0) < 0.05  # not a darker face
+    # a visible crease at 77, on both sides
+    left, right = fold & (pos[:, 0] > 0), fold & (pos[:, 0] < 0)
+    assert min(np.percentile(darker[left], 95), np.percentile(darker[right], 95)) > 1.12

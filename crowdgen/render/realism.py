@@ -5,8 +5,9 @@ optimisation) and cached:
 
 * **skin overlay** on the head texels: hair painted on the scalp and fading at the
   hairline, the lash line on the lid margins, fine skin detail (pores, mottling)
-  and age cues (crow's feet, under-eye and neck lines, uneven tint and spots for
-  older faces). Applied to the albedo T of the face model as
+  and age cues (crow's feet, under-eye and neck lines, uneven tint and spots, and
+  folds anchored to the landmarks: nasolabial, marionette, tear trough, forehead,
+  frown and lip lines, deepening with age). Applied to the albedo T of the face model as
   ``T' = (T · M) (1 − A) + C A``; T itself, the optimiser's variable, is untouched;
 * **eye texture**: sclera, an iris with fibres and a dark limbal ring, pupil, the
   catchlight of the key light and the shadow the upper lid casts on the eyeball;
@@ -37,6 +38,8 @@ from crowdgen.face.texture import rasterize_uv, smooth_noise
 EYE_TEXTURE_SIZE = 512
 AO_DIRECTIONS = 48
 AO_RESOLUTION = 192
+#: Darkening at the crease of the nasolabial fold at 75 years and older (about 25 %).
+AGE_FOLD_DEPTH = 0.45
 #: Direction of the key light implied by the default SH light (x right, y up, z to the viewer).
 KEY_LIGHT = np.array([0.06, 0.47, 0.88]) / np.linalg.norm([0.06, 0.47, 0.88])
 
@@ -114,6 +117,82 @@ def _field(size: int, sigma: float, seed: int, geo: TexelGeometry) -> np.ndarray
     return smooth_noise(size, sigma, seed)[geo.rows, geo.cols]
 
 
+def _polyline_distance(points: np.ndarray, line: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(distance, signed side, position along 0…1) of 2-D points to a polyline (K, 2).
+
+    The side is +1 to the left of the line's direction of travel, −1 to its right."""
+    a, b = line[:-1], line[1:]
+    ab = b - a
+    rel = points[:, None, :] - a[None]
+    t = np.clip(np.einsum("psd,sd->ps", rel, ab) / np.einsum("sd,sd->s", ab, ab), 0.0, 1.0)
+    near = a[None] + t[..., None] * ab[None]
+    d = np.linalg.norm(points[:, None, :] - near, axis=2)
+    seg = d.argmin(axis=1)
+    idx = np.arange(len(points))
+    cross = ab[seg, 0] * rel[idx, seg, 1] - ab[seg, 1] * rel[idx, seg, 0]
+    lengths = np.linalg.norm(ab, axis=1)
+    along = (np.concatenate([[0.0], np.cumsum(lengths)])[seg] + t[idx, seg] * lengths[seg]) / lengths.sum()
+    return d[idx, seg], np.where(cross >= 0, 1.0, -1.0), along
+
+
+def _fold(points: np.ndarray, line: np.ndarray, width: float, outward: float) -> np.ndarray:
+    """Shading of a skin fold along a polyline, as a multiplier offset (negative = darker):
+    a narrow dark crease, a soft shadow on the side the fold overhangs (``outward`` = ±1 names
+    the side, in the polyline's left/right sense) and a faint highlight on the bulge above
+    it, tapered at both ends."""
+    d, side, along = _polyline_distance(points, line)
+    taper = _smoothstep(along / 0.2) * _smoothstep((1.0 - along) / 0.3)
+    crease = np.exp(-0.5 * (d / width) ** 2)
+    under = np.exp(-0.5 * (d / (3.5 * width)) ** 2) * (side != outward)
+    bulge = np.exp(-0.5 * ((d - 3.5 * width) / (2.0 * width)) ** 2) * (side == outward)
+    return taper * (-0.55 * crease - 0.35 * under + 0.15 * bulge)
+
+
+def _age_fields(model, pos: np.ndarray, front: np.ndarray) -> dict:
+    """Where age shows on the front of the face, anchored to the 68 landmarks of the neutral
+    head: nasolabial folds (nose wing to past the mouth corner), marionette lines and jowls,
+    tear troughs under puffy lower lids, forehead lines, frown lines between the brows and
+    lip lines. Each a multiplier offset, scaled per character by age."""
+    lm = model.landmarks
+    if lm is None:  # before the landmarks are fitted (model build): no age folds
+        zero = np.zeros(len(pos))
+        return {"folds": zero, "forehead": zero, "frown": zero, "lips": zero}
+    p = model.v0[lm.ibug68]
+    xy = np.stack([np.abs(pos[:, 0]), pos[:, 1]], axis=1)  # mirrored: one half of the face
+    eye = 0.5 * (np.abs(p[[36, 45], 0]) + np.abs(p[[39, 42], 0])).mean(), p[36:48, 1].mean()
+    eye_w = float(p[45, 0] - p[42, 0])
+    iod = float(p[45, 0] - p[36, 0])  # outer eye corners
+    ala = np.array([abs(p[35, 0]), p[35, 1]])
+    corner = np.array([abs(p[54, 0]), p[54, 1]])
+    chin = np.array([0.0, p[8, 1]])
+    u = 0.1 * iod  # a tenth of the outer-corner distance: ≈ 9 mm on an adult head
+    nasolabial = np.array([ala + [0.45 * u, 0.9 * u], ala + [0.9 * u, 0.1 * u], corner + [0.85 * u, 0.9 * u],
+                           corner + [0.75 * u, -0.3 * u], corner + [0.55 * u, -1.1 * u]])
+    marionette = np.array([corner + [0.1 * u, -0.2 * u], corner + [0.3 * u, -1.1 * u],
+                           corner + [0.55 * u, -2.0 * u]])
+    # tear trough: a crescent from the inner corner down and out under the lower lid
+    lid_y = p[[40, 41, 46, 47], 1].mean()
+    trough = np.array([[eye[0] - 0.55 * eye_w, lid_y - 0.2 * u], [eye[0] - 0.2 * eye_w, lid_y - 0.9 * u],
+                       [eye[0] + 0.25 * eye_w, lid_y - 1.05 * u], [eye[0] + 0.65 * eye_w, lid_y - 0.6 * u]])
+    width = 0.09 * u
+    folds = (_fold(xy, nasolabial, 1.2 * width, +1.0) + 0.8 * _fold(xy, marionette, width, +1.0)
+             + 0.7 * _fold(xy, trough, width, -1.0))
+    jowl = (np.exp(-0.5 * ((xy[:, 0] - (corner[0] + 1.6 * u)) / (0.9 * u)) ** 2)
+            * np.exp(-0.5 * ((xy[:, 1] - (chin[1] + 1.0 * u)) / (0.8 * u)) ** 2))
+    folds = folds - 0.12 * jowl
+    brow_y = p[17:27, 1].max()
+    fy = pos[:, 1] - (brow_y + 0.8 * u)
+    forehead = ((0.5 + 0.5 * np.cos(2 * np.pi * fy / (0.75 * u))) ** 8 * _smoothstep(fy / (0.6 * u))
+                * _smoothstep((3.6 * u - fy) / (1.2 * u)) * _smoothstep((3.2 * u - xy[:, 0]) / (1.2 * u)))
+    frown = (np.exp(-0.5 * ((xy[:, 0] - 0.35 * u) / (0.08 * u)) ** 2)
+             * np.exp(-0.5 * ((pos[:, 1] - (p[21, 1] - 0.1 * u)) / (0.6 * u)) ** 2))
+    upper_lip = p[51, 1]
+    lip_lines = ((0.5 + 0.5 * np.cos(2 * np.pi * xy[:, 0] / (0.28 * u))) ** 6
+                 * np.exp(-0.5 * ((pos[:, 1] - (upper_lip + 0.35 * u)) / (0.3 * u)) ** 2)
+                 * _smoothstep((corner[0] - xy[:, 0]) / (0.5 * u)))
+    return {"folds": folds * front, "forehead": -forehead * front, "frown": -frown * front, "lips": -lip_lines * front}
+
+
 @lru_cache(maxsize=4)
 def _static_fields(key: int, model) -> dict:
     """Fields of the skin overlay that do not depend on the character (cached per model)."""
@@ -136,6 +215,7 @@ def _static_fields(key: int, model) -> dict:
         "front": _smoothstep(geo.normal[:, 2] / 0.6), "crow": crow, "under": under, "neck": neck,
         "lid_upper": cKDTree(upper).query(pos)[0], "lid_lower": cKDTree(lower).query(pos)[0],
         "lash_span": (ax > eye_x - 0.22) & (ax < eye_x + 0.26),
+        **_age_fields(model, pos, _smoothstep(geo.normal[:, 2] / 0.4)),
     }
 
 
@@ -149,6 +229,10 @@ def _overlay_cached(key: int, model, app: Appearance) -> SkinOverlay:
     multiply = 1.0 + 0.012 * f["pores"] + 0.008 * f["mottle"] + (0.004 + 0.02 * older) * f["blotch"]
     multiply = multiply * (1.0 - older * (0.10 * f["crow"] + 0.10 * f["under"] + 0.07 * f["neck"]))
     multiply = multiply * (1.0 - np.clip(f["spots"] - 1.9, 0, None) * older * 0.07 * f["front"])
+    # folds and lines deepen with age: creases from the mid-thirties, forehead lines earlier
+    lined = older ** 1.3
+    multiply = multiply * (1.0 + AGE_FOLD_DEPTH * lined * f["folds"] + 0.22 * older * f["forehead"]
+                           + 0.15 * lined * f["frown"] + 0.12 * lined * f["lips"])
     # scalp hair and hairline
     alpha = hair_mod.scalp_overlay(model, app.hair, app.seed, app.hair_colour, pos)
     colour = np.tile(np.asarray(app.hair_colour) * 0.85, (len(pos), 1))
