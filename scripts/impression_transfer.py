@@ -9,7 +9,8 @@ On six base heads (women and men × African-, Asian- and European-weighted
 ethnicity mixes, age 38, mid skin tone) it measures, with the shipped OMI model:
 
 * the predicted OMI gender gap men − women (target ≥ 30 points) and predicted age
-  against the macro age over a 20–77 year sweep (Pearson r, target ≥ 0.7);
+  against the macro age over a 20–77 year sweep of the same person (jitter-averaged;
+  Pearson r, target ≥ 0.7);
 * how many heads lie inside the photo population: descriptor distance to the
   nearest OMI training face below the 99th percentile of the training faces' own
   nearest-neighbour distances;
@@ -45,6 +46,11 @@ from crowdgen.impression import IMPRESSION_TYPES, extract_features, load_default
 from crowdgen.impression.calibration import load_calibration  # noqa: E402
 from crowdgen.render import FaceRenderer, frame_face  # noqa: E402
 from crowdgen.synthesis.evaluator import jittered_light  # noqa: E402
+
+try:
+    from crowdgen.face.model import appearance_for  # noqa: E402
+except ImportError:  # --legacy on a checkout from before appearances
+    appearance_for = None
 
 OMI_DIR = ROOT.parent / "shared" / "data" / "omi"
 DOC = ROOT / "docs" / "impressions.md"
@@ -125,10 +131,10 @@ class Probe:
         self.render_s = 0.0
         self.feature_s = 0.0
 
-    def framing(self, face: Face, vertices):
+    def framing(self, face: Face, vertices, seed: int | None = None):
         if self.legacy:
             return frame_face(self.model, vertices)
-        return frame_face(self.model, vertices, face=face)
+        return frame_face(self.model, vertices, appearance=appearance_for(face, seed))
 
     def arrays(self, face: Face, edit=None):
         v, t = face_arrays(self.model, face, self.photo)
@@ -216,11 +222,16 @@ def measure(legacy: bool, jitter: int, quick: bool = False, photo: bool = False)
         cp1 = np.array([1 - probe.scores(probe.evaluate(v, t, fr, 1, d))["p_cg"] for d in draws])
         cpk = np.array([1 - probe.scores(probe.evaluate(v, t, fr, k, d))["p_cg"] for d in draws])
         cp2 = np.array([1 - probe.scores(probe.evaluate(v, t, fr, min(k, 2), d))["p_cg"] for d in draws])
-        ages = []
+        # the same person at each age: its appearance draws (hair style and colour, brows, iris) stay,
+        # what follows the age (greying, brows, skin cues, men's balding) changes
+        ages, ages_single = [], []
+        seed = None if legacy else appearance_for(face).seed
         for a in (AGE_SWEEP[::2] if quick else AGE_SWEEP):
             fa = dataclasses.replace(face, macro=dataclasses.replace(face.macro, age=a))
             va, ta = probe.arrays(fa)
-            ages.append((fa.macro.age_years, probe.scores(probe.evaluate(va, ta, probe.framing(fa, va), 1))["age"]))
+            fra = probe.framing(fa, va, seed=seed)
+            ages.append((fa.macro.age_years, probe.scores(probe.evaluate(va, ta, fra, k))["age"]))
+            ages_single.append((fa.macro.age_years, probe.scores(probe.evaluate(va, ta, fra, 1))["age"]))
         edits = {}
         for name, edit, _, _ in EDITS:
             if quick and name not in ACCEPTANCE:
@@ -234,7 +245,7 @@ def measure(legacy: bool, jitter: int, quick: bool = False, photo: bool = False)
             "p_cg": sk["p_cg"].tolist(), "p_photo": s1["p_photo"].tolist(),
             "noise_single": cp1.std(axis=0, ddof=1).tolist(), "noise_jitter": cpk.std(axis=0, ddof=1).tolist(),
             "noise_jitter2": cp2.std(axis=0, ddof=1).tolist(),
-            "age_sweep": ages, "edits": edits,
+            "age_sweep": ages, "age_sweep_single": ages_single, "edits": edits,
         })
     out["timing"] = {"renders": probe.renders, "render_ms": 1000 * probe.render_s / max(probe.renders, 1),
                      "features_ms": 1000 * probe.feature_s / max(probe.renders, 1)}
@@ -258,6 +269,8 @@ def summarise(res: dict) -> dict:
         "gender_gap": float(np.mean(men) - np.mean(women)),
         "gender_men": float(np.mean(men)), "gender_women": float(np.mean(women)),
         "age_r": float(np.corrcoef(sweep[:, 0], sweep[:, 1])[0, 1]),
+        "age_r_single": (float(np.corrcoef(*np.array([a for x in h for a in x["age_sweep_single"]]).T)[0, 1])
+                         if all("age_sweep_single" in x for x in h) else None),
         "age_r_within": float(np.corrcoef(centred[:, 0], centred[:, 1])[0, 1]),
         "age_r_heads": per_head,
         "age_pred_levels": [float(np.mean(np.asarray(x["age_sweep"])[:, 1])) for x in h],
@@ -316,6 +329,25 @@ def sheet_images(legacy: bool, resolution: int = 256, photo: bool = False):
     return out
 
 
+def age_sheet(path: Path, resolution: int = 192) -> None:
+    """The European-mix woman and man at each age of the sweep, as the sweep renders them."""
+    from PIL import Image  # noqa: PLC0415
+
+    model = load_face_model()
+    heads = [h for h in base_heads() if h[0].endswith("European mix")]
+    rows = []
+    with FaceRenderer(model, resolution) as renderer:
+        for _, face in heads:
+            seed = appearance_for(face).seed
+            row = []
+            for a in AGE_SWEEP:
+                fa = dataclasses.replace(face, macro=dataclasses.replace(face.macro, age=a))
+                v, t = face_arrays(model, fa, True)
+                row.append(renderer.render(v, t, framing=frame_face(model, v, appearance=appearance_for(fa, seed))).image)
+            rows.append(np.concatenate(row, axis=1))
+    Image.fromarray(np.concatenate(rows, axis=0)).save(path)
+
+
 def markdown(after: dict, before: dict | None, cost: dict, diag: dict | None = None,
              macro: dict | None = None) -> str:
     sa = summarise(after)
@@ -332,7 +364,7 @@ def markdown(after: dict, before: dict | None, cost: dict, diag: dict | None = N
              "(shipped OMI model; six base heads: women and men × African-, Asian- and European-weighted "
              f"mixes, {Macro(age=BASE_AGE).age_years:.0f} years, 224 px renders with mesh landmarks). "
              "*Before*: the bare renderer of commit 582c349 (its landmarks and CG calibration); "
-             "*after*: hair, brow strips, skin detail, iris and catchlight, occlusion and specular "
+             "*after*: hair, brow strips, skin detail and age folds, iris and catchlight, occlusion and specular "
              "(`crowdgen.render.realism`), refitted landmarks and calibration. *After, photo demographics*: "
              "the same renderer on the faces synthesis starts from, MakeHuman's macro θ plus the photographic "
              "demographic offset of their gender, age and ethnicity (`ImpressionPriors.demographic_offset`: the "
@@ -340,14 +372,19 @@ def markdown(after: dict, before: dict | None, cost: dict, diag: dict | None = N
              "table and the noise figures are measured on these.", "",
              "![before](img/realism_before.png)", "", "![after, macro only](img/realism_macro_only.png)", "",
              "![after](img/realism_after.png)", "",
+             "The age sweep (European-mix woman and man, photo demographics, "
+             + ", ".join(f"{Macro(age=a).age_years:.0f}" for a in AGE_SWEEP) + " years; the same person at each age):", "",
+             "![age sweep](img/realism_age_sweep.png)", "",
              "| measure | target | before | after, macro only | after, photo demographics |", "|---|---|---|---|---|"]
     g = col("gender_gap", "{:.1f}")
     men_women = (f" ({sm['gender_men']:.0f} vs {sm['gender_women']:.0f})" if sm else "")
     lines.append(f"| predicted OMI gender, men − women (points) | ≥ 30 | {g[0]} | {g[1]}{men_women} | {g[2]} "
                  f"({sa['gender_men']:.0f} vs {sa['gender_women']:.0f}) |")
     a = col("age_r", "{:.2f}")
-    lines.append(f"| predicted age vs macro age, r over 20–77 y (6 heads × 6 ages pooled) | ≥ 0.7 | {a[0]} | {a[1]} | "
-                 f"{a[2]} (predicted {sa['age_pred_range'][0]:.0f}–{sa['age_pred_range'][1]:.0f} y) |")
+    single = "" if sa.get("age_r_single") is None else f"; one render {sa['age_r_single']:.2f}"
+    lines.append(f"| predicted age vs macro age, r over 20–77 y (6 heads × 6 ages pooled; the same person at each "
+                 f"age, jitter-averaged{'' if sb is None else ', before: one render'}) | ≥ 0.7 | {a[0]} | {a[1]} | "
+                 f"{a[2]} (predicted {sa['age_pred_range'][0]:.0f}–{sa['age_pred_range'][1]:.0f} y{single}) |")
     aw = col("age_r_within", "{:.2f}")
     heads_r = ", ".join(f"{r:.2f}" for r in sa["age_r_heads"])
     lines.append(f"| the same, within heads (each head's sweep centred) | — | {aw[0]} | {aw[1]} | {aw[2]} "
@@ -545,6 +582,7 @@ def main() -> None:
         macro = json.loads(args.macro.read_text()) if args.macro.is_file() else None
         contact_sheet(sheet_images(False, photo=True), [lab for lab, _ in base_heads()], IMG / "realism_after.png",
                       "after: realism layers on the synthesis start faces (macro + photographic demographics)")
+        age_sheet(IMG / "realism_age_sweep.png")
         write_section(markdown(res, before, timing(), diagnostics(), macro))
         print("wrote", DOC, "and", IMG / "realism_after.png")
     print(f"{time.perf_counter() - t0:.0f} s")

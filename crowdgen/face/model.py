@@ -108,10 +108,14 @@ class Appearance:
         return replace(self, hair=style)
 
 
-def appearance_for(face: Face) -> Appearance:
-    """The appearance of a parametric face (deterministic in its identity and hair style)."""
+def appearance_for(face: Face, seed: int | None = None) -> Appearance:
+    """The appearance of a parametric face (deterministic in its identity and hair style).
+
+    ``seed`` fixes the draws (hair style and colour, brows, iris) instead of deriving them
+    from the identity: the same person at another age keeps them (greying, sparser brows
+    and, for men, a likelier bald head still follow the age)."""
     m = face.macro
-    return Appearance.create(m.gender, m.age_years, m.ethnicity, face.skin_tone, face.hair)
+    return Appearance.create(m.gender, m.age_years, m.ethnicity, face.skin_tone, face.hair, seed=seed)
 
 
 class FaceModel:
