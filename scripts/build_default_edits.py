@@ -1,7 +1,8 @@
 """Build the shipped default edits dataset (crowdgen/data/default_edits.jsonl).
 
 Stand-in for artists' edits, derived from data and labelled so (source
-"derived"): for each of 5 base faces (men and women, three ethnicity mixes) every
+"derived"): for each of 5 base faces (men and women, three ethnicity mixes, as synthesis
+starts from them: macro plus the photographic demographic offset) every
 attribute is applied at β = +0.5 (each direction of a MakeHuman slider is its
 own attribute, so negative steps would only repeat the opposite attribute) and the render is scored by the shipped
 classifier (fitted on OMI human ratings). For each impression type, the "edit"
@@ -10,7 +11,7 @@ probability most. Region-Move's statistics are then the mean size of these edits
 per region. Real artists' edits recorded with `crowdgen edits add` go into the
 same format and, once present, shape the statistics too.
 
-Usage: python scripts/build_default_edits.py   (~4 minutes)
+Usage: python scripts/build_default_edits.py   (~1 minute on 2 cores)
 """
 from __future__ import annotations
 
@@ -19,8 +20,9 @@ import time
 import numpy as np
 
 from crowdgen.face import Face, Macro, load_face_model
+from crowdgen.face.model import appearance_for
 from crowdgen.impression import IMPRESSION_TYPES, load_default_model
-from crowdgen.synthesis.api import _renderer
+from crowdgen.synthesis.api import _renderer, face_theta
 from crowdgen.synthesis.edits import DEFAULT_EDITS, EditRecord, header, write_edits
 from crowdgen.synthesis.evaluator import FaceEvaluator
 
@@ -42,8 +44,11 @@ def main() -> None:
     names = model.attribute_names
     records = []
     for b, macro in enumerate(BASES):
-        theta = model.encode_face(Face(macro))
-        evaluator.fix_framing(theta)
+        # the face synthesis starts from (macro plus the photographic demographic offset), framed
+        # and dressed as synthesis frames and dresses it
+        face = Face(macro)
+        theta = face_theta(model, face)
+        evaluator.fix_framing(theta, appearance=appearance_for(face))
         base = evaluator.evaluate_arrays(*evaluator.decode(theta)).probabilities
         gains = np.zeros((len(names), len(IMPRESSION_TYPES)))
         for a, name in enumerate(names):
