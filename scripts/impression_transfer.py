@@ -273,6 +273,7 @@ def summarise(res: dict) -> dict:
                          if all("age_sweep_single" in x for x in h) else None),
         "age_r_within": float(np.corrcoef(centred[:, 0], centred[:, 1])[0, 1]),
         "age_r_heads": per_head,
+        "age_r_head_min": float(min(per_head)),
         "age_pred_levels": [float(np.mean(np.asarray(x["age_sweep"])[:, 1])) for x in h],
         "age_pred_range": (float(sweep[:, 1].min()), float(sweep[:, 1].max())),
         "age_pred_base": float(np.mean([x["age"] for x in h])),
@@ -380,15 +381,17 @@ def markdown(after: dict, before: dict | None, cost: dict, diag: dict | None = N
     men_women = (f" ({sm['gender_men']:.0f} vs {sm['gender_women']:.0f})" if sm else "")
     lines.append(f"| predicted OMI gender, men − women (points) | ≥ 30 | {g[0]} | {g[1]}{men_women} | {g[2]} "
                  f"({sa['gender_men']:.0f} vs {sa['gender_women']:.0f}) |")
-    a = col("age_r", "{:.2f}")
+    ap_ = col("age_r", "{:.2f}")
     single = "" if sa.get("age_r_single") is None else f"; one render {sa['age_r_single']:.2f}"
-    lines.append(f"| predicted age vs macro age, r over 20–77 y (6 heads × 6 ages pooled; the same person at each "
-                 f"age, jitter-averaged{'' if sb is None else ', before: one render'}) | ≥ 0.7 | {a[0]} | {a[1]} | "
-                 f"{a[2]} (predicted {sa['age_pred_range'][0]:.0f}–{sa['age_pred_range'][1]:.0f} y{single}) |")
-    aw = col("age_r_within", "{:.2f}")
+    lines.append(f"| predicted age vs macro age, r over 20–77 y, 6 heads × 6 ages pooled (the same person at each age, "
+                 f"jitter-averaged{'' if sb is None else '; before: one render'}) | ≥ 0.7 | {ap_[0]} | {ap_[1]} | "
+                 f"{ap_[2]} (predicted {sa['age_pred_range'][0]:.0f}–{sa['age_pred_range'][1]:.0f} y{single}) |")
+    a = col("age_r_head_min", "{:.2f}")
     heads_r = ", ".join(f"{r:.2f}" for r in sa["age_r_heads"])
-    lines.append(f"| the same, within heads (each head's sweep centred) | — | {aw[0]} | {aw[1]} | {aw[2]} "
+    lines.append(f"| the same, each head's sweep alone: lowest r of the six | — | {a[0]} | {a[1]} | {a[2]} "
                  f"(per head {heads_r}) |")
+    aw = col("age_r_within", "{:.2f}")
+    lines.append(f"| the same, the six sweeps each centred on its head's mean, pooled | — | {aw[0]} | {aw[1]} | {aw[2]} |")
     ins = [f"{x['inside']}/{x['n']}" if x else "—" for x in (sb, sm)]
     lines.append(f"| heads inside the photo population (NN distance < {after['threshold']:.3f}) | ≥ 5/6 | {ins[0]} | "
                  f"{ins[1]} | {sa['inside']}/{sa['n']} (distances {', '.join(f'{d:.2f}' for d in sa['nn'])}) |")
