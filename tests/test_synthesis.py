@@ -7,7 +7,8 @@ from crowdgen.errors import CrowdgenError, UnknownNameError, ValueRangeError
 from crowdgen.face import REGIONS, Face, Macro
 from crowdgen.synthesis import SynthesisConfig, parse_impressions, synthesize
 from crowdgen.synthesis.edits import EditRecord, edit_statistics, header, read_edits, write_edits
-from crowdgen.synthesis.optimizer import MoveSampler, plausibility_penalty, should_stop, temperature
+from crowdgen.synthesis.optimizer import (FACIAL_HAIR_ATTRIBUTES, MoveSampler, plausibility_penalty, sex_bound_directions,
+                                          sex_bound_penalty, should_stop, temperature)
 
 FACE = Face(Macro(gender=1.0, age=0.6, african=0.0, asian=0.0, caucasian=1.0))
 
@@ -104,6 +105,42 @@ def test_sampler_keeps_locked_attributes_and_bounds_beta(model):
     assert betas[locked] == 0.0
     assert np.abs(betas).max() <= 1.0
     np.testing.assert_allclose(theta, betas @ table, atol=1e-9)
+
+
+def test_women_do_not_gain_facial_hair_but_keep_what_they_have(model):
+    woman, man = sex_bound_directions(model, 0.0), sex_bound_directions(model, 1.0)
+    assert woman.shape == (len(FACIAL_HAIR_ATTRIBUTES), model.theta_size) and len(man) == 0
+    start = np.zeros(model.theta_size)
+    moustache = model.attribute_delta_theta("tex-moustache-shadow-more")
+    assert sex_bound_penalty(start, start, woman) == 0.0
+    assert sex_bound_penalty(start + 0.09 * moustache, start, woman) == 0.0  # within the tolerance
+    assert sex_bound_penalty(start + 0.5 * moustache, start, woman) == pytest.approx(16.0, rel=1e-6)
+    assert sex_bound_penalty(start - 0.5 * moustache, start, woman) == 0.0  # removing is allowed
+    assert sex_bound_penalty(start + 0.5 * moustache, start, man) == 0.0
+    # what the start face has (a user's lock) is the reference, not zero
+    assert sex_bound_penalty(start + 0.6 * moustache, start + 0.5 * moustache, woman) == 0.0
+    # and Region-Move does not propose them for her
+    table = model._delta_theta_table
+    region_of = np.array([s.region_index for s in model.attributes])
+    movable = np.ones(len(region_of), dtype=bool)
+    proposable = np.array([n not in FACIAL_HAIR_ATTRIBUTES for n in model.attribute_names])
+    sampler = MoveSampler(table, region_of, np.full(8, 1 / 8), None, {"hostile": 1.0}, model.n_components,
+                          SynthesisConfig(), movable, proposable=proposable)
+    rng = np.random.default_rng(0)
+    theta, betas = np.zeros(model.theta_size), np.zeros(len(region_of))
+    for _ in range(300):
+        p = sampler.propose(theta, betas, rng)
+        theta, betas = p.theta, p.betas
+    assert not betas[~proposable].any() and betas[proposable].any()
+
+
+def test_hostile_woman_is_not_given_a_moustache(model):
+    woman = Face(Macro(gender=0.0, age=0.55, african=0.0, asian=1.0, caucasian=0.0))
+    r = synthesize(woman, "hostile", seed=103, config=SynthesisConfig(max_iterations=40))
+    assert not set(r.details["attribute_betas"]) & set(FACIAL_HAIR_ATTRIBUTES)
+    from crowdgen.synthesis.api import face_theta
+    added = sex_bound_directions(model, 0.0) @ (r.theta - face_theta(model, woman))
+    assert added.max() <= 0.2
 
 
 def test_prior_move_keeps_the_characters_identity_and_head_position(model):

@@ -23,8 +23,9 @@ from crowdgen.face.model import FaceModel, appearance_for
 from crowdgen.impression import IMPRESSION_TYPES, load_default_model
 from crowdgen.synthesis.edits import DEFAULT_EDITS, edit_statistics, read_edits
 from crowdgen.synthesis.evaluator import Evaluation, FaceEvaluator
-from crowdgen.synthesis.optimizer import (MoveSampler, SynthesisConfig, block_norm_bounds, plausibility_penalty,
-                                          should_stop, temperature)
+from crowdgen.synthesis.optimizer import (FACIAL_HAIR_ATTRIBUTES, MoveSampler, SynthesisConfig, block_norm_bounds,
+                                          plausibility_penalty, sex_bound_directions, sex_bound_penalty, should_stop,
+                                          temperature)
 from crowdgen.synthesis.targets import parse_impressions
 
 
@@ -210,11 +211,20 @@ def synthesize(face, impressions, lam: float = 0.5, seed: int = 0, locked: dict[
     # faces that start outside the bound are not punished for where they start
     bound = np.maximum(config.plausibility_bound, np.abs(theta_input))
     block_bound = block_norm_bounds(model, theta_input, config.plausibility_quantile)
+    # a woman does not grow facial hair to read as an impression (what she starts with stays)
+    gender = (input_face.macro.gender if input_face is not None
+              else model.estimate_identity(model.decode_geometry(theta_input))[0])
+    sex_bound = sex_bound_directions(model, gender)
+    proposable = np.ones(len(names), dtype=bool)
+    if len(sex_bound):
+        proposable[[index[n] for n in FACIAL_HAIR_ATTRIBUTES if n in index]] = False
+    theta_start = theta.copy()  # the input with the locked attributes: what a user set stays allowed
 
     def total_cost(ev: Evaluation, th: np.ndarray) -> tuple[float, dict]:
         cp = 1.0 - ev.probabilities[type_index]
         cs = similarity(ev.descriptor)
-        plaus = plausibility_penalty(th, bound, block_bound, model.n_components)
+        plaus = (plausibility_penalty(th, bound, block_bound, model.n_components)
+                 + sex_bound_penalty(th, theta_start, sex_bound))
         c = float(w @ cp + lam * cs + config.plausibility_weight * plaus)
         return c, {"cp": cp, "cs": cs, "plausibility": plaus}
 
@@ -224,6 +234,7 @@ def synthesize(face, impressions, lam: float = 0.5, seed: int = 0, locked: dict[
         model._delta_theta_table, np.array([s.region_index for s in model.attributes]),
         stats.for_targets(weights), priors, weights, model.n_components, config, movable,
         prior_base=prior_base(model, theta_input, input_face, priors, config.photo_demographics),
+        proposable=proposable,
     )
     rng = np.random.default_rng(seed)
     v0, t0 = evaluator.decode(theta)

@@ -105,6 +105,34 @@ def plausibility_penalty(theta: np.ndarray, bound, block_bound=None, components:
     return penalty
 
 
+#: Texture attributes that paint facial hair. The classifiers read them as male, so on a woman
+#: they are a shortcut to the impressions photographed men carry (hostile, confident), not a
+#: face a person would see as hostile: synthesis does not add them to women (a user may still set
+#: them, e.g. as a locked attribute or in the input face).
+FACIAL_HAIR_ATTRIBUTES = ("tex-moustache-shadow-more", "tex-beard-shadow-more", "tex-jaw-stubble-more")
+#: How much of each (in β units) the optimiser may add before the penalty starts.
+FACIAL_HAIR_TOLERANCE = 0.1
+
+
+def sex_bound_directions(model, gender: float) -> np.ndarray:
+    """(K, D) rows ``Δθ_a / ‖Δθ_a‖²`` of the attributes a character of ``gender`` may not gain
+    (facial hair for women, none for men): ``(θ − θ_input) @ row`` is the β the change adds."""
+    if gender >= 0.5:
+        return np.zeros((0, model.theta_size))
+    rows = [model.attribute_delta_theta(n) for n in FACIAL_HAIR_ATTRIBUTES if n in model.attribute_names]
+    return np.array([r / max(float(r @ r), 1e-12) for r in rows]).reshape(len(rows), model.theta_size)
+
+
+def sex_bound_penalty(theta: np.ndarray, theta_input: np.ndarray, directions: np.ndarray,
+                      tolerance: float = FACIAL_HAIR_TOLERANCE) -> float:
+    """``100 × Σ_a max(0, β_a − tolerance)²`` of what θ adds along ``directions`` beyond the input
+    (0 where nothing is added or something is removed)."""
+    if len(directions) == 0:
+        return 0.0
+    added = directions @ (np.asarray(theta) - np.asarray(theta_input))
+    return float((np.clip(added - tolerance, 0.0, None) ** 2).sum() * 100.0)
+
+
 def block_norm_bounds(model, theta_input: np.ndarray, quantile: float = 0.99) -> np.ndarray:
     """Per block of θ, the ``quantile`` of ‖θ_b‖ over the PCA population (‖θ_b‖² ~ χ² with
     as many degrees of freedom as the block has live components), raised to the input's own
@@ -130,7 +158,7 @@ class MoveSampler:
 
     def __init__(self, delta_theta: np.ndarray, attribute_region: np.ndarray, region_probs: np.ndarray,
                  priors, target_weights: dict[str, float], components: int, config: SynthesisConfig,
-                 movable: np.ndarray, prior_base: np.ndarray | None = None):
+                 movable: np.ndarray, prior_base: np.ndarray | None = None, proposable: np.ndarray | None = None):
         self.delta = delta_theta  # (A, 640)
         self.region_of = attribute_region  # (A,)
         self.region_probs = region_probs  # (8,)
@@ -144,7 +172,11 @@ class MoveSampler:
         self.m = components
         self.config = config
         self.movable = movable  # (A,) bool: not locked
-        self.by_region = [np.flatnonzero((attribute_region == r) & movable) for r in range(len(region_probs))]
+        # attributes Region-Move and the baseline pick from: the movable ones, less any the
+        # character may not gain (sex_bound_directions); Prior-Move is barred only by locks
+        pick = movable if proposable is None else movable & proposable
+        self.pickable = pick
+        self.by_region = [np.flatnonzero((attribute_region == r) & pick) for r in range(len(region_probs))]
         n_regions = len(region_probs)
         mixed = (1 - config.region_smoothing) * region_probs + config.region_smoothing / n_regions
         p = mixed * np.array([len(a) > 0 for a in self.by_region])
@@ -178,7 +210,7 @@ class MoveSampler:
         return self._apply(theta, betas, a, betas[a] + rng.uniform(-1.0, 1.0), "region")
 
     def _reset_attribute(self, theta, betas, rng) -> Proposal:
-        a = int(rng.choice(np.flatnonzero(self.movable)))
+        a = int(rng.choice(np.flatnonzero(self.pickable)))
         return self._apply(theta, betas, a, rng.uniform(-1.0, 1.0), "baseline")
 
     def _prior_move(self, theta, betas, rng) -> Proposal | None:
