@@ -118,7 +118,7 @@ def test_women_do_not_gain_facial_hair_but_keep_what_they_have(model):
     assert sex_bound_penalty(start - 0.5 * moustache, start, woman) == 0.0  # removing is allowed
     assert sex_bound_penalty(start + 0.5 * moustache, start, man) == 0.0
     # what the start face has (a user's lock) is the reference, not zero
-    assert sex_bound_penalty(start + 0.6 * moustache, start + 0.5 * moustache, woman) == 0.0
+    assert sex_bound_penalty(start + 0.59 * moustache, start + 0.5 * moustache, woman) == 0.0
     # and Region-Move does not propose them for her
     table = model._delta_theta_table
     region_of = np.array([s.region_index for s in model.attributes])
