@@ -159,7 +159,7 @@ def _age_fields(model, pos: np.ndarray, front: np.ndarray) -> dict:
         return {"folds": zero, "forehead": zero, "frown": zero, "lips": zero}
     p = model.v0[lm.ibug68]
     xy = np.stack([np.abs(pos[:, 0]), pos[:, 1]], axis=1)  # mirrored: one half of the face
-    eye = 0.5 * (np.abs(p[[36, 45], 0]) + np.abs(p[[39, 42], 0])).mean(), p[36:48, 1].mean()
+    eye_x = float(np.abs(p[[36, 39, 42, 45], 0]).mean())  # eye centre, mirrored
     eye_w = float(p[45, 0] - p[42, 0])
     iod = float(p[45, 0] - p[36, 0])  # outer eye corners
     ala = np.array([abs(p[35, 0]), p[35, 1]])
@@ -172,9 +172,9 @@ def _age_fields(model, pos: np.ndarray, front: np.ndarray) -> dict:
                            corner + [0.55 * u, -2.0 * u]])
     # tear trough: a crescent from the inner corner down and out under the lower lid
     lid_y = p[[40, 41, 46, 47], 1].mean()
-    trough = np.array([[eye[0] - 0.55 * eye_w, lid_y - 0.2 * u], [eye[0] - 0.2 * eye_w, lid_y - 0.9 * u],
-                       [eye[0] + 0.25 * eye_w, lid_y - 1.05 * u], [eye[0] + 0.65 * eye_w, lid_y - 0.6 * u]])
-    width = 0.09 * u
+    trough = np.array([[eye_x - 0.55 * eye_w, lid_y - 0.2 * u], [eye_x - 0.2 * eye_w, lid_y - 0.9 * u],
+                       [eye_x + 0.25 * eye_w, lid_y - 1.05 * u], [eye_x + 0.65 * eye_w, lid_y - 0.6 * u]])
+    width = 0.16 * u  # ≈ 1.4 mm: a soft fold at the 224 px render, not a drawn line (chosen by looking)
     folds = (_fold(xy, nasolabial, 1.2 * width, +1.0) + 0.8 * _fold(xy, marionette, width, +1.0)
              + 0.7 * _fold(xy, trough, width, -1.0))
     jowl = (np.exp(-0.5 * ((xy[:, 0] - (corner[0] + 1.6 * u)) / (0.9 * u)) ** 2)
@@ -229,8 +229,8 @@ def _overlay_cached(key: int, model, app: Appearance) -> SkinOverlay:
     multiply = 1.0 + 0.012 * f["pores"] + 0.008 * f["mottle"] + (0.004 + 0.02 * older) * f["blotch"]
     multiply = multiply * (1.0 - older * (0.10 * f["crow"] + 0.10 * f["under"] + 0.07 * f["neck"]))
     multiply = multiply * (1.0 - np.clip(f["spots"] - 1.9, 0, None) * older * 0.07 * f["front"])
-    # folds and lines deepen with age: creases from the mid-thirties, forehead lines earlier
-    lined = older ** 1.3
+    # folds and lines deepen with age: the creases at rest from 40 (full at 75), forehead lines from 30
+    lined = float(np.clip((app.age_years - 40.0) / 35.0, 0.0, 1.0)) ** 1.3
     multiply = multiply * (1.0 + AGE_FOLD_DEPTH * lined * f["folds"] + 0.22 * older * f["forehead"]
                            + 0.15 * lined * f["frown"] + 0.12 * lined * f["lips"])
     # scalp hair and hairline
