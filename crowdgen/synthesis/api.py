@@ -23,8 +23,8 @@ from crowdgen.face.model import FaceModel, appearance_for
 from crowdgen.impression import IMPRESSION_TYPES, load_default_model
 from crowdgen.synthesis.edits import DEFAULT_EDITS, edit_statistics, read_edits
 from crowdgen.synthesis.evaluator import Evaluation, FaceEvaluator
-from crowdgen.synthesis.optimizer import (FACIAL_HAIR_ATTRIBUTES, MoveSampler, SynthesisConfig, block_norm_bounds,
-                                          plausibility_penalty, sex_bound_directions, sex_bound_penalty, should_stop,
+from crowdgen.synthesis.optimizer import (MoveSampler, SynthesisConfig, block_norm_bounds, plausibility_penalty,
+                                          sex_bound_attributes, sex_bound_directions, sex_bound_penalty, should_stop,
                                           temperature)
 from crowdgen.synthesis.targets import parse_impressions
 
@@ -215,9 +215,7 @@ def synthesize(face, impressions, lam: float = 0.5, seed: int = 0, locked: dict[
     gender = (input_face.macro.gender if input_face is not None
               else model.estimate_identity(model.decode_geometry(theta_input))[0])
     sex_bound = sex_bound_directions(model, gender)
-    proposable = np.ones(len(names), dtype=bool)
-    if len(sex_bound):
-        proposable[[index[n] for n in FACIAL_HAIR_ATTRIBUTES if n in index]] = False
+    proposable = ~np.isin(names, sex_bound_attributes(model, gender))  # Region-Move does not propose them
     theta_start = theta.copy()  # the input with the locked attributes: what a user set stays allowed
 
     def total_cost(ev: Evaluation, th: np.ndarray) -> tuple[float, dict]:

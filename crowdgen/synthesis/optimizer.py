@@ -114,12 +114,15 @@ FACIAL_HAIR_ATTRIBUTES = ("tex-moustache-shadow-more", "tex-beard-shadow-more", 
 FACIAL_HAIR_TOLERANCE = 0.1
 
 
+def sex_bound_attributes(model, gender: float) -> list[str]:
+    """The attributes a character of ``gender`` may not gain: facial hair for women, none for men."""
+    return [] if gender >= 0.5 else [n for n in FACIAL_HAIR_ATTRIBUTES if n in model.attribute_names]
+
+
 def sex_bound_directions(model, gender: float) -> np.ndarray:
-    """(K, D) rows ``Δθ_a / ‖Δθ_a‖²`` of the attributes a character of ``gender`` may not gain
-    (facial hair for women, none for men): ``(θ − θ_input) @ row`` is the β the change adds."""
-    if gender >= 0.5:
-        return np.zeros((0, model.theta_size))
-    rows = [model.attribute_delta_theta(n) for n in FACIAL_HAIR_ATTRIBUTES if n in model.attribute_names]
+    """(K, D) rows ``Δθ_a / ‖Δθ_a‖²`` of :func:`sex_bound_attributes`: ``(θ − θ_input) @ row``
+    is the β the change adds."""
+    rows = [model.attribute_delta_theta(n) for n in sex_bound_attributes(model, gender)]
     return np.array([r / max(float(r @ r), 1e-12) for r in rows]).reshape(len(rows), model.theta_size)
 
 
