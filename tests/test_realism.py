@@ -157,3 +157,31 @@ def test_age_folds_darken_the_lower_face_of_old_faces_only(model):
     # a visible crease at 77, on both sides
     left, right = fold & (pos[:, 0] > 0), fold & (pos[:, 0] < 0)
     assert min(np.percentile(darker[left], 95), np.percentile(darker[right], 95)) > 1.12
+
+
+def test_fine_lines_roughen_the_skin_of_old_faces_only(model, monkeypatch):
+    from crowdgen.render import realism
+
+    def multiply(age, depth):
+        monkeypatch.setattr(realism, "FINE_LINE_DEPTH", depth)
+        realism._overlay_cached.cache_clear()
+        face = dataclasses.replace(WOMAN, macro=dataclasses.replace(WOMAN.macro, age=age))
+        return realism.skin_overlay(model, appearance_for(face, seed=7)).multiply[:, 0]
+
+    try:
+        young_age, old_age = 0.47, 0.9  # 35 and 77 years
+        assert np.array_equal(multiply(young_age, realism.FINE_LINE_DEPTH), multiply(young_age, 0.0))
+        with_lines, without = multiply(old_age, 0.12), multiply(old_age, 0.0)
+    finally:
+        realism._overlay_cached.cache_clear()
+    pos = realism.texel_geometry(model).pos
+    lm = model.v0[model.landmarks.ibug68]
+    u = 0.1 * (lm[45, 0] - lm[36, 0])
+    cheek = (np.abs(np.abs(pos[:, 0]) - (lm[54, 0] + 2.5 * u)) < 0.8 * u) & (np.abs(pos[:, 1] - lm[30, 1]) < 0.8 * u)
+    ratio = with_lines[cheek] / without[cheek]
+    assert cheek.sum() > 20
+    assert ratio.max() <= 1.0 + 1e-6  # the lines only darken
+    # a network of thin lines: a share of the cheek darkened, most of it untouched
+    lined = (ratio < 0.97).mean()
+    assert 0.05 < lined < 0.5
+    assert np.median(ratio) > 0.97

@@ -5,10 +5,11 @@ optimisation) and cached:
 
 * **skin overlay** on the head texels: hair painted on the scalp and fading at the
   hairline, the lash line on the lid margins, fine skin detail (pores, mottling)
-  and age cues (crow's feet, under-eye and neck lines, uneven tint and spots, and
-  folds anchored to the landmarks: nasolabial, marionette, tear trough, forehead,
-  frown and lip lines, deepening with age). Applied to the albedo T of the face model as
-  ``T' = (T · M) (1 − A) + C A``; T itself, the optimiser's variable, is untouched;
+  and age cues (crow's feet, under-eye and neck lines, uneven tint and spots, the
+  fine-wrinkle network of aged skin, and folds anchored to the landmarks: nasolabial,
+  marionette, tear trough, forehead, frown and lip lines, deepening with age). Applied
+  to the albedo T of the face model as ``T' = (T · M) (1 − A) + C A``; T itself, the
+  optimiser's variable, is untouched;
 * **eye texture**: sclera, an iris with fibres and a dark limbal ring, pupil, the
   catchlight of the key light and the shadow the upper lid casts on the eyeball;
 * **ambient occlusion** of the neutral head with its hair, per vertex (depth maps
@@ -40,6 +41,8 @@ AO_DIRECTIONS = 48
 AO_RESOLUTION = 192
 #: Darkening at the crease of the nasolabial fold at 75 years and older (about 25 %).
 AGE_FOLD_DEPTH = 0.45
+#: Darkening along the fine-wrinkle network of aged skin at 75 and older.
+FINE_LINE_DEPTH = 0.12
 #: Direction of the key light implied by the default SH light (x right, y up, z to the viewer).
 KEY_LIGHT = np.array([0.06, 0.47, 0.88]) / np.linalg.norm([0.06, 0.47, 0.88])
 
@@ -148,6 +151,15 @@ def _fold(points: np.ndarray, line: np.ndarray, width: float, outward: float) ->
     return taper * (-0.55 * crease - 0.35 * under + 0.15 * bulge)
 
 
+def _fine_lines(size: int, geo: TexelGeometry) -> np.ndarray:
+    """The fine-wrinkle network of aged skin, in [0, 1]: thin, curving lines along the zero
+    crossings of two band-limited noises (a finer and a coarser mesh, the coarser fainter),
+    the criss-cross pattern the skin surface shows at close range and that deepens with age."""
+    fine = smooth_noise(size, 1.2, 75)[geo.rows, geo.cols]
+    coarse = smooth_noise(size, 2.4, 76)[geo.rows, geo.cols]
+    return np.maximum(np.exp(-(fine / 0.25) ** 2), 0.6 * np.exp(-(coarse / 0.2) ** 2))
+
+
 def _age_fields(model, pos: np.ndarray, front: np.ndarray) -> dict:
     """Where age shows on the front of the face, anchored to the 68 landmarks of the neutral
     head: nasolabial folds (nose wing to past the mouth corner), marionette lines and jowls,
@@ -212,7 +224,7 @@ def _static_fields(key: int, model) -> dict:
     return {
         "pores": _field(size, 0.55, 71, geo), "mottle": _field(size, 3.0, 72, geo),
         "blotch": _field(size, 9.0, 73, geo), "spots": _field(size, 0.9, 74, geo),
-        "front": _smoothstep(geo.normal[:, 2] / 0.6), "crow": crow, "under": under, "neck": neck,
+        "front": _smoothstep(geo.normal[:, 2] / 0.6), "fine_lines": _fine_lines(size, geo), "crow": crow, "under": under, "neck": neck,
         "lid_upper": cKDTree(upper).query(pos)[0], "lid_lower": cKDTree(lower).query(pos)[0],
         "lash_span": (ax > eye_x - 0.22) & (ax < eye_x + 0.26),
         **_age_fields(model, pos, _smoothstep(geo.normal[:, 2] / 0.4)),
@@ -230,9 +242,12 @@ def _overlay_cached(key: int, model, app: Appearance) -> SkinOverlay:
     multiply = multiply * (1.0 - older * (0.10 * f["crow"] + 0.10 * f["under"] + 0.07 * f["neck"]))
     multiply = multiply * (1.0 - np.clip(f["spots"] - 1.9, 0, None) * older * 0.07 * f["front"])
     # folds and lines deepen with age: the creases at rest from 40 (full at 75), forehead lines from 30
-    lined = float(np.clip((app.age_years - 40.0) / 35.0, 0.0, 1.0)) ** 1.3
+    creased = float(np.clip((app.age_years - 40.0) / 35.0, 0.0, 1.0))
+    lined = creased ** 1.3
     multiply = multiply * (1.0 + AGE_FOLD_DEPTH * lined * f["folds"] + 0.22 * older * f["forehead"]
                            + 0.15 * lined * f["frown"] + 0.12 * lined * f["lips"])
+    # the fine-wrinkle network of the skin surface, from 40 on the front of the face
+    multiply = multiply * (1.0 - FINE_LINE_DEPTH * creased * f["fine_lines"] * f["front"])
     # scalp hair and hairline
     alpha = hair_mod.scalp_overlay(model, app.hair, app.seed, app.hair_colour, pos)
     colour = np.tile(np.asarray(app.hair_colour) * 0.85, (len(pos), 1))
