@@ -365,7 +365,7 @@ def markdown(after: dict, before: dict | None, cost: dict, diag: dict | None = N
              "(shipped OMI model; six base heads: women and men × African-, Asian- and European-weighted "
              f"mixes, {Macro(age=BASE_AGE).age_years:.0f} years, 224 px renders with mesh landmarks). "
              "*Before*: the bare renderer of commit 582c349 (its landmarks and CG calibration); "
-             "*after*: hair, brow strips, skin detail and age folds, iris and catchlight, occlusion and specular "
+             "*after*: hair, brow strips, skin detail, age folds and fine lines, iris and catchlight, occlusion and specular "
              "(`crowdgen.render.realism`), refitted landmarks and calibration. *After, photo demographics*: "
              "the same renderer on the faces synthesis starts from, MakeHuman's macro θ plus the photographic "
              "demographic offset of their gender, age and ethnicity (`ImpressionPriors.demographic_offset`: the "
