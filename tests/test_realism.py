@@ -168,10 +168,11 @@ def test_fine_lines_roughen_the_skin_of_old_faces_only(model, monkeypatch):
         face = dataclasses.replace(WOMAN, macro=dataclasses.replace(WOMAN.macro, age=age))
         return realism.skin_overlay(model, appearance_for(face, seed=7)).multiply[:, 0]
 
+    depth = realism.FINE_LINE_DEPTH
     try:
-        young_age, old_age = 0.47, 0.9  # 35 and 77 years
-        assert np.array_equal(multiply(young_age, realism.FINE_LINE_DEPTH), multiply(young_age, 0.0))
-        with_lines, without = multiply(old_age, 0.12), multiply(old_age, 0.0)
+        young_age, old_age = 0.6, 0.9  # 38 years (before the onset at 40) and 77
+        assert np.array_equal(multiply(young_age, depth), multiply(young_age, 0.0))
+        with_lines, without = multiply(old_age, depth), multiply(old_age, 0.0)
     finally:
         realism._overlay_cached.cache_clear()
     pos = realism.texel_geometry(model).pos

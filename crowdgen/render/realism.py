@@ -224,7 +224,8 @@ def _static_fields(key: int, model) -> dict:
     return {
         "pores": _field(size, 0.55, 71, geo), "mottle": _field(size, 3.0, 72, geo),
         "blotch": _field(size, 9.0, 73, geo), "spots": _field(size, 0.9, 74, geo),
-        "front": _smoothstep(geo.normal[:, 2] / 0.6), "fine_lines": _fine_lines(size, geo), "crow": crow, "under": under, "neck": neck,
+        "front": _smoothstep(geo.normal[:, 2] / 0.6), "fine_lines": _fine_lines(size, geo),
+        "crow": crow, "under": under, "neck": neck,
         "lid_upper": cKDTree(upper).query(pos)[0], "lid_lower": cKDTree(lower).query(pos)[0],
         "lash_span": (ax > eye_x - 0.22) & (ax < eye_x + 0.26),
         **_age_fields(model, pos, _smoothstep(geo.normal[:, 2] / 0.4)),
