@@ -176,10 +176,9 @@ class MoveSampler:
         self.config = config
         self.movable = movable  # (A,) bool: not locked
         # attributes Region-Move and the baseline pick from: the movable ones, less any the
-        # character may not gain (sex_bound_directions); Prior-Move is barred only by locks
-        pick = movable if proposable is None else movable & proposable
-        self.pickable = pick
-        self.by_region = [np.flatnonzero((attribute_region == r) & pick) for r in range(len(region_probs))]
+        # character may not gain (sex_bound_attributes); Prior-Move is barred only by locks
+        self.pickable = movable if proposable is None else movable & proposable
+        self.by_region = [np.flatnonzero((attribute_region == r) & self.pickable) for r in range(len(region_probs))]
         n_regions = len(region_probs)
         mixed = (1 - config.region_smoothing) * region_probs + config.region_smoothing / n_regions
         p = mixed * np.array([len(a) > 0 for a in self.by_region])
