@@ -105,6 +105,15 @@ def write_report(folder: Path, model, entries: Sequence[dict], summary: dict, *,
              f"- backend: {summary['backend']}, wall time {summary['seconds']:.1f} s"
              f" (jobs {summary['run_seconds']:.1f} s, export {summary['export_seconds']:.1f} s)",
              f"- stage: `{summary['stage']}` ({summary['usd_mode']} mode)", ""]
+    data = summary.get("data_files") or []
+    unusable = [d for d in data if not d["ok"]]
+    if unusable:
+        lines += ["## Data files that could not be used", "",
+                  "These characters were synthesized without them; see `crowdgen doctor`.", ""]
+        lines += [f"- `{d['path']}` ({d['name']}): {d['problem']}; {d['effect']} (fix: {d['fix']})"
+                  for d in unusable] + [""]
+    elif data:
+        lines[-1:-1] = [f"- data files: all {len(data)} usable (`crowdgen doctor` lists them)"]
     if summary.get("failures"):
         lines += ["## Failed characters", ""] + [f"- **{n}**: {m}" for n, m in summary["failures"].items()] + [""]
     if summary.get("variety"):

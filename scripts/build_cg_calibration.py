@@ -11,6 +11,7 @@ import numpy as np
 
 from crowdgen.face import load_face_model
 from crowdgen.face.sampling import random_face
+from crowdgen.face.signature import require_model_id
 from crowdgen.impression import IMPRESSION_TYPES, extract_features, load_default_model
 from crowdgen.impression.calibration import CALIBRATION_PATH
 from crowdgen.render import FaceRenderer, frame_face
@@ -41,6 +42,7 @@ def main() -> None:
     photo_p = np.stack(photo_p)
     gender, truth_gender = np.array(gender), np.array(truth_gender)
     meta = {
+        "face_model": require_model_id(model),
         "population": f"{N_FACES} random faces (crowdgen.face.sampling.random_face seeds 0..{N_FACES - 1}), "
                       "224 px frontal renders, projected landmarks",
         "photo_relative_mean_probability": dict(zip(IMPRESSION_TYPES, np.round(photo_p.mean(0), 3).tolist())),

@@ -21,6 +21,7 @@ import numpy as np
 
 from crowdgen.face import Face, Macro, load_face_model
 from crowdgen.face.model import appearance_for
+from crowdgen.face.signature import require_model_id
 from crowdgen.impression import IMPRESSION_TYPES, load_default_model
 from crowdgen.synthesis.api import _renderer, face_theta
 from crowdgen.synthesis.edits import DEFAULT_EDITS, EditRecord, header, write_edits
@@ -67,7 +68,8 @@ def main() -> None:
     head = header(model.theta_size, model.n_components,
                   "DERIVED, not artists' edits: per type, the 6 attribute moves that most raise the shipped "
                   "classifier's CG-relative probability on each of 5 base faces (scripts/build_default_edits.py). "
-                  "The classifier is fitted on One Million Impressions ratings (CC BY-NC-SA 4.0).")
+                  "The classifier is fitted on One Million Impressions ratings (CC BY-NC-SA 4.0).",
+                  face_model=require_model_id(model))
     write_edits(DEFAULT_EDITS, head, records)
     print(f"wrote {len(records)} edits to {DEFAULT_EDITS} in {time.perf_counter() - t0:.0f} s")
 

@@ -25,11 +25,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from crowdgen.face import Face, load_face_model  # noqa: E402
 from crowdgen.face.sampling import random_face  # noqa: E402
 from crowdgen.face.landmarks import FIVE_FROM_68  # noqa: E402
+from crowdgen.face.signature import require_model_id  # noqa: E402
 from crowdgen.impression.features import EXTRACTOR_VERSION, descriptor_from_five, extract_features  # noqa: E402
 from crowdgen.impression.render_scoring import RenderScorer  # noqa: E402
 from crowdgen.render import DEFAULT_SH, frame_face  # noqa: E402
 from crowdgen.similarity.metric import (REFERENCE_FORMAT, REFERENCE_PATH, identity_distance,  # noqa: E402
-                                        landmarks_digest, load_reference, model_fingerprint,
+                                        landmarks_digest, load_reference,
                                         save_checked_npz)
 
 
@@ -62,7 +63,7 @@ def build(out: Path, n: int) -> None:
                    "view": "front", "framing": "frame_face per face", "sh": list(map(float, DEFAULT_SH))},
         "landmarks": "projected mesh landmarks (5 points align the 150 px chip)",
         "extractor": EXTRACTOR_VERSION,
-        "model_fingerprint": model_fingerprint(model),
+        "face_model": require_model_id(model),
         "landmarks_digest": landmarks_digest(model),
         "model_config": model.meta.get("config"),
         "pair_distance": {"min": float(pair.min()), "median": float(np.median(pair)),

@@ -23,6 +23,7 @@ import numpy as np
 
 from crowdgen.face import REGIONS, Face, Macro, load_face_model
 from crowdgen.face.landmarks import FIVE_FROM_68, LANDMARK_FILE
+from crowdgen.face.signature import topology_digest
 from crowdgen.impression import dlib_models
 from crowdgen.render import FaceRenderer, frame_face
 from crowdgen.render.renderer import vertex_normals
@@ -93,6 +94,7 @@ def main() -> None:
         "ibug68": chosen.tolist(),
         "five": chosen[list(FIVE_FROM_68)].tolist(),
         "meta": {
+            "topology": topology_digest(model),
             "method": "dlib 68-point predictor on frontal renders of the faces below; nearest visible skin vertex "
                       "(brows 17-26: among the eyebrows-region vertices with falloff >= 0.75)",
             "faces": [f.macro.to_dict() for f in faces],

@@ -95,7 +95,8 @@ def main() -> int:
     from crowdgen.impression.features import load_image
     from crowdgen.impression.train import FeatureCache, file_sha256
     from crowdgen.reconstruct.fit import DEFAULT_ATTRIBUTES, detect_landmarks, detector_bias
-    from crowdgen.similarity.metric import model_fingerprint, save_checked_npz
+    from crowdgen.face.signature import require_model_id
+    from crowdgen.similarity.metric import save_checked_npz
 
     t0 = time.perf_counter()
     ratings = read_ratings(args.data)
@@ -224,8 +225,7 @@ def main() -> int:
         "theta": "photo-textured θ of each reconstruction (v_1..v_8 then t_1..t_8, whitened)",
         "n_components": model.n_components, "regions": list(model.meta.get("regions", [])) or None,
         "type_macro_mean_columns": ["gender", "age", "african", "asian", "caucasian"],
-        "theta_fingerprint": model_fingerprint(model, theta_only=True),
-        "model_fingerprint": model_fingerprint(model),
+        "face_model": require_model_id(model),
         "reconstruction": {"attributes": list(DEFAULT_ATTRIBUTES), "macro_prior":
                            "ratings (gender/100 sd 0.03, age from years sd 0.03 of the age slider, "
                            "black/asian/white+½(middle-eastern+hispanic) shares, logit sd 0.7)"

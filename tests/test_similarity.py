@@ -55,7 +55,7 @@ def test_reference_set_metadata(model):
     assert ref.descriptors.shape == (200, 128)
     assert np.array_equal(ref.seeds, np.arange(200))
     assert ref.meta["format"] == "crowdgen-similarity-reference/1"
-    assert "model_fingerprint" in ref.meta
+    assert ref.compatible_with(model)
 
 
 def test_corrupt_reference_is_refused(tmp_path):

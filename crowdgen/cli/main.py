@@ -4,7 +4,9 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
+import warnings
 
+from crowdgen.datacheck import DataWarning
 from crowdgen.errors import CrowdgenError
 
 # Modules that contribute sub-commands, each with ``register(subparsers)``.
@@ -15,7 +17,16 @@ COMMAND_MODULES = (
     "crowdgen.synthesis.cli",
     "crowdgen.recipe.cli",
     "crowdgen.export.cli",
+    "crowdgen.cli.doctor",
 )
+
+
+def _show_warning(message, category, filename, lineno, file=None, line=None, _default=warnings.showwarning):
+    """Data warnings as the CLI's own lines (``crowdgen: warning: …``); others as Python prints them."""
+    if issubclass(category, DataWarning):
+        print(f"crowdgen: warning: {message}", file=file or sys.stderr)
+    else:
+        _default(message, category, filename, lineno, file, line)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -40,6 +51,8 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    warnings.showwarning = _show_warning
+    warnings.simplefilter("default", DataWarning)  # each distinct problem once per process
     try:
         code = args.func(args)
     except CrowdgenError as exc:

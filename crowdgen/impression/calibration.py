@@ -22,7 +22,9 @@ from pathlib import Path
 
 import numpy as np
 
+from crowdgen.datacheck import DataCheck
 from crowdgen.errors import AssetError
+from crowdgen.face.signature import check_built_on
 
 CALIBRATION_PATH = Path(__file__).resolve().parents[1] / "data" / "cg_calibration.json"
 
@@ -53,3 +55,18 @@ def load_calibration(path: str | None = None) -> CGCalibration:
     if median.shape != (len(types),) or scale.shape != (len(types),) or not (scale > 0).all():
         raise AssetError("CG score calibration has inconsistent arrays", where=str(path))
     return CGCalibration(types, median, scale, data.get("meta", {}))
+
+
+CALIBRATION_FIX = "python scripts/build_cg_calibration.py"
+CALIBRATION_EFFECT = "CG-relative scores (the optimizer's Cp) are centred on another face model's population"
+
+
+def check_calibration(model, path: str | None = None) -> DataCheck:
+    """Whether the CG score calibration can be used with face model ``model``."""
+    path = str(path or CALIBRATION_PATH)
+    try:
+        calibration = load_calibration(path)
+    except AssetError as exc:
+        return DataCheck("CG score calibration", path, False, exc.message, CALIBRATION_FIX, CALIBRATION_EFFECT)
+    return check_built_on(model, calibration.meta.get("face_model"), "CG score calibration", path,
+                          CALIBRATION_FIX, CALIBRATION_EFFECT)

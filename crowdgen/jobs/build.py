@@ -32,11 +32,13 @@ from pathlib import Path
 from typing import Callable
 
 
+from crowdgen.datacheck import warn_unusable
 from crowdgen.errors import CrowdgenError
 from crowdgen.jobs.cache import ResultCache
 from crowdgen.jobs.runner import RunReport, check_n_jobs, run_jobs
 from crowdgen.jobs.spec import CharacterResult, JobSpec, synthesis_job
 from crowdgen.jobs.variety import too_close
+from crowdgen.synthesis.api import data_checks
 
 MAX_VARIETY_ROUNDS = 3
 MANIFEST = "build.json"
@@ -270,6 +272,8 @@ def build(recipe, out: str | os.PathLike, options: BuildOptions | None = None, *
     jobs = expand(recipe, template)
     out = _output_dir(out)
     model = load_face_model()
+    data_files = data_checks(model)
+    warn_unusable(data_files)  # before any job: on stderr, and listed in build.json and report.md
     cache = ResultCache(o.cache_dir) if o.use_cache else None
     specs = {j.name: _spec(j, model, o.max_iterations) for j in jobs}
     key = build_key(jobs, specs, template, recipe, o, o.job_fn or synthesis_job)
@@ -355,7 +359,8 @@ def build(recipe, out: str | os.PathLike, options: BuildOptions | None = None, *
                    "backend": report.backend, "seconds": time.perf_counter() - t0, "run_seconds": run_seconds,
                    "export_seconds": export_seconds, "body_seconds": body_seconds, "stage": stage.name,
                    "usd_mode": o.usd_mode,
-                   "failures": failures, "variety": variety_notes}
+                   "failures": failures, "variety": variety_notes,
+                   "data_files": [c.to_dict() for c in data_files]}
         if o.report:
             from crowdgen.report import write_report
 

@@ -26,22 +26,24 @@ masks with edges on the front of the face.
 
 The file ``crowdgen/data/impression_priors.npz`` is derived from One Million
 Impressions and is therefore **CC BY-NC-SA 4.0** (non-commercial, share-alike); see
-``impression_priors.LICENSE.txt``.  It is tied to the face model's θ basis: check
-:meth:`ImpressionPriors.compatible_with` after the face model is rebuilt.
+``impression_priors.LICENSE.txt``.  It holds θ coordinates, so it is tied to the face model it
+was built on: its metadata records that model's id (``face_model``), and :func:`check_priors`
+says whether this machine's model is numerically the same (:mod:`crowdgen.face.signature`).
 """
 from __future__ import annotations
 
 import os
-import warnings
 from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
+from crowdgen.datacheck import DataCheck, warn_unusable
 from crowdgen.errors import AssetError, unknown_name
 from crowdgen.face.regions import REGIONS
+from crowdgen.face.signature import check_built_on
 from crowdgen.impression.labels import IMPRESSION_TYPES, OPPOSITE
-from crowdgen.similarity.metric import DATA_DIR, load_checked_npz, model_fingerprint
+from crowdgen.similarity.metric import DATA_DIR, load_checked_npz
 
 PRIORS_PATH = DATA_DIR / "impression_priors.npz"
 PRIORS_FORMAT = "crowdgen-impression-priors/1"
@@ -179,14 +181,14 @@ class ImpressionPriors:
         return float(-0.5 * z @ z - np.log(sd).sum())
 
     def compatible_with(self, model) -> bool:
-        """True if the priors were built on this face model's θ basis."""
-        return self.meta.get("theta_fingerprint") == model_fingerprint(model, theta_only=True)
+        """True if the priors were built on a face model numerically the same as ``model``."""
+        return check_priors(model, self).ok
 
 
 def load_priors(path: str | os.PathLike | None = None, model=None) -> ImpressionPriors:
     """Read the shipped priors (or ``path``); :class:`AssetError` if missing, corrupt or edited.
 
-    With ``model``, warns when the priors were built on another θ basis.
+    With ``model``, warns (:class:`~crowdgen.datacheck.DataWarning`) when they cannot be used with it.
     """
     path = Path(path) if path is not None else PRIORS_PATH
     arrs, meta = load_checked_npz(path, PRIORS_FORMAT, "impression priors")
@@ -215,10 +217,31 @@ def load_priors(path: str | os.PathLike | None = None, model=None) -> Impression
         if shapes != ((d,), (d,), (2, d), (4,), (2,)):
             raise AssetError(f"impression priors: demographic offsets have shapes {shapes}", where=str(path))
         pri = replace(pri, **{k: np.asarray(arrs[k], dtype=np.float64) for k in demographics})
-    if model is not None and not pri.compatible_with(model):
-        warnings.warn(f"{path}: built on another face-model θ basis; rerun scripts/reconstruct_omi.py",
-                      stacklevel=2)
+    if model is not None:
+        warn_unusable([check_priors(model, pri, path)])
     return pri
 
 
-__all__ = ["ImpressionPriors", "LICENSE", "OPPOSITE", "PRIORS_FORMAT", "PRIORS_PATH", "load_priors"]
+PRIORS_FIX = "python scripts/reconstruct_omi.py (rebuilds the priors on this face model)"
+PRIORS_EFFECT = "synthesis runs without Prior-Move and without the photographic demographic offset"
+
+
+def check_priors(model, priors: ImpressionPriors | None = None, path=None) -> DataCheck:
+    """Whether the priors (shipped, or ``priors``) can be used with ``model``."""
+    path = Path(path) if path is not None else PRIORS_PATH
+    if priors is None:
+        if not path.exists():
+            return DataCheck("impression priors", str(path), False, "the file is missing", PRIORS_FIX, PRIORS_EFFECT)
+        try:
+            priors = load_priors(path)
+        except AssetError as exc:
+            return DataCheck("impression priors", str(path), False, exc.message, PRIORS_FIX, PRIORS_EFFECT)
+    check = check_built_on(model, priors.meta.get("face_model"), "impression priors", path, PRIORS_FIX,
+                           PRIORS_EFFECT)
+    if check.ok and not priors.has_offsets:
+        return DataCheck("impression priors", str(path), False, "it holds no offset statistics", PRIORS_FIX,
+                         PRIORS_EFFECT)
+    return check
+
+
+__all__ = ["ImpressionPriors", "LICENSE", "OPPOSITE", "PRIORS_FORMAT", "PRIORS_PATH", "check_priors", "load_priors"]

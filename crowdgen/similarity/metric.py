@@ -22,7 +22,9 @@ from pathlib import Path
 import numpy as np
 
 from crowdgen.checked_npz import load_checked_npz, save_checked_npz  # noqa: F401 (re-exported)
+from crowdgen.datacheck import DataCheck
 from crowdgen.errors import AssetError, ValueRangeError
+from crowdgen.face.signature import check_built_on
 
 DATA_DIR = Path(__file__).resolve().parents[1] / "data"
 REFERENCE_PATH = DATA_DIR / "similarity_reference.npz"
@@ -61,8 +63,8 @@ class ReferenceSet:
     landmark_offset: np.ndarray | None = None
 
     def compatible_with(self, model) -> bool:
-        """True if built from this face model (same arrays)."""
-        return self.meta.get("model_fingerprint") == model_fingerprint(model)
+        """True if built on a face model numerically the same as ``model``."""
+        return check_reference(model, self).ok
 
     def offset_for(self, model) -> np.ndarray | None:
         """The landmark offset if it was measured with this model's landmark vertices, else None."""
@@ -75,6 +77,22 @@ def landmarks_digest(model) -> str:
     """SHA-256 (16 hex) of the model's 68 + 5 landmark vertex indices."""
     lm = model.landmarks
     return hashlib.sha256(np.concatenate([lm.ibug68, lm.five]).astype(np.int64).tobytes()).hexdigest()[:16]
+
+
+REFERENCE_FIX = "python scripts/build_similarity_reference.py"
+REFERENCE_EFFECT = "identity distances are scaled by a reference set of another face model"
+
+
+def check_reference(model, reference: ReferenceSet | None = None, path=None) -> DataCheck:
+    """Whether the similarity reference set (shipped, or ``reference``) can be used with ``model``."""
+    path = path or REFERENCE_PATH
+    if reference is None:
+        try:
+            reference = load_reference(path)
+        except AssetError as exc:
+            return DataCheck("similarity reference", str(path), False, exc.message, REFERENCE_FIX, REFERENCE_EFFECT)
+    return check_built_on(model, reference.meta.get("face_model"), "similarity reference", path, REFERENCE_FIX,
+                          REFERENCE_EFFECT)
 
 
 def load_reference(path: str | os.PathLike | None = None) -> ReferenceSet:

@@ -17,11 +17,16 @@ from pathlib import Path
 
 import numpy as np
 
+from crowdgen.datacheck import DataCheck, warn_unusable
 from crowdgen.errors import CrowdgenError, ValueRangeError
 from crowdgen.face import Face, load_face_model
 from crowdgen.face.model import FaceModel, appearance_for
+from crowdgen.face.signature import check_landmarks
 from crowdgen.impression import IMPRESSION_TYPES, load_default_model
-from crowdgen.synthesis.edits import DEFAULT_EDITS, edit_statistics, read_edits
+from crowdgen.impression.calibration import check_calibration
+from crowdgen.reconstruct.priors import PRIORS_PATH, check_priors, load_priors
+from crowdgen.similarity.metric import check_reference
+from crowdgen.synthesis.edits import DEFAULT_EDITS, check_edits, edit_statistics, read_edits
 from crowdgen.synthesis.evaluator import Evaluation, FaceEvaluator
 from crowdgen.synthesis.optimizer import (MoveSampler, SynthesisConfig, block_norm_bounds, plausibility_penalty,
                                           sex_bound_attributes, sex_bound_directions, sex_bound_penalty, should_stop,
@@ -86,18 +91,20 @@ def _edit_stats(path: str, components: int):
     return edit_statistics(records, components, IMPRESSION_TYPES)
 
 
-def _priors(model: FaceModel):
-    """The Prior-Move priors, or (None, why) when none usable are installed."""
-    from crowdgen.reconstruct.priors import PRIORS_PATH, load_priors
+@lru_cache(maxsize=2)
+def data_checks(model: FaceModel) -> tuple[DataCheck, ...]:
+    """The state of every data file synthesis reads (landmarks, CG calibration, similarity reference,
+    priors, default edits), checked once per model."""
+    return (check_landmarks(model), check_calibration(model), check_reference(model), check_priors(model),
+            check_edits(model))
 
-    if not PRIORS_PATH.exists():
-        return None, "not installed"
-    priors = load_priors()  # a corrupt file is an error, never silently skipped
-    if not priors.compatible_with(model):
-        return None, "built on another θ basis (rebuild with scripts/reconstruct_omi.py)"
-    if not priors.has_offsets:
-        return None, "no offset statistics (rebuild with scripts/reconstruct_omi.py)"
-    return priors, "ok"
+
+def _priors(model: FaceModel):
+    """The Prior-Move priors, or (None, why) when the shipped ones cannot be used."""
+    check = next(c for c in data_checks(model) if c.name == "impression priors")
+    if not check.ok:
+        return None, check.problem
+    return load_priors(PRIORS_PATH), "ok"
 
 
 def demographic_offset(model: FaceModel, face: Face) -> np.ndarray:
@@ -183,6 +190,7 @@ def synthesize(face, impressions, lam: float = 0.5, seed: int = 0, locked: dict[
         raise ValueRangeError(f"λ must be ≥ 0, got {lam}")
     model = load_face_model()
     weights = parse_impressions(impressions)
+    unusable = warn_unusable(data_checks(model))  # loud: on stderr through the CLI, and in the result
     locked = dict(locked or {})
     theta_input, input_face = resolve_input(model, face, config.photo_demographics)
 
@@ -286,6 +294,7 @@ def synthesize(face, impressions, lam: float = 0.5, seed: int = 0, locked: dict[
         "timings": evaluator.timings.as_dict(),
         "edit_counts": stats.counts,
         "priors": priors_status,
+        "data_problems": [c.to_dict() for c in unusable],
     }
     return SynthesisResult(
         theta=theta_best, vertices=vertices, texture=tex_best, renders=renders, impressions=weights, lam=lam,

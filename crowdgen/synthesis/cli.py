@@ -121,6 +121,9 @@ def cmd_face_synth(args) -> int:
     after = {t: round(result.scores_after[t], 3) for t in weights}
     print(f"[synth] {result.iterations} iterations, {result.seconds:.1f} s; scores {before} → {after}; "
           f"identity distance {result.identity_distance:.3f}", file=sys.stderr)
+    moves = result.details["moves"]
+    print(f"[synth] priors: {result.details['priors']}; proposals: {moves['region']} Region-Move, "
+          f"{moves['prior']} Prior-Move", file=sys.stderr)
     return 0
 
 

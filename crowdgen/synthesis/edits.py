@@ -23,7 +23,9 @@ from pathlib import Path
 
 import numpy as np
 
+from crowdgen.datacheck import DataCheck
 from crowdgen.errors import CrowdgenError
+from crowdgen.face.signature import check_built_on
 from crowdgen.face.regions import REGIONS
 from crowdgen.synthesis.targets import impression_word
 
@@ -46,9 +48,27 @@ class EditRecord:
                 "edited_theta": np.round(self.edited_theta, 5).tolist(), "note": self.note}
 
 
-def header(theta_size: int, components: int, description: str) -> dict:
-    return {"format": EDITS_FORMAT, "theta_size": theta_size, "components_per_region": components,
-            "regions": list(REGIONS), "description": description}
+def header(theta_size: int, components: int, description: str, face_model: str | None = None) -> dict:
+    """The header line; ``face_model``: the id of the face model the θ were computed on."""
+    out = {"format": EDITS_FORMAT, "theta_size": theta_size, "components_per_region": components,
+           "regions": list(REGIONS), "description": description}
+    if face_model:
+        out["face_model"] = face_model
+    return out
+
+
+EDITS_FIX = "python scripts/build_default_edits.py"
+EDITS_EFFECT = "Region-Move draws regions from edits measured on another face model"
+
+
+def check_edits(model, path: str | os.PathLike | None = None) -> DataCheck:
+    """Whether an edits file (default: the shipped one) can be used with face model ``model``."""
+    path = Path(path or DEFAULT_EDITS)
+    try:
+        head, _ = read_edits(path, model.theta_size)
+    except CrowdgenError as exc:
+        return DataCheck("default edits", str(path), False, exc.message, EDITS_FIX, EDITS_EFFECT)
+    return check_built_on(model, head.get("face_model"), "default edits", path, EDITS_FIX, EDITS_EFFECT)
 
 
 def read_edits(path: str | os.PathLike, theta_size: int | None = None) -> tuple[dict, list[EditRecord]]:
