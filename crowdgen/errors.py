@@ -7,6 +7,7 @@ exits with :attr:`CrowdgenError.exit_code`.
 from __future__ import annotations
 
 import difflib
+import operator
 from typing import Iterable
 
 
@@ -42,6 +43,21 @@ class ValueRangeError(CrowdgenError):
 
 class ImageError(CrowdgenError):
     """An image that cannot be read or holds no detectable face."""
+
+
+MAX_SEED = 2**63 - 1
+
+
+def check_seed(value, where: str = "seed") -> int:
+    """A seed as an int in [0, 2⁶³); :class:`ValueRangeError` naming ``where`` otherwise."""
+    if isinstance(value, bool) or not hasattr(value, "__index__"):  # ints and numpy integers, not floats
+        raise ValueRangeError(f"must be a whole number ≥ 0, got {value!r}", where=where)
+    seed = operator.index(value)
+    if not 0 <= seed <= MAX_SEED:
+        raise ValueRangeError(f"must be in [0, 2^63 - 1], got {seed}", where=where,
+                              hint="seeds are non-negative; derive one from a name with crowdgen.face.sampling."
+                                   "seed_from(...)")
+    return seed
 
 
 def closest_names(name: str, candidates: Iterable[str], n: int = 3) -> list[str]:

@@ -464,7 +464,16 @@ def test_output_symlinked_outside_is_refused_and_old_manifest_cannot_delete_outs
     # a previous build.json that lists files outside (.., absolute, through a symlinked folder)
     (out / "link").symlink_to(elsewhere)
     manifest = json.loads((out / "build.json").read_text())
-    manifest["files"] += ["../elsewhere/victim.txt", str(victim), "link/victim.txt"]
+    outside = ["../elsewhere/victim.txt", str(victim), "link/victim.txt"]
+    manifest["files"] += outside
+    (out / "build.json").write_text(json.dumps(manifest))
+    with pytest.raises(CrowdgenError, match="not written by this crowdgen"):  # edited: its checksum fails
+        build(parse_text("office: 2 guards"), out, options(tmp_path))
+    # forged with a valid checksum and the victim's real hash: still never deleted (outside the folder)
+    from crowdgen.export.outdir import file_sha256, manifest_checksum
+
+    manifest["file_sha256"].update({rel: file_sha256(victim) for rel in outside})
+    manifest["checksum"] = manifest_checksum(manifest)
     (out / "build.json").write_text(json.dumps(manifest))
     assert build(parse_text("office: 2 guards"), out, options(tmp_path)).exit_code == 0
     assert victim.read_text() == "keep me"

@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import tempfile
 from pathlib import Path
@@ -10,39 +9,32 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
-from crowdgen.errors import CrowdgenError
+from crowdgen.errors import ValueRangeError
+from crowdgen.export.outdir import OutputDir, claim_output_dir, publish_staged
 from crowdgen.face.model import Face, FaceModel, appearance_for
 from crowdgen.face.regions import REGIONS
 
 VIEW_FILES = {"front": "front.png", "three_quarter": "three_quarter.png", "profile": "profile.png"}
 
 
-def prepare_output_dir(out: Path) -> Path:
-    """Create ``out`` (or accept an existing directory); refuse a file or an unwritable place."""
-    out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise CrowdgenError("output path exists and is not a directory", where=str(out),
-                            hint="choose a directory name for --out")
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise CrowdgenError(f"cannot create output directory: {exc.strerror}", where=str(out)) from exc
-    if not os.access(out, os.W_OK):
-        raise CrowdgenError("output directory is not writable", where=str(out))
-    return out
-
-
-def write_face_outputs(model: FaceModel, face: Face, out: Path, *, seed: int | None = None,
-                       resolution: int = 224, stem: str = "face") -> list[Path]:
-    """Write ``stem.obj/.mtl/.png``, ``stem.glb``, view PNGs and ``stem.json`` into ``out``.
+def write_face_outputs(model: FaceModel, face: Face, out, *, seed: int | None = None,
+                       resolution: int = 224, stem: str = "face", force: bool = False, extra=None) -> list[Path]:
+    """Write ``stem.obj/.mtl/.png``, ``stem.glb``, view PNGs and ``stem.json`` into ``out``
+    (a folder path, claimed here, or an :class:`~crowdgen.export.outdir.OutputDir`).
 
     Files are first written to a temporary folder inside ``out`` and moved into
     place only when all of them succeeded, so a failure leaves nothing half-written.
+    ``extra(staging, record)`` may add files and fields of ``stem.json`` before that.
     """
+    if not isinstance(resolution, int) or not 16 <= resolution <= 2048:
+        raise ValueRangeError(f"must be in [16, 2048] pixels, got {resolution!r}", where="--resolution")
+    if not isinstance(out, OutputDir):
+        with claim_output_dir(out, force=force) as folder:
+            return write_face_outputs(model, face, folder, seed=seed, resolution=resolution, stem=stem, extra=extra)
     from crowdgen.export import export_glb, export_obj, face_parts
     from crowdgen.render import FaceRenderer, frame_face
 
-    out = prepare_output_dir(out)
+    folder, out = out, out.path
     vertices, albedo = model.geometry(face), model.texture(face)
     theta = model.encode(vertices, albedo)
     appearance = appearance_for(face)  # hair, brows, eye colour of this character
@@ -69,12 +61,9 @@ def write_face_outputs(model: FaceModel, face: Face, out: Path, *, seed: int | N
             "render": {"resolution": resolution, "landmarks68": None if front.landmarks is None
                        else np.round(front.landmarks, 3).tolist()},
         }
+        if extra is not None:
+            extra(staging, record)
         (staging / f"{stem}.json").write_text(json.dumps(record, indent=1) + "\n")
-        written = []
-        for item in sorted(staging.iterdir()):
-            target = out / item.name
-            os.replace(item, target)
-            written.append(target)
-        return written
+        return publish_staged(folder, staging, {"command": "face", "stem": stem})
     finally:
         shutil.rmtree(staging, ignore_errors=True)

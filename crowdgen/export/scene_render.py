@@ -264,6 +264,24 @@ def _floor_under(points: np.ndarray, size: float = 2.4) -> SceneMesh:
                      (0.35, 0.34, 0.32), None, None)
 
 
+def check_png_target(out) -> Path:
+    """Refuse, before any work, an ``--out`` that is not a writable PNG file path."""
+    from crowdgen.errors import CrowdgenError  # noqa: PLC0415
+
+    text = os.fspath(out) if out is not None else ""
+    if not str(text).strip():
+        raise CrowdgenError("--out is empty", hint="give a PNG file name, e.g. --out out/office.png")
+    path = Path(text)
+    if path.is_dir():
+        raise CrowdgenError("is a folder; --out names the PNG file to write", where=str(path),
+                            hint=f"for example --out {path / 'scene.png'}")
+    if path.suffix.lower() != ".png":
+        raise CrowdgenError("--out must name a .png file", where=str(path))
+    if path.parent.exists() and not path.parent.is_dir():
+        raise CrowdgenError("its folder is a file", where=str(path))
+    return path
+
+
 def render_scene(stage_path: str | os.PathLike, out: str | os.PathLike, *, size: tuple[int, int] = (1600, 900),
                  camera: str = "characters", closeups: bool = True) -> Path:
     """Render a stage to a PNG at ``out``; returns the path.
@@ -273,6 +291,7 @@ def render_scene(stage_path: str | os.PathLike, out: str | os.PathLike, *, size:
     """
     import crowdgen.render.renderer  # noqa: F401 - sets PYOPENGL_PLATFORM and pyrender's numpy 2 alias
 
+    check_png_target(out)
     if camera not in CAMERAS:
         from crowdgen.errors import unknown_name
 

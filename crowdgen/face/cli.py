@@ -3,7 +3,8 @@ from __future__ import annotations
 
 import json
 import sys
-from pathlib import Path
+
+from crowdgen.errors import check_seed
 
 
 def _progress(message: str) -> None:
@@ -46,8 +47,8 @@ def cmd_face_random(args) -> int:
     from crowdgen.face.sampling import random_face
 
     model = load_face_model(progress=_progress)
-    face = random_face(model, args.seed)
-    written = write_face_outputs(model, face, Path(args.out), seed=args.seed, resolution=args.resolution)
+    face = random_face(model, check_seed(args.seed, "--seed"))
+    written = write_face_outputs(model, face, args.out, seed=args.seed, resolution=args.resolution, force=args.force)
     for path in written:
         print(path)
     return 0
@@ -73,5 +74,6 @@ def register(sub) -> None:
     rnd.add_argument("--seed", type=int, default=0)
     rnd.add_argument("--out", required=True, help="output directory")
     rnd.add_argument("--resolution", type=int, default=224, help="render size in pixels (default 224)")
+    rnd.add_argument("--force", action="store_true", help="write into a folder that holds no crowdgen output")
     rnd.set_defaults(func=cmd_face_random)
 

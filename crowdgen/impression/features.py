@@ -56,16 +56,28 @@ def load_image(path: str | os.PathLike) -> np.ndarray:
             return np.ascontiguousarray(np.asarray(im.convert("RGB"), dtype=np.uint8))
     except FileNotFoundError as exc:
         raise ImageError("file not found", where=str(path)) from exc
-    except (UnidentifiedImageError, OSError, ValueError, SyntaxError, Image.DecompressionBombError) as exc:
-        raise ImageError(f"cannot read image ({type(exc).__name__})", where=str(path)) from exc
+    except UnidentifiedImageError:
+        raise ImageError("not an image file crowdgen can read (PNG, JPEG, WebP, …)", where=str(path)) from None
+    except Image.DecompressionBombError:
+        raise ImageError("the image claims more pixels than it can hold (a decompression bomb)",
+                         where=str(path)) from None
+    except IsADirectoryError:
+        raise ImageError("is a folder, not an image file", where=str(path)) from None
+    except OSError as exc:
+        raise ImageError(f"cannot read image: {exc.strerror or 'truncated or damaged file'}", where=str(path)) from None
+    except (ValueError, SyntaxError):
+        raise ImageError("cannot read image: damaged file", where=str(path)) from None
 
 
 def _as_rgb(image: np.ndarray, path: str | None) -> np.ndarray:
     img = np.asarray(image)
     if img.ndim == 2:
         img = np.repeat(img[..., None], 3, axis=2)
-    if img.ndim != 3 or img.shape[2] not in (3, 4) or min(img.shape[:2]) < 16:
+    if img.ndim != 3 or img.shape[2] not in (3, 4):
         raise ImageError(f"expected an (H,W,3) RGB image, got shape {img.shape}", where=path)
+    if min(img.shape[:2]) < 16:
+        raise ImageError(f"image is {img.shape[1]}×{img.shape[0]} pixels; at least 16×16 is needed to find a face",
+                         where=path)
     if img.dtype != np.uint8:
         raise ImageError(f"expected a uint8 image, got {img.dtype}", where=path)
     return np.ascontiguousarray(img[..., :3])

@@ -42,7 +42,7 @@ from pathlib import Path
 
 import numpy as np
 
-from crowdgen.errors import AssetError, unknown_name
+from crowdgen.errors import AssetError, UnknownNameError, closest_names, unknown_name
 
 IMPRESSION_TYPES: tuple[str, ...] = (
     "smart", "silly", "friendly", "hostile", "humorous", "boring", "confident", "unconfident",
@@ -70,6 +70,48 @@ PREDICTED_ATTRIBUTES: tuple[str, ...] = TYPE_ATTRIBUTES + ("gender", "age")
 LABELLING_RULE = ("per type: positive = top tercile of the combined score, negative = bottom "
                   "tercile (within the data set); middle tercile excluded from training and "
                   "accuracy, included in Pearson r")
+
+
+#: Words read as impression types besides the type names (recipes, CLI and API alike; docs/recipes.md).
+SYNONYMS: dict[str, str] = {
+    "clever": "smart", "intelligent": "smart", "wise": "smart", "brainy": "smart",
+    "goofy": "silly", "foolish": "silly", "dorky": "silly", "dumb": "silly",
+    "kind": "friendly", "nice": "friendly", "warm": "friendly", "trustworthy": "friendly",
+    "mean": "hostile", "angry": "hostile", "aggressive": "hostile", "menacing": "hostile", "evil": "hostile",
+    "funny": "humorous", "humourous": "humorous", "witty": "humorous", "cheerful": "humorous",
+    "dull": "boring", "bland": "boring", "plain": "boring",
+    "assertive": "confident", "bold": "confident", "dominant": "confident",
+    "shy": "unconfident", "timid": "unconfident", "insecure": "unconfident",
+}
+IMPRESSION_WORDS: dict[str, str] = {t: t for t in IMPRESSION_TYPES} | SYNONYMS
+
+
+def lookup_impression(word: str) -> str | None:
+    """The impression type a word names (any case, ``-looking`` suffix accepted), or None."""
+    w = str(word).strip().lower()
+    if w.endswith("-looking"):
+        w = w[: -len("-looking")]
+    return IMPRESSION_WORDS.get(w)
+
+
+def impression_word(word: str, where: str | None = None) -> str:
+    """The impression type a word names; :class:`UnknownNameError` with the closest words if none."""
+    t = lookup_impression(word)
+    if t is None:
+        near = closest_names(str(word).strip().lower(), IMPRESSION_WORDS)
+        hint = (f"did you mean {', '.join(repr(n) for n in near)}? " if near else "") + \
+            f"impression types: {', '.join(IMPRESSION_TYPES)}"
+        raise UnknownNameError(f"unknown impression {str(word).strip()!r}", where=where, hint=hint)
+    return t
+
+
+def opposites_in(types) -> tuple[str, str] | None:
+    """The first pair of opposite types among ``types`` (they cannot be optimised together), or None."""
+    seen = list(types)
+    for t in seen:
+        if OPPOSITE[t] in seen:
+            return t, OPPOSITE[t]
+    return None
 
 
 def check_type(name: str) -> str:

@@ -12,7 +12,9 @@ Output folder layout (see docs/usd.md)::
 
 Everything is written into a staging folder inside the output folder and renamed
 into place at the end; files of an earlier build that this one does not write are
-removed (only those listed in its ``build.json``).
+removed: only those its ``build.json`` lists with their SHA-256, and only while they still
+have that content (:mod:`crowdgen.export.outdir`, which also decides which folders a build
+may write into and locks the folder while it does).
 
 A build whose inputs all equal those of the build already in the folder (the
 ``build_key`` in its ``build.json``: every job's cache key, the layout, the options,
@@ -32,12 +34,22 @@ from pathlib import Path
 from typing import Callable
 
 
+from crowdgen.body import load_body_model
+from crowdgen.body.crowd import body_custom_data, character_body, standing_point
 from crowdgen.datacheck import warn_unusable
 from crowdgen.errors import CrowdgenError
+from crowdgen.export.outdir import OutputDir, claim_output_dir, seal_manifest
+from crowdgen.export.usd import StageCharacter, write_scene_usd
+from crowdgen.face import load_face_model
+from crowdgen.face.model import appearance_for
+from crowdgen.face.sampling import seed_from
 from crowdgen.jobs.cache import ResultCache
 from crowdgen.jobs.runner import RunReport, check_n_jobs, run_jobs
 from crowdgen.jobs.spec import CharacterResult, JobSpec, synthesis_job
 from crowdgen.jobs.variety import too_close
+from crowdgen.recipe.expand import expand, input_face
+from crowdgen.recipe.parse import validate_recipe
+from crowdgen.recipe.scenes import recipe_scene
 from crowdgen.synthesis.api import data_checks
 
 MAX_VARIETY_ROUNDS = 3
@@ -85,21 +97,15 @@ class BuildSummary:
 
 
 def _spec(job, model, max_iterations: int | None, seed: int | None = None) -> JobSpec:
-    from crowdgen.recipe.expand import input_face
-
     seed = job.seed if seed is None else seed
     return JobSpec(name=job.name, face=input_face(job, model, seed), impressions=dict(job.impressions), lam=job.lam,
                    seed=seed, max_iterations=job.max_iterations if max_iterations is None else max_iterations,
                    locked=tuple(job.locked))
 
 
-
 def recipe_specs(recipe, max_iterations: int | None = None, *, allow_outside: bool = False) -> list[JobSpec]:
     """The job specs of a recipe, in recipe order (what :func:`build` runs)."""
-    from crowdgen.face import load_face_model
-    from crowdgen.recipe.expand import expand
-    from crowdgen.recipe.scenes import recipe_scene
-
+    recipe = validate_recipe(recipe, allow_outside=allow_outside)
     model = load_face_model()
     return [_spec(j, model, max_iterations) for j in expand(recipe, recipe_scene(recipe, allow_outside=allow_outside))]
 
@@ -146,24 +152,12 @@ def build_key(jobs, specs: dict, template, recipe, options: "BuildOptions", job_
     return hashlib.sha256(json.dumps(payload, sort_keys=True, default=str).encode()).hexdigest()
 
 
-def _previous_build(out: Path, key: str) -> dict | None:
-    """The manifest of the build in ``out`` if it is this exact, complete build with all its files."""
-    try:
-        manifest = json.loads((out / MANIFEST).read_text())
-    except (OSError, ValueError):
+def _previous_build(folder: OutputDir, key: str) -> dict | None:
+    """The manifest of the build in the folder if it is this exact, complete build with all its files unchanged."""
+    manifest = folder.previous
+    if manifest is None or manifest.get("build_key") != key or manifest.get("failures"):
         return None
-    if not isinstance(manifest, dict) or manifest.get("build_key") != key or manifest.get("failures"):
-        return None
-    files = manifest.get("files")
-    if not isinstance(files, list) or not all(isinstance(f, str) and (out / f).is_file() for f in files):
-        return None
-    return manifest
-
-
-def _output_dir(out: Path) -> Path:
-    from crowdgen.export.bundle import prepare_output_dir
-
-    return prepare_output_dir(out)
+    return manifest if all(folder.owns(f) for f in manifest["files"]) else None
 
 
 def _remove_stale_staging(out: Path) -> None:
@@ -180,13 +174,14 @@ def _remove_stale_staging(out: Path) -> None:
             pass
 
 
-def _publish(staging: Path, out: Path) -> list[str]:
-    """Move every staged file into ``out``; remove files of the previous build not rewritten.
+def _publish(staging: Path, folder: OutputDir) -> list[str]:
+    """Move every staged file into the folder; remove files of the previous build not rewritten.
 
     All or nothing: a file that would land outside ``out`` (a symlinked folder) is refused
     before anything moves; the previous build's files are kept as hard links in the staging
     folder until every new file is in place, and put back if a move fails (or is interrupted).
     """
+    out = folder.path
     root = out.resolve()
 
     def inside(rel: str) -> bool:
@@ -195,15 +190,12 @@ def _publish(staging: Path, out: Path) -> list[str]:
             (out / rel).parent.resolve().is_relative_to(root)
 
     new = sorted(str(p.relative_to(staging)) for p in staging.rglob("*") if p.is_file())
-    old = []
-    try:
-        old = json.loads((out / MANIFEST).read_text()).get("files", [])
-    except (OSError, ValueError, AttributeError):
-        pass
     outside = [rel for rel in new if not inside(rel)]
     if outside:
         raise CrowdgenError(f"output file {outside[0]!r} would be written outside the output directory "
                             f"(a symlinked folder or file in it)", where=str(out))
+    folder.check_replace([rel for rel in new if rel != MANIFEST])  # the old manifest is the tool's by checksum
+    stale = folder.stale(new)
     backup = staging / ".previous"
     done: list[tuple[str, bool]] = []  # (file, whether an earlier version was kept in backup)
     try:
@@ -229,9 +221,8 @@ def _publish(staging: Path, out: Path) -> list[str]:
             except OSError:
                 pass
         raise
-    keep = set(new)
-    for rel in old:
-        if isinstance(rel, str) and rel not in keep and inside(rel):
+    for rel in stale:
+        if inside(rel):
             (out / rel).unlink(missing_ok=True)
     return new
 
@@ -252,32 +243,30 @@ def check_options(o: BuildOptions) -> None:
 
 
 def build(recipe, out: str | os.PathLike, options: BuildOptions | None = None, *, log=None) -> BuildSummary:
-    """Build a recipe (a :class:`~crowdgen.recipe.Recipe`) into ``out``."""
-    from crowdgen.body import load_body_model
-    from crowdgen.body.crowd import body_custom_data, character_body, standing_point
-    from crowdgen.export.usd import StageCharacter, write_scene_usd
-    from crowdgen.face import load_face_model
-    from crowdgen.face.model import appearance_for
-    from crowdgen.face.sampling import seed_from
-    from crowdgen.recipe.expand import expand
-    from crowdgen.recipe.scenes import recipe_scene
+    """Build a recipe (a :class:`~crowdgen.recipe.Recipe`, checked as a recipe file is) into ``out``.
 
+    ``out`` must be new, empty or an earlier build (``options.force``: any folder but the
+    refused ones; :mod:`crowdgen.export.outdir`); it is locked while the build writes."""
     o = options or BuildOptions()
     t0 = time.perf_counter()
     check_options(o)
-    out = Path(out)
-    if out.exists() and not out.is_dir():
-        _output_dir(out)  # the error for a file in the way, before anything is computed
+    recipe = validate_recipe(recipe, allow_outside=o.allow_outside)
     template = recipe_scene(recipe, allow_outside=o.allow_outside)
     jobs = expand(recipe, template)
-    out = _output_dir(out)
+    with claim_output_dir(out, manifest=MANIFEST, force=o.force) as folder:
+        return _build_into(folder, recipe, template, jobs, o, t0, log)
+
+
+def _build_into(folder: OutputDir, recipe, template, jobs, o: BuildOptions, t0: float, log) -> BuildSummary:
+    """The build itself, into a claimed folder: jobs, variety, bodies, stage, glTF, report, manifest."""
+    out = folder.path
     model = load_face_model()
     data_files = data_checks(model)
     warn_unusable(data_files)  # before any job: on stderr, and listed in build.json and report.md
     cache = ResultCache(o.cache_dir) if o.use_cache else None
     specs = {j.name: _spec(j, model, o.max_iterations) for j in jobs}
     key = build_key(jobs, specs, template, recipe, o, o.job_fn or synthesis_job)
-    previous = None if (o.force or not o.use_cache) else _previous_build(out, key)
+    previous = None if (o.force or not o.use_cache) else _previous_build(folder, key)
     if previous is not None:
         return BuildSummary(out=out, stage=out / previous["stage"], names=[j.name for j in jobs], computed=[],
                             cached=[], corrupt=[], failures={}, variety=list(previous.get("variety", [])),
@@ -371,9 +360,9 @@ def build(recipe, out: str | os.PathLike, options: BuildOptions | None = None, *
                     "cached": report.cached, "corrupt_cache_entries": report.corrupt,
                     "worker_peak_rss_mb": max([e["worker"].get("peak_rss_mb", 0) for e in entries if e["worker"]],
                                               default=None)}
-        files = sorted(str(p.relative_to(staging)) for p in staging.rglob("*") if p.is_file()) + [MANIFEST]
-        (staging / MANIFEST).write_text(json.dumps({**manifest, "files": files}, indent=1) + "\n")
-        _publish(staging, out)
+        files = sorted(str(p.relative_to(staging)) for p in staging.rglob("*") if p.is_file())
+        (staging / MANIFEST).write_text(json.dumps(seal_manifest(manifest, staging, files), indent=1) + "\n")
+        _publish(staging, folder)
     except OSError as exc:  # disk full, read-only or unwritable output: nothing of this build is left
         raise CrowdgenError(f"cannot write the build: {exc.strerror or exc}"
                             + (f" ({exc.filename})" if exc.filename else ""), where=str(out),

@@ -109,7 +109,8 @@ def register(sub) -> None:
     b.add_argument("--cache", default=None, metavar="DIR", help="character cache (default ~/.cache/crowdgen/characters)")
     b.add_argument("--no-cache", action="store_true", help="recompute every character (implies --force)")
     b.add_argument("--force", action="store_true",
-                   help="rebuild even when the output folder already holds this exact build")
+                   help="rebuild even when the output folder already holds this exact build, and write into a "
+                        "folder that holds no crowdgen build (same-named files are replaced, nothing else deleted)")
     b.add_argument("--no-glb", action="store_true", help="skip the .glb files")
     b.add_argument("--no-report", action="store_true", help="skip report.md and its images")
     b.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -15,12 +15,14 @@ column and field.
 from __future__ import annotations
 
 import math
+import os
 import re
 import tomllib
+from dataclasses import replace
 from pathlib import Path
 
 from crowdgen.errors import CrowdgenError, UnknownNameError, closest_names
-from crowdgen.impression.labels import IMPRESSION_TYPES, OPPOSITE
+from crowdgen.impression.labels import IMPRESSION_TYPES, IMPRESSION_WORDS, lookup_impression, opposites_in
 from crowdgen.recipe import roles as roles_mod
 from crowdgen.recipe.schema import (
     DEFAULT_ITERATIONS, DEFAULT_LAMBDA, DEFAULT_VARIETY, LAMBDA_RANGE, MAX_CHARACTERS, MAX_GROUP_COUNT,
@@ -29,18 +31,7 @@ from crowdgen.recipe.schema import (
 )
 
 PROJECT_ROOT = Path(__file__).resolve().parents[2]
-#: Words read as impression types (documented in docs/recipes.md).
-SYNONYMS = {
-    "clever": "smart", "intelligent": "smart", "wise": "smart", "brainy": "smart",
-    "goofy": "silly", "foolish": "silly", "dorky": "silly",
-    "kind": "friendly", "nice": "friendly", "warm": "friendly", "trustworthy": "friendly",
-    "mean": "hostile", "angry": "hostile", "aggressive": "hostile", "menacing": "hostile", "evil": "hostile",
-    "funny": "humorous", "witty": "humorous", "cheerful": "humorous",
-    "dull": "boring", "bland": "boring", "plain": "boring",
-    "assertive": "confident", "bold": "confident", "dominant": "confident",
-    "shy": "unconfident", "timid": "unconfident", "insecure": "unconfident",
-}
-IMPRESSION_WORDS = {t: t for t in IMPRESSION_TYPES} | SYNONYMS
+REGION_LIMIT = 1e4  # metres from the scene origin
 MODIFIERS = {"very": 1.5, "really": 1.5, "extremely": 1.5, "slightly": 0.5, "somewhat": 0.5, "mildly": 0.5}
 NUMBER_WORDS = {w: i for i, w in enumerate(
     "zero one two three four five six seven eight nine ten eleven twelve thirteen fourteen fifteen sixteen "
@@ -133,19 +124,12 @@ def _name(loc: Locator, value, key: str, group: int | None) -> str:
     return value
 
 
-def impression_word(word: str) -> str | None:
-    """The impression type a word names (``-looking`` suffix accepted), or None."""
-    w = word.lower()
-    if w.endswith("-looking"):
-        w = w[: -len("-looking")]
-    return IMPRESSION_WORDS.get(w)
+impression_word = lookup_impression  # the one vocabulary (crowdgen.impression.labels)
 
 
 def _check_opposites(impressions: dict[str, float]) -> str | None:
-    for t in impressions:
-        if OPPOSITE[t] in impressions:
-            return f"contradictory impressions {t!r} and {OPPOSITE[t]!r} (opposites) in one group"
-    return None
+    pair = opposites_in(impressions)
+    return f"contradictory impressions {pair[0]!r} and {pair[1]!r} (opposites) in one group" if pair else None
 
 
 def _impressions(loc: Locator, value, group: int) -> dict[str, float]:
@@ -386,12 +370,17 @@ def _group(loc: Locator, g: dict, k: int, base: Path | None, allow_outside: bool
     region = None
     if "region" in g:
         r = g["region"]
-        ok = isinstance(r, dict) and set(r) <= {"min", "max"} and all(
+        shape = "must be { min = [x, z], max = [x, z] } (metres)"
+        ok = isinstance(r, dict) and set(r) == {"min", "max"} and all(
             isinstance(r.get(x), list) and len(r[x]) == 2 and all(
-                isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and abs(v) < 1e4
-                for v in r[x]) for x in ("min", "max"))
-        if not ok or not (r["min"][0] < r["max"][0] and r["min"][1] < r["max"][1]):
-            raise loc.error("must be { min = [x, z], max = [x, z] } with min < max (metres)", "region", k)
+                isinstance(v, (int, float)) and not isinstance(v, bool) for v in r[x]) for x in ("min", "max"))
+        if not ok:
+            raise loc.error(shape, "region", k)
+        if not all(math.isfinite(v) and abs(v) <= REGION_LIMIT for x in ("min", "max") for v in r[x]):
+            raise loc.error(f"coordinates must be finite and within ±{REGION_LIMIT:g} m, got min {r['min']}, "
+                            f"max {r['max']}", "region", k)
+        if not (r["min"][0] < r["max"][0] and r["min"][1] < r["max"][1]):
+            raise loc.error(f"min must be below max on both axes, got min {r['min']}, max {r['max']}", "region", k)
         region = (float(r["min"][0]), float(r["min"][1]), float(r["max"][0]), float(r["max"][1]))
     spacing = _number(loc, g.get("spacing", 0.8), "spacing", k, 0.1, 20.0)
     facing = _number(loc, g["facing"], "facing", k, -360.0, 360.0) if "facing" in g else None
@@ -440,6 +429,72 @@ def _finish(loc: Locator, recipe: Recipe, offset: int) -> Recipe:
                             where, hint="give each group its own name")
         seen[key] = k
     return recipe
+
+
+# --------------------------------------------------------- Python objects
+def validate_recipe(recipe, *, allow_outside: bool = False) -> Recipe:
+    """Check a :class:`Recipe` (built in Python, or parsed) exactly as a recipe file is checked:
+    the same keys, ranges, vocabulary (synonyms, no opposites), roles, names, paths and caps.
+    Returns it normalised (types for synonyms, roles by name); :class:`RecipeError` naming the
+    field (``group[1].impressions``) otherwise. Paths are relative to the recipe file, or to the
+    current folder for a recipe built in Python."""
+    if not isinstance(recipe, Recipe):
+        raise RecipeError(f"expected a crowdgen.recipe.Recipe, got {type(recipe).__name__}", field="recipe")
+    loc = Locator("", recipe.source or "<Recipe>")
+    base = Path(recipe.source).resolve().parent if recipe.source else Path.cwd()
+    name = _name(loc, recipe.name, "name", None)
+    scene = recipe.scene
+    if not isinstance(scene, (str, os.PathLike)) or not str(scene):
+        raise loc.error(f"must be a scene name or a scene .toml path, got {scene!r}", "scene")
+    scene = str(scene) if ("/" in str(scene) or str(scene).endswith(".toml")) else _name(loc, scene, "scene", None)
+    lam = _number(loc, recipe.lam, "lambda", None, *LAMBDA_RANGE)
+    seed = _number(loc, recipe.seed, "seed", None, 0, 2**62, integer=True)
+    iters = _number(loc, recipe.max_iterations, "max_iterations", None, 0, MAX_ITERATIONS, integer=True)
+    variety = _number(loc, recipe.variety, "variety", None, 0.0, 10.0)
+    if not isinstance(recipe.groups, (tuple, list)):
+        raise loc.error(f"must be a tuple of Group, got {type(recipe.groups).__name__}", "group")
+    groups = []
+    for k, g in enumerate(recipe.groups[: MAX_GROUPS + 1]):
+        checked = _group(loc, _group_data(loc, g, k), k, base, allow_outside)
+        groups.append(replace(checked, line=g.line))
+    return _finish(loc, replace(recipe, name=name, scene=scene, groups=tuple(groups), lam=lam, seed=seed,
+                                max_iterations=iters, variety=variety), 0)
+
+
+def _group_data(loc: Locator, g, k: int) -> dict:
+    """A :class:`Group` as the ``[[group]]`` table it stands for (what :func:`_group` checks)."""
+    if not isinstance(g, Group):
+        raise loc.error(f"must be a crowdgen.recipe.Group, got {type(g).__name__}", None, k)
+    impressions = g.impressions
+    if isinstance(impressions, str):
+        impressions = [w for w in re.split(r"[+,]", impressions) if w.strip()]
+    elif isinstance(impressions, tuple):
+        impressions = list(impressions)
+    data = {"name": g.name, "count": g.count, "role": g.role, "impressions": impressions}
+    if g.lam is not None:
+        data["lambda"] = g.lam
+    if g.max_iterations is not None:
+        data["max_iterations"] = g.max_iterations
+    if g.face is not None:
+        data["face"] = os.fspath(g.face) if isinstance(g.face, os.PathLike) else g.face
+    try:
+        data["locked"] = dict(g.locked)
+    except (TypeError, ValueError):
+        raise loc.error("must be a dict attribute → β (or pairs of them)", "locked", k) from None
+    p = g.placement
+    if not isinstance(p, Placement):
+        raise loc.error(f"must be a crowdgen.recipe.Placement, got {type(p).__name__}", "placement", k)
+    if p.spawn:
+        data["spawn"] = p.spawn if isinstance(p.spawn, str) else list(p.spawn)
+    if p.region is not None:
+        r = p.region
+        if not isinstance(r, (tuple, list)) or len(r) != 4:
+            raise loc.error(f"must be (x_min, z_min, x_max, z_max) in metres, got {r!r}", "region", k)
+        data["region"] = {"min": [r[0], r[1]], "max": [r[2], r[3]]}
+    data["spacing"] = p.spacing
+    if p.facing is not None:
+        data["facing"] = p.facing
+    return data
 
 
 def prim_safe(name: str) -> str:

@@ -46,7 +46,10 @@ class RecipeError(CrowdgenError):
 
 @dataclass(frozen=True)
 class Placement:
-    """Where a group stands: named spawn points (in order) or a floor region."""
+    """Where a group stands: named spawn points (in order) or a floor region.
+
+    ``region`` is ``(x_min, z_min, x_max, z_max)`` in metres on the floor (the recipe's
+    ``region = { min = [x, z], max = [x, z] }``)."""
 
     spawn: tuple[str, ...] = ()
     region: tuple[float, float, float, float] | None = None  # x_min, z_min, x_max, z_max (metres)
@@ -56,13 +59,19 @@ class Placement:
 
 @dataclass(frozen=True)
 class Group:
-    """``count`` characters sharing a role and target impressions."""
+    """``count`` characters sharing a role and target impressions.
+
+    The fields are the recipe's ``[[group]]`` keys (``lam`` is the key ``lambda``; ``locked``
+    and ``placement`` gather ``locked``, ``spawn``, ``region``, ``spacing`` and ``facing``).
+    Built in Python, a group is checked as a recipe file's is when it is built
+    (:func:`crowdgen.recipe.parse.validate_recipe`); ``impressions`` may then also be a word
+    (``"hostile"``, ``"hostile+smart"``) or a list of words, and ``locked`` a dict."""
 
     name: str
-    count: int
+    count: int = 1
     role: str = "person"
     impressions: dict[str, float] = field(default_factory=dict)  # type → weight
-    lam: float | None = None  # identity weight λ; None → the recipe's
+    lam: float | None = None  # identity weight λ (the recipe key ``lambda``); None → the recipe's
     max_iterations: int | None = None
     face: str | None = None  # input face JSON (path as written in the recipe)
     locked: tuple[tuple[str, float], ...] = ()  # (attribute, β) set and kept fixed by the optimizer

@@ -22,6 +22,7 @@ def register(subparsers) -> None:
                    help="fit gender and age to the landmarks alone (default: the impression model's "
                         "predicted gender and age of the photo are a prior; landmarks barely tell them)")
     p.add_argument("--json", action="store_true", help="print the fit summary as JSON")
+    p.add_argument("--force", action="store_true", help="write into a folder that holds no crowdgen output")
     p.set_defaults(func=_reconstruct)
 
 
@@ -59,27 +60,32 @@ def _photo_prior(image: np.ndarray, lm: np.ndarray, path: str) -> dict:
 
 
 def _reconstruct(args) -> int:
-    from PIL import Image  # noqa: PLC0415
-
     from crowdgen.errors import ValueRangeError  # noqa: PLC0415
-    from crowdgen.export.bundle import prepare_output_dir, write_face_outputs  # noqa: PLC0415
-    from crowdgen.face import load_face_model  # noqa: PLC0415
+    from crowdgen.export.outdir import claim_output_dir  # noqa: PLC0415
     from crowdgen.impression.features import load_image  # noqa: PLC0415
-    from crowdgen.reconstruct.fit import Reconstructor, detect_landmarks  # noqa: PLC0415
-    from crowdgen.render import frame_face  # noqa: PLC0415
+    from crowdgen.reconstruct.fit import detect_landmarks  # noqa: PLC0415
 
     if not 16 <= args.resolution <= 2048:
         raise ValueRangeError(f"--resolution must be in [16, 2048], got {args.resolution}")
     path = str(args.photo)
     image = load_image(args.photo)                     # ImageError naming the file
     lm = detect_landmarks(image, path)                 # ImageError "no face detected"
-    out = prepare_output_dir(args.out)
+    with claim_output_dir(args.out, force=args.force) as folder:  # refused folders fail before the fit
+        return _fit_and_write(args, image, lm, path, folder)
+
+
+def _fit_and_write(args, image, lm, path, folder) -> int:
+    from PIL import Image  # noqa: PLC0415
+
+    from crowdgen.export.bundle import write_face_outputs  # noqa: PLC0415
+    from crowdgen.face import load_face_model  # noqa: PLC0415
+    from crowdgen.reconstruct.fit import Reconstructor  # noqa: PLC0415
+    from crowdgen.render import frame_face  # noqa: PLC0415
+
     model = load_face_model()
     rec = Reconstructor(model, fit_yaw=not args.no_yaw)
     prior = _photo_prior(image, lm, path) if args.photo_prior else None
     result = rec(image, lm, macro_prior=prior, path=path)
-    written = write_face_outputs(model, result.face, out, resolution=args.resolution)
-
     framing = frame_face(model, result.vertices)
     with _renderer(model, args.resolution, realism=False) as renderer:
         textured = renderer.render(result.vertices, result.texture, framing=framing).image
@@ -88,21 +94,20 @@ def _reconstruct(args) -> int:
     crop = _photo_crop(image, result.landmarks_photo, args.resolution)
     extra = {"reconstruction.png": textured, "compare.png": np.concatenate([crop, textured, parametric], axis=1),
              "reconstruction_skin.png": model.texture_image(result.texture)}
-    for name, arr in extra.items():
-        Image.fromarray(arr).save(out / name)
-        written.append(out / name)
-
-    record_path = out / "face.json"
-    record = json.loads(record_path.read_text())
     summary = result.summary()
-    record["reconstruction"] = {
-        "source": str(args.photo), "image_size": list(image.shape[:2]), **summary,
-        "theta": np.round(result.theta, 6).tolist(),
-        "theta_note": "θ of the fitted mesh with the photo texture (the top-level theta is the parametric face)",
-        "landmarks_photo": np.round(result.landmarks_photo, 2).tolist(),
-        "macro_prior": None if prior is None else {k: list(v) for k, v in prior.items()},
-    }
-    record_path.write_text(json.dumps(record, indent=1) + "\n")
+
+    def add_reconstruction(staging, record):
+        for name, arr in extra.items():
+            Image.fromarray(arr).save(staging / name)
+        record["reconstruction"] = {
+            "source": str(args.photo), "image_size": list(image.shape[:2]), **summary,
+            "theta": np.round(result.theta, 6).tolist(),
+            "theta_note": "θ of the fitted mesh with the photo texture (the top-level theta is the parametric face)",
+            "landmarks_photo": np.round(result.landmarks_photo, 2).tolist(),
+            "macro_prior": None if prior is None else {k: list(v) for k, v in prior.items()},
+        }
+
+    written = write_face_outputs(model, result.face, folder, resolution=args.resolution, extra=add_reconstruction)
     if args.json:
         print(json.dumps(summary, indent=1))
     else:

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from crowdgen.datacheck import DataCheck, warn_unusable
-from crowdgen.errors import CrowdgenError, ValueRangeError
+from crowdgen.errors import CrowdgenError, ValueRangeError, check_seed
 from crowdgen.face import Face, load_face_model
 from crowdgen.face.model import FaceModel, appearance_for
 from crowdgen.face.signature import check_landmarks
@@ -158,23 +158,50 @@ def resolve_input(model: FaceModel, face, photo_demographics: bool = True) -> tu
     if isinstance(face, (str, Path)):
         path = Path(face)
         try:
-            data = json.loads(path.read_text())
+            if path.stat().st_size > MAX_FACE_FILE_BYTES:
+                raise CrowdgenError(f"face file is larger than {MAX_FACE_FILE_BYTES} bytes", where=str(path),
+                                    hint="a face.json of `crowdgen face random` is about 15 KB")
+            data = json.loads(path.read_bytes().decode("utf-8"))
         except OSError as exc:
-            raise CrowdgenError(f"cannot read face file: {exc.strerror}", where=str(path)) from exc
+            raise CrowdgenError(f"cannot read face file: {exc.strerror}", where=str(path)) from None
+        except UnicodeDecodeError as exc:
+            raise CrowdgenError(f"face file is not UTF-8 text (byte {exc.start})", where=str(path),
+                                hint="use a face.json written by `crowdgen face random`, `face synth` or "
+                                     "`reconstruct`") from None
         except json.JSONDecodeError as exc:
-            raise CrowdgenError(f"face file is not valid JSON ({exc.msg}, line {exc.lineno})", where=str(path)) from None
+            raise CrowdgenError(f"face file is not valid JSON ({exc.msg}, line {exc.lineno})",
+                                where=str(path)) from None
         if not isinstance(data, dict) or ("theta" not in data and "face" not in data):
             raise CrowdgenError("face file needs a 'theta' or 'face' field", where=str(path),
                                 hint="use a face.json written by `crowdgen face random`, `face synth` or `reconstruct`")
         if "theta" in data:
-            theta = np.asarray(data["theta"], dtype=np.float64)
-            if theta.shape != (model.theta_size,):
-                raise CrowdgenError(f"'theta' must hold {model.theta_size} numbers, got {theta.shape}", where=str(path))
-            parsed = Face.from_dict(data["face"]) if isinstance(data.get("face"), dict) else None
+            try:
+                theta = np.asarray(data["theta"], dtype=np.float64)
+            except (TypeError, ValueError):
+                raise CrowdgenError("field 'theta' must be a list of numbers", where=str(path)) from None
+            if theta.shape != (model.theta_size,) or not np.isfinite(theta).all():
+                raise CrowdgenError(f"field 'theta' must hold {model.theta_size} finite numbers, got shape "
+                                    f"{theta.shape}", where=str(path))
+            parsed = _face_field(data["face"], path) if isinstance(data.get("face"), dict) else None
             return theta, parsed
-        parsed = Face.from_dict(data["face"])
+        parsed = _face_field(data["face"], path)
         return face_theta(model, parsed, photo_demographics), parsed
     raise CrowdgenError(f"unsupported input face of type {type(face).__name__}")
+
+
+MAX_FACE_FILE_BYTES = 4 * 1024 * 1024
+
+
+def _face_field(value, path: Path) -> Face:
+    """The ``face`` field of a face file as a :class:`Face`, with the field named on error."""
+    if not isinstance(value, dict):
+        raise CrowdgenError(f"field 'face' must be an object, got {type(value).__name__}", where=str(path))
+    try:
+        return Face.from_dict(value)
+    except CrowdgenError as exc:
+        raise CrowdgenError(f"field 'face': {exc.message}", where=str(path), hint=exc.hint) from None
+    except (TypeError, ValueError, AttributeError) as exc:
+        raise CrowdgenError(f"field 'face' is malformed ({exc})", where=str(path)) from None
 
 
 def synthesize(face, impressions, lam: float = 0.5, seed: int = 0, locked: dict[str, float] | None = None,
@@ -188,6 +215,11 @@ def synthesize(face, impressions, lam: float = 0.5, seed: int = 0, locked: dict[
         raise ValueRangeError(f"λ must be a number, got {lam!r}") from None
     if not np.isfinite(lam) or lam < 0:
         raise ValueRangeError(f"λ must be ≥ 0, got {lam}")
+    seed = check_seed(seed)
+    if locked is not None and not isinstance(locked, dict):
+        raise CrowdgenError(f"locked must be a dict attribute → β, got {type(locked).__name__}", where="locked")
+    if not isinstance(config, SynthesisConfig):
+        raise CrowdgenError(f"config must be a SynthesisConfig, got {type(config).__name__}", where="config")
     model = load_face_model()
     weights = parse_impressions(impressions)
     unusable = warn_unusable(data_checks(model))  # loud: on stderr through the CLI, and in the result

@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 import json
-import os
+import math
 import shutil
 import sys
 import tempfile
@@ -10,7 +10,9 @@ from pathlib import Path
 
 import numpy as np
 
-from crowdgen.errors import CrowdgenError, ValueRangeError
+from crowdgen.errors import CrowdgenError, ValueRangeError, check_seed
+from crowdgen.export.outdir import claim_output_dir, publish_staged
+from crowdgen.recipe.schema import LAMBDA_RANGE
 
 
 def _locked(text: str | None) -> dict[str, float]:
@@ -50,17 +52,21 @@ def _macro(text: str) -> dict[str, float]:
     return values
 
 
-def write_synthesis_outputs(result, out: Path, stem: str = "face") -> list[Path]:
-    """JSON result, front/¾ PNGs, GLB and USDA of a synthesized face, written whole or not at all."""
+def write_synthesis_outputs(result, out: Path, stem: str = "face", force: bool = False) -> list[Path]:
+    """JSON result, front/¾ PNGs, GLB and USDA of a synthesized face, written whole or not at all
+    (into a new, empty or earlier crowdgen output folder: :mod:`crowdgen.export.outdir`)."""
+    with claim_output_dir(out, force=force) as folder:
+        return _write_synthesis(result, folder, stem)
+
+
+def _write_synthesis(result, folder, stem: str) -> list[Path]:
     from PIL import Image
 
     from crowdgen.export import export_glb, face_parts
-    from crowdgen.export.bundle import prepare_output_dir
     from crowdgen.face import load_face_model
 
-    out = prepare_output_dir(out)
     model = load_face_model()
-    staging = Path(tempfile.mkdtemp(prefix=".staging-", dir=out))
+    staging = Path(tempfile.mkdtemp(prefix=".staging-", dir=folder.path))
     try:
         for view, image in result.renders.items():
             Image.fromarray(image).save(staging / f"{view}.png")
@@ -69,11 +75,7 @@ def write_synthesis_outputs(result, out: Path, stem: str = "face") -> list[Path]
         _write_usd(parts, staging / f"{stem}.usda", stem, result)
         record = result.to_json()
         (staging / f"{stem}.json").write_text(json.dumps(record, indent=1) + "\n")
-        written = []
-        for item in sorted(staging.iterdir()):
-            os.replace(item, out / item.name)
-            written.append(out / item.name)
-        return written
+        return publish_staged(folder, staging, {"command": "face synth", "stem": stem})
     finally:
         shutil.rmtree(staging, ignore_errors=True)
 
@@ -96,8 +98,11 @@ def cmd_face_synth(args) -> int:
     from crowdgen.face.sampling import random_face
     from crowdgen.synthesis import SynthesisConfig, parse_impressions, synthesize
 
-    weights = parse_impressions(args.impression, args.weights)  # validate before any heavy work
+    seed = check_seed(args.seed, "--seed")  # validate everything before any heavy work
+    weights = parse_impressions(args.impression, args.weights, where="--impression")
     locked = _locked(args.lock)
+    if not (math.isfinite(args.lam) and 0 <= args.lam <= LAMBDA_RANGE[1]):
+        raise ValueRangeError(f"must be in [0, {LAMBDA_RANGE[1]:g}], got {args.lam}", where="--lambda")
     config = SynthesisConfig(max_iterations=args.max_iterations, sampler=args.sampler)
     if args.input and args.macro:
         raise CrowdgenError("give either --input or --macro, not both")
@@ -107,15 +112,15 @@ def cmd_face_synth(args) -> int:
         from crowdgen.face import load_face_model
 
         macro = _macro(args.macro) if args.macro else {}
-        face = random_face(load_face_model(), args.seed, **macro)
+        face = random_face(load_face_model(), seed, **macro)
 
     def progress(i, cost):
         if not args.quiet and i % 10 == 0:
             print(f"[synth] iteration {i:4d}  cost {cost:.4f}", file=sys.stderr)
 
-    result = synthesize(face, weights, lam=args.lam, seed=args.seed, locked=locked, config=config,
+    result = synthesize(face, weights, lam=args.lam, seed=seed, locked=locked, config=config,
                         progress=progress)
-    for path in write_synthesis_outputs(result, Path(args.out)):
+    for path in write_synthesis_outputs(result, args.out, force=args.force):
         print(path)
     before = {t: round(result.scores_before[t], 3) for t in weights}
     after = {t: round(result.scores_after[t], 3) for t in weights}
@@ -175,6 +180,7 @@ def register(sub) -> None:
     synth.add_argument("--sampler", choices=("data-driven", "baseline"), default="data-driven")
     synth.add_argument("--out", required=True)
     synth.add_argument("--quiet", action="store_true")
+    synth.add_argument("--force", action="store_true", help="write into a folder that holds no crowdgen output")
     synth.set_defaults(func=cmd_face_synth)
 
     edits = sub.add_parser("edits", help="the edits dataset behind Region-Move")

@@ -8,42 +8,30 @@ from __future__ import annotations
 
 import math
 
-from crowdgen.errors import CrowdgenError, ValueRangeError, unknown_name
+from crowdgen.errors import CrowdgenError, ValueRangeError
 from crowdgen.impression import IMPRESSION_TYPES
-
-#: Words accepted for each type besides its own name.
-SYNONYMS = {
-    "intelligent": "smart", "clever": "smart", "dumb": "silly", "goofy": "silly",
-    "kind": "friendly", "nice": "friendly", "warm": "friendly", "angry": "hostile", "mean": "hostile",
-    "aggressive": "hostile", "funny": "humorous", "humourous": "humorous", "dull": "boring",
-    "assertive": "confident", "dominant": "confident", "shy": "unconfident", "insecure": "unconfident",
-}
+from crowdgen.impression.labels import SYNONYMS, impression_word, opposites_in  # noqa: F401 (re-exported)
 
 
-def impression_word(word: str, where: str | None = None) -> str:
-    """Normalise one impression word (``Hostile-looking`` → ``hostile``)."""
-    w = word.strip().lower()
-    if w.endswith("-looking"):
-        w = w[: -len("-looking")]
-    w = SYNONYMS.get(w, w)
-    if w not in IMPRESSION_TYPES:
-        raise unknown_name("impression", word.strip(), IMPRESSION_TYPES, where=where)
-    return w
-
-
-def parse_impressions(spec, weights: str | dict | None = None) -> dict[str, float]:
+def parse_impressions(spec, weights: str | dict | None = None, where: str = "impressions") -> dict[str, float]:
     """``"hostile+smart"`` (or a list, or a dict type→weight) → normalised weights.
 
     ``weights`` is ``"hostile=1,smart=0.5"`` or a dict; unnamed types weigh 1.
     """
     if isinstance(spec, dict):
-        raw = {impression_word(k): _weight(v, k) for k, v in spec.items()}
+        raw = {}
+        for k, v in spec.items():
+            t = impression_word(k, where=where)
+            raw[t] = raw.get(t, 0.0) + _weight(v, k)
     else:
-        words = spec.replace(",", "+").split("+") if isinstance(spec, str) else list(spec)
+        if not isinstance(spec, (str, list, tuple)):
+            raise CrowdgenError(f"impressions must be a string, a list of types or a dict type → weight, "
+                                f"got {type(spec).__name__}", where=where)
+        words = spec.replace(",", "+").split("+") if isinstance(spec, str) else [str(w) for w in spec]
         words = [w for w in words if w.strip()]
         if not words:
             raise CrowdgenError("no impression given", hint=f"use one or more of {', '.join(IMPRESSION_TYPES)}, joined by '+'")
-        raw = {impression_word(w): 1.0 for w in words}
+        raw = {impression_word(w, where=where): 1.0 for w in words}
     if weights:
         items = weights.items() if isinstance(weights, dict) else _pairs(weights)
         for name, value in items:
@@ -52,6 +40,11 @@ def parse_impressions(spec, weights: str | dict | None = None) -> dict[str, floa
                 raise CrowdgenError(f"weight given for {key!r}, which is not a target impression",
                                     where="--weights", hint=f"targets: {', '.join(raw)}")
             raw[key] = _weight(value, name)
+    pair = opposites_in(raw)
+    if pair:
+        raise CrowdgenError(f"contradictory impressions {pair[0]!r} and {pair[1]!r} (opposites)",
+                            where=where, hint="a face cannot be optimised toward both ends of a pair; "
+                                                       "choose one of them")
     total = sum(raw.values())
     return {k: v / total for k, v in raw.items()}
 
