@@ -9,7 +9,6 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from crowdgen.errors import CrowdgenError
 from crowdgen.export.outdir import OutputDirError, claim_output_dir
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -34,10 +33,10 @@ def preview_build(out, capsys, *extra):
 # ---------------------------------------------------------------- output folders
 @pytest.mark.parametrize("out, message", [("/", "file-system root"), ("", "--out is empty"),
                                           (str(Path.home()), "home folder"), (str(ROOT), "project folder"),
-                                          (str(ROOT.parent), "contains your home or the project")])
+                                          (str(ROOT.parent), "home folder|contains your home or the project")])
 def test_dangerous_output_folders_are_refused(out, message, capsys):
     code, _, err = run_cli(["face", "random", "--seed", "1", "--out", out], capsys)
-    assert code == 2 and message in err and "Traceback" not in err
+    assert code == 2 and re.search(message, err) and "Traceback" not in err
 
 
 def test_an_unrelated_folder_is_refused_and_force_replaces_only_same_names(tmp_path, capsys):

@@ -33,7 +33,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
-
 from crowdgen.body import load_body_model
 from crowdgen.body.crowd import body_custom_data, character_body, standing_point
 from crowdgen.datacheck import warn_unusable

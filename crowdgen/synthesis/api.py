@@ -145,6 +145,9 @@ def _similarity(input_descriptor: np.ndarray):
     return SimilarityCost(input_descriptor)
 
 
+MAX_FACE_FILE_BYTES = 4 * 1024 * 1024  # a face.json of `crowdgen face random` is ~15 KB
+
+
 def resolve_input(model: FaceModel, face, photo_demographics: bool = True) -> tuple[np.ndarray, Face | None]:
     """θ of the input: a Face, a face/synthesis JSON file, or θ itself.
 
@@ -187,9 +190,6 @@ def resolve_input(model: FaceModel, face, photo_demographics: bool = True) -> tu
         parsed = _face_field(data["face"], path)
         return face_theta(model, parsed, photo_demographics), parsed
     raise CrowdgenError(f"unsupported input face of type {type(face).__name__}")
-
-
-MAX_FACE_FILE_BYTES = 4 * 1024 * 1024
 
 
 def _face_field(value, path: Path) -> Face:
