@@ -159,7 +159,7 @@ def test_interrupted_build_exits_cleanly_and_resumes_to_the_same_stage(tmp_path,
                                                                         to_group):
     psutil = pytest.importorskip("psutil")
     out, cache = tmp_path / "out", tmp_path / "cache"
-    proc = subprocess.Popen(_build_cmd(out, cache, "--jobs", str(jobs), "--preview-delay", "0.5"),
+    proc = subprocess.Popen(_build_cmd(out, cache, "--jobs", str(jobs), "--preview-delay", "1.0"),
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
     try:
         _wait_for(lambda: cache_entries(cache) >= 2 or proc.poll() is not None, what="two finished characters")
