@@ -239,3 +239,22 @@ def test_bad_synthesis_arguments_are_refused():
         synthesize(FACE, "sneaky")
     with pytest.raises(ValueRangeError):
         SynthesisConfig(max_iterations=0)
+
+
+def test_a_result_equal_to_its_input_says_so(model, tmp_path, capsys):
+    """``unchanged`` is true exactly when no move lowered the cost, and the CLI then warns."""
+    from crowdgen.cli.main import main
+    from crowdgen.face.sampling import random_face
+    from crowdgen.synthesis import SynthesisConfig, synthesize
+    from crowdgen.synthesis.api import face_theta
+
+    face = random_face(model, 5)
+    start = face_theta(model, face)
+    for lam, iters in ((0.0, 6), (10.0, 1)):
+        result = synthesize(face, "hostile", lam=lam, seed=3, config=SynthesisConfig(max_iterations=iters))
+        assert result.details["unchanged"] == bool(np.array_equal(result.theta, start))
+    code = main(["face", "synth", "--impression", "hostile", "--seed", "3", "--lambda", "10", "--max-iterations", "1",
+                 "--quiet", "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err
+    record = json.loads((tmp_path / "o" / "face.json").read_text())
+    assert code == 0 and ("the result is the input face, unchanged" in err) == record["unchanged"]

@@ -327,6 +327,8 @@ def synthesize(face, impressions, lam: float = 0.5, seed: int = 0, locked: dict[
         "edit_counts": stats.counts,
         "priors": priors_status,
         "data_problems": [c.to_dict() for c in unusable],
+        # no accepted move lowered the cost: the result is the input (with any locked attributes)
+        "unchanged": bool(np.array_equal(theta_best, theta_start)),
     }
     return SynthesisResult(
         theta=theta_best, vertices=vertices, texture=tex_best, renders=renders, impressions=weights, lam=lam,

@@ -126,6 +126,10 @@ def cmd_face_synth(args) -> int:
     after = {t: round(result.scores_after[t], 3) for t in weights}
     print(f"[synth] {result.iterations} iterations, {result.seconds:.1f} s; scores {before} → {after}; "
           f"identity distance {result.identity_distance:.3f}", file=sys.stderr)
+    if result.details.get("unchanged"):
+        print("crowdgen: warning: no edit lowered the cost: the result is the input face, unchanged "
+              f"(its {'+'.join(weights)} score stays {', '.join(str(v) for v in after.values())}); "
+              "try another --seed, a larger --max-iterations or a smaller --lambda", file=sys.stderr)
     moves = result.details["moves"]
     print(f"[synth] priors: {result.details['priors']}; proposals: {moves['region']} Region-Move, "
           f"{moves['prior']} Prior-Move", file=sys.stderr)
