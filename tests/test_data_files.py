@@ -149,3 +149,4 @@ def test_probe_values_are_finite_and_cover_both_halves_of_theta(model):
     half = model.theta_size // 2
     assert np.isfinite(own.probe_theta).all()
     assert np.abs(own.probe_theta[:, :half]).max() > 0.1 and np.abs(own.probe_theta[:, half:]).max() > 0.1
+

@@ -31,7 +31,7 @@ FACE_MANIFEST = ".crowdgen.json"
 BUILD_MANIFEST = "build.json"
 MANIFEST_FORMAT = "crowdgen.output/1"
 #: Entries of an output folder that do not make it "non-empty": the lock and staging folders.
-_OWN_PREFIXES = (LOCK_NAME, ".build-staging-", ".staging-", ".crowdgen-staging-")
+_OWN_PREFIXES = (LOCK_NAME, ".build-staging-", ".staging-")
 PROJECT_ROOT = Path(__file__).resolve().parents[2]
 
 

@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from crowdgen.datacheck import DataCheck
-from crowdgen.errors import AssetError
+from crowdgen.errors import AssetError, CrowdgenError
 from crowdgen.face.landmarks import LANDMARK_FILE
 from crowdgen.face.macro import Macro
 from crowdgen.face.model import Face, FaceModel
@@ -198,6 +198,16 @@ def check_built_on(model: FaceModel, recorded: str | None, name: str, path, fix:
     return DataCheck(name, str(path), True)
 
 
+def check_data_file(model: FaceModel, name: str, path, read_meta, fix: str, effect: str = "") -> DataCheck:
+    """:func:`check_built_on` for a file whose metadata ``read_meta()`` returns; a file that cannot be
+    read (any :class:`CrowdgenError`) is unusable for that reason."""
+    try:
+        meta = read_meta()
+    except CrowdgenError as exc:
+        return DataCheck(name, str(path), False, exc.message, fix, effect)
+    return check_built_on(model, meta.get("face_model"), name, path, fix, effect)
+
+
 LANDMARKS_FIX = "python scripts/fit_landmarks.py"
 
 
@@ -221,6 +231,7 @@ def check_landmarks(model: FaceModel) -> DataCheck:
     return DataCheck("landmarks", str(path), True)
 
 
-__all__ = ["DECODE_ATOL", "SIGNATURE_PATH", "THETA_ATOL", "ModelSignature", "check_built_on", "check_landmarks",
+__all__ = ["DECODE_ATOL", "SIGNATURE_PATH", "THETA_ATOL", "ModelSignature", "check_built_on", "check_data_file",
+           "check_landmarks",
            "compare", "compute_signature", "load_signature", "mismatch", "model_id", "probe_faces", "require_model_id",
            "topology_digest"]

@@ -24,7 +24,7 @@ import numpy as np
 
 from crowdgen.datacheck import DataCheck
 from crowdgen.errors import AssetError
-from crowdgen.face.signature import check_built_on
+from crowdgen.face.signature import check_data_file
 
 CALIBRATION_PATH = Path(__file__).resolve().parents[1] / "data" / "cg_calibration.json"
 
@@ -64,9 +64,5 @@ CALIBRATION_EFFECT = "CG-relative scores (the optimizer's Cp) are centred on ano
 def check_calibration(model, path: str | None = None) -> DataCheck:
     """Whether the CG score calibration can be used with face model ``model``."""
     path = str(path or CALIBRATION_PATH)
-    try:
-        calibration = load_calibration(path)
-    except AssetError as exc:
-        return DataCheck("CG score calibration", path, False, exc.message, CALIBRATION_FIX, CALIBRATION_EFFECT)
-    return check_built_on(model, calibration.meta.get("face_model"), "CG score calibration", path,
-                          CALIBRATION_FIX, CALIBRATION_EFFECT)
+    return check_data_file(model, "CG score calibration", path, lambda: load_calibration(path).meta,
+                           CALIBRATION_FIX, CALIBRATION_EFFECT)

@@ -230,8 +230,6 @@ def check_priors(model, priors: ImpressionPriors | None = None, path=None) -> Da
     """Whether the priors (shipped, or ``priors``) can be used with ``model``."""
     path = Path(path) if path is not None else PRIORS_PATH
     if priors is None:
-        if not path.exists():
-            return DataCheck("impression priors", str(path), False, "the file is missing", PRIORS_FIX, PRIORS_EFFECT)
         try:
             priors = load_priors(path)
         except AssetError as exc:

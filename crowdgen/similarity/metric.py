@@ -24,7 +24,7 @@ import numpy as np
 from crowdgen.checked_npz import load_checked_npz, save_checked_npz  # noqa: F401 (re-exported)
 from crowdgen.datacheck import DataCheck
 from crowdgen.errors import AssetError, ValueRangeError
-from crowdgen.face.signature import check_built_on
+from crowdgen.face.signature import check_data_file
 
 DATA_DIR = Path(__file__).resolve().parents[1] / "data"
 REFERENCE_PATH = DATA_DIR / "similarity_reference.npz"
@@ -86,13 +86,8 @@ REFERENCE_EFFECT = "identity distances are scaled by a reference set of another 
 def check_reference(model, reference: ReferenceSet | None = None, path=None) -> DataCheck:
     """Whether the similarity reference set (shipped, or ``reference``) can be used with ``model``."""
     path = path or REFERENCE_PATH
-    if reference is None:
-        try:
-            reference = load_reference(path)
-        except AssetError as exc:
-            return DataCheck("similarity reference", str(path), False, exc.message, REFERENCE_FIX, REFERENCE_EFFECT)
-    return check_built_on(model, reference.meta.get("face_model"), "similarity reference", path, REFERENCE_FIX,
-                          REFERENCE_EFFECT)
+    return check_data_file(model, "similarity reference", path, lambda: (reference or load_reference(path)).meta,
+                           REFERENCE_FIX, REFERENCE_EFFECT)
 
 
 def load_reference(path: str | os.PathLike | None = None) -> ReferenceSet:

@@ -25,7 +25,7 @@ import numpy as np
 
 from crowdgen.datacheck import DataCheck
 from crowdgen.errors import CrowdgenError
-from crowdgen.face.signature import check_built_on
+from crowdgen.face.signature import check_data_file
 from crowdgen.face.regions import REGIONS
 from crowdgen.synthesis.targets import impression_word
 
@@ -64,11 +64,8 @@ EDITS_EFFECT = "Region-Move draws regions from edits measured on another face mo
 def check_edits(model, path: str | os.PathLike | None = None) -> DataCheck:
     """Whether an edits file (default: the shipped one) can be used with face model ``model``."""
     path = Path(path or DEFAULT_EDITS)
-    try:
-        head, _ = read_edits(path, model.theta_size)
-    except CrowdgenError as exc:
-        return DataCheck("default edits", str(path), False, exc.message, EDITS_FIX, EDITS_EFFECT)
-    return check_built_on(model, head.get("face_model"), "default edits", path, EDITS_FIX, EDITS_EFFECT)
+    return check_data_file(model, "default edits", path, lambda: read_edits(path, model.theta_size)[0], EDITS_FIX,
+                           EDITS_EFFECT)
 
 
 def read_edits(path: str | os.PathLike, theta_size: int | None = None) -> tuple[dict, list[EditRecord]]:

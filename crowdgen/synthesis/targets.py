@@ -42,9 +42,8 @@ def parse_impressions(spec, weights: str | dict | None = None, where: str = "imp
             raw[key] = _weight(value, name)
     pair = opposites_in(raw)
     if pair:
-        raise CrowdgenError(f"contradictory impressions {pair[0]!r} and {pair[1]!r} (opposites)",
-                            where=where, hint="a face cannot be optimised toward both ends of a pair; "
-                                                       "choose one of them")
+        raise CrowdgenError(f"contradictory impressions {pair[0]!r} and {pair[1]!r} (opposites)", where=where,
+                            hint="a face cannot be optimised toward both ends of a pair; choose one of them")
     total = sum(raw.values())
     return {k: v / total for k, v in raw.items()}
 
