@@ -150,3 +150,14 @@ def test_probe_values_are_finite_and_cover_both_halves_of_theta(model):
     assert np.isfinite(own.probe_theta).all()
     assert np.abs(own.probe_theta[:, :half]).max() > 0.1 and np.abs(own.probe_theta[:, half:]).max() > 0.1
 
+
+def test_unreadable_data_files_are_reported_not_raised(model, tmp_path):
+    from crowdgen.impression.calibration import check_calibration
+    from crowdgen.synthesis.edits import check_edits
+
+    binary = tmp_path / "edits.jsonl"
+    binary.write_bytes(b"\xff\xfe\x00junk")
+    check = check_edits(model, binary)
+    assert not check.ok and "not UTF-8 text" in check.problem and str(binary) in check.message()
+    missing = check_calibration(model, str(tmp_path / "none.json"))
+    assert not missing.ok and "cannot read the CG score calibration" in missing.problem

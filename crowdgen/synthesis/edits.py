@@ -72,9 +72,11 @@ def read_edits(path: str | os.PathLike, theta_size: int | None = None) -> tuple[
     """Read and validate an edits file; errors name the file and line."""
     path = Path(path)
     try:
-        lines = path.read_text().splitlines()
+        lines = path.read_bytes().decode("utf-8").splitlines()
     except OSError as exc:
         raise CrowdgenError(f"cannot read edits file: {exc.strerror}", where=str(path)) from exc
+    except UnicodeDecodeError as exc:
+        raise CrowdgenError(f"edits file is not UTF-8 text (byte {exc.start})", where=str(path)) from None
     if not lines:
         raise CrowdgenError("edits file is empty (expected a header line)", where=str(path))
     records = []
