@@ -305,3 +305,21 @@ def test_fuzz_tried_at_least_2000_inputs():
         pytest.skip("the fuzz test was deselected")
     assert FUZZ_COUNT["n"] >= 2000
     assert FUZZ_COUNT["refused"] >= 500 and FUZZ_COUNT["passed"] >= 50, FUZZ_COUNT  # both sides exercised
+
+
+def test_a_forged_face_manifest_cannot_reach_outside_the_folder(tmp_path, capsys):
+    """A sealed .crowdgen.json naming a file outside (with its real hash) gets nothing outside deleted."""
+    from crowdgen.export.outdir import file_sha256, manifest_checksum
+
+    victim = tmp_path / "victim.txt"
+    victim.write_text("keep me")
+    out = tmp_path / "face"
+    assert run_cli(["face", "random", "--seed", "2", "--out", out], capsys)[0] == 0
+    manifest = json.loads((out / ".crowdgen.json").read_text())
+    for rel in ("../victim.txt", str(victim)):
+        manifest["files"].append(rel)
+        manifest["file_sha256"][rel] = file_sha256(victim)
+    manifest["checksum"] = manifest_checksum(manifest)
+    (out / ".crowdgen.json").write_text(json.dumps(manifest))
+    assert run_cli(["face", "random", "--seed", "3", "--out", out], capsys)[0] == 0
+    assert victim.read_text() == "keep me"

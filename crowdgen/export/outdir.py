@@ -101,9 +101,15 @@ class OutputDir:
     created: bool = False  # the folder did not exist before: removed again if nothing is written
     _lock_fd: int | None = field(default=None, repr=False)
 
+    def inside(self, rel: str) -> bool:
+        """True if ``rel`` names a place inside the folder (no '..', not absolute, no symlinked folder out)."""
+        parts = Path(rel).parts
+        return bool(parts) and ".." not in parts and not Path(rel).is_absolute() and \
+            (self.path / rel).parent.resolve().is_relative_to(self.path.resolve())
+
     def owns(self, rel: str) -> bool:
-        """True if ``rel`` is a file of the earlier output, unchanged since crowdgen wrote it."""
-        if not self.previous or rel not in self.previous["file_sha256"]:
+        """True if ``rel`` is a file of the earlier output inside the folder, unchanged since crowdgen wrote it."""
+        if not self.previous or rel not in self.previous["file_sha256"] or not self.inside(rel):
             return False
         target = self.path / rel
         if not target.is_file() or target.is_symlink():

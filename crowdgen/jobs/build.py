@@ -181,15 +181,8 @@ def _publish(staging: Path, folder: OutputDir) -> list[str]:
     folder until every new file is in place, and put back if a move fails (or is interrupted).
     """
     out = folder.path
-    root = out.resolve()
-
-    def inside(rel: str) -> bool:
-        parts = Path(rel).parts
-        return bool(parts) and ".." not in parts and not Path(rel).is_absolute() and \
-            (out / rel).parent.resolve().is_relative_to(root)
-
     new = sorted(str(p.relative_to(staging)) for p in staging.rglob("*") if p.is_file())
-    outside = [rel for rel in new if not inside(rel)]
+    outside = [rel for rel in new if not folder.inside(rel)]
     if outside:
         raise CrowdgenError(f"output file {outside[0]!r} would be written outside the output directory "
                             f"(a symlinked folder or file in it)", where=str(out))
@@ -220,9 +213,8 @@ def _publish(staging: Path, folder: OutputDir) -> list[str]:
             except OSError:
                 pass
         raise
-    for rel in stale:
-        if inside(rel):
-            (out / rel).unlink(missing_ok=True)
+    for rel in stale:  # each one inside the folder and unchanged (OutputDir.owns)
+        (out / rel).unlink(missing_ok=True)
     return new
 
 
