@@ -132,6 +132,12 @@ def _build_cmd(out, cache, *extra):
             "--no-report", "--quiet", *extra]
 
 
+def _terminal_sigint() -> None:
+    """Ctrl-C as a terminal delivers it: a test run started in the background (``cmd &``, a CI runner)
+    inherits SIGINT ignored, and the build under test would inherit that and never see the signal."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _wait_for(predicate, timeout=90.0, what="condition"):
     t0 = time.monotonic()
     while not predicate():
@@ -160,7 +166,8 @@ def test_interrupted_build_exits_cleanly_and_resumes_to_the_same_stage(tmp_path,
     psutil = pytest.importorskip("psutil")
     out, cache = tmp_path / "out", tmp_path / "cache"
     proc = subprocess.Popen(_build_cmd(out, cache, "--jobs", str(jobs), "--preview-delay", "1.0"),
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+                            preexec_fn=_terminal_sigint)
     try:
         _wait_for(lambda: cache_entries(cache) >= 2 or proc.poll() is not None, what="two finished characters")
         children = psutil.Process(proc.pid).children(recursive=True) if proc.poll() is None else []
