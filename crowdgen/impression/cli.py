@@ -1,4 +1,4 @@
-"""``crowdgen impressions ...`` sub-commands: train, evaluate, score, compare."""
+"""``crowdgen impressions ...`` sub-commands: train, evaluate, score, compare, validate."""
 from __future__ import annotations
 
 import argparse
@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 from crowdgen.errors import ImageError
+from crowdgen.validation import cli as validation_cli
 
 FEATURE_SET_CHOICES = ("both", "descriptor", "geometry")
 
@@ -53,6 +54,8 @@ def register(subparsers) -> None:
     p.add_argument("--json", action="store_true")
     p.add_argument("--cache-dir", type=Path, default=None)
     p.set_defaults(func=_compare)
+
+    validation_cli.register(sub)
 
 
 def _model(path):
