@@ -1,4 +1,4 @@
-"""Fast tests of render realism: hair, brow strips, appearance, jitter averaging, export."""
+"""Fast tests of render realism: hair, brow strips, appearance, multi-view averaging, export."""
 from __future__ import annotations
 
 import dataclasses
@@ -95,25 +95,27 @@ def test_brow_attributes_move_brow_pixels_and_brow_landmarks(model, renderer):
     assert lm_vee[[17, 26], 1].mean() < lm0[[17, 26], 1].mean()  # the tails rise (MakeHuman's target)
 
 
-def test_jitter_averaging_reduces_score_noise(model, renderer):
-    from crowdgen.impression import load_default_model
+def test_several_views_reduce_score_noise(model, renderer):
+    # a camera shifted by a pixel or two changes what the image-detected landmarks find; averaging
+    # the views (head turns of ±7°) makes the scores steadier
+    from crowdgen.impression.ensemble import load_ensemble
     from crowdgen.synthesis.evaluator import FaceEvaluator
 
     v, t = model.geometry(MAN), model.texture(MAN)
     framing = frame_face(model, v, face=MAN)
-    imp = load_default_model()
+    ensemble = load_ensemble()
     rng = np.random.default_rng(1)
-    offsets = [(float(rng.uniform(-1.5, 1.5)), float(rng.uniform(-1.5, 1.5))) for _ in range(3)]
+    offsets = [(float(rng.uniform(-1.5, 1.5)), float(rng.uniform(-1.5, 1.5))) for _ in range(4)]
     noise = {}
-    for k in (1, 4):
-        cps = []
+    for k in (1, 3):
+        zs = []
         for dx, dy in offsets:
-            ev = FaceEvaluator(model, imp, renderer, framing.shifted(dx, dy, renderer.resolution), jitter=k)
-            cps.append(1.0 - ev.evaluate_arrays(v, t).probabilities)
-        noise[k] = float(np.std(cps, axis=0, ddof=1).mean())
-    assert noise[4] < 0.05 and noise[4] < noise[1] + 1e-9
+            ev = FaceEvaluator(model, ensemble, renderer, framing.shifted(dx, dy, renderer.resolution), views=k)
+            zs.append(ev.evaluate_arrays(v, t).z.mean(axis=0))
+        noise[k] = float(np.std(zs, axis=0, ddof=1).mean())
+    assert noise[3] < 0.25 and noise[3] < 0.85 * noise[1], noise
     with pytest.raises(ValueError):
-        FaceEvaluator(model, imp, renderer, jitter=0)
+        FaceEvaluator(model, ensemble, renderer, views=0)
 
 
 def test_realistic_render_is_deterministic(model, renderer):

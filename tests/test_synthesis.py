@@ -7,6 +7,10 @@ from crowdgen.errors import CrowdgenError, UnknownNameError, ValueRangeError
 from crowdgen.face import REGIONS, Face, Macro
 from crowdgen.synthesis import SynthesisConfig, parse_impressions, synthesize
 from crowdgen.synthesis.edits import EditRecord, edit_statistics, header, read_edits, write_edits
+from crowdgen.face.expressions import RESTING_CHANNELS
+from crowdgen.impression.ensemble import agreed_change
+from crowdgen.impression.strength import Strength, parse_strength
+from crowdgen.synthesis.targets import type_needs
 from crowdgen.synthesis.optimizer import (FACIAL_HAIR_ATTRIBUTES, MoveSampler, plausibility_penalty, sex_bound_directions,
                                           sex_bound_penalty, should_stop, temperature)
 
@@ -26,6 +30,62 @@ def test_impressions_parse_and_normalise():
         parse_impressions("hostile", "hostile=abc")
     with pytest.raises(CrowdgenError, match="not a target"):
         parse_impressions("hostile", "smart=1")
+
+
+def test_strength_names_numbers_and_percentiles():
+    assert parse_strength(None) == parse_strength("clear") == Strength(sd=1.5)
+    assert parse_strength("Subtle").sd == 0.75 and parse_strength("strong").sd == 2.5
+    assert parse_strength(1.2).sd == 1.2 and parse_strength("1.2").label == "1.2 SD"
+    p90 = parse_strength("p90")
+    assert p90.percentile == 90 and parse_strength("90%") == p90
+    assert p90.needed(0.0) == pytest.approx(1.2816, abs=1e-4) and p90.needed(2.0) < 0
+    for bad in ("huge", 0, -1, 5, float("nan"), "p0", "p100", True, [1]):
+        with pytest.raises(CrowdgenError):
+            parse_strength(bad)
+
+
+def test_each_type_needs_its_share_of_the_strength():
+    # equal weights: every type must rise by the full strength; a lighter one by its share
+    clear = Strength(sd=1.5)
+    assert type_needs(clear, {"hostile": 0.5, "smart": 0.5}, {"hostile": 0.3, "smart": -1.0}) == {
+        "hostile": 1.5, "smart": 1.5}
+    assert type_needs(clear, {"hostile": 0.75, "smart": 0.25}, {"hostile": 0, "smart": 0})["smart"] == 0.5
+    # an absolute level counts from where the face is, and one already above it needs nothing
+    assert type_needs(Strength(percentile=50), {"hostile": 1.0}, {"hostile": -0.4}) == {"hostile": 0.4}
+    assert type_needs(Strength(percentile=50), {"hostile": 1.0}, {"hostile": 0.4}) == {"hostile": 0.0}
+
+
+def test_agreed_change_discounts_what_the_members_disagree_on():
+    before = np.zeros((3, 8))
+    same = np.tile(np.arange(8.0), (3, 1))
+    np.testing.assert_allclose(agreed_change(same, before), np.arange(8.0))
+    one_only = np.zeros((3, 8))
+    one_only[0, 2] = 1.5  # one member sees a change the others do not
+    assert agreed_change(one_only, before, 0.5)[2] < 0.5 * agreed_change(same, before)[1]
+    assert agreed_change(one_only, before, 0.0)[2] == pytest.approx(0.5)
+
+
+def test_expression_moves_stay_within_the_bounds_of_a_resting_face(model):
+    from crowdgen.face.expressions import resting_bounds
+
+    bounds = resting_bounds()
+    region_of = np.array([s.region_index for s in model.attributes])
+    cfg = SynthesisConfig(expression_rate=0.9, expression_total=1.0)
+    sampler = MoveSampler(model.delta_theta_table, region_of, np.full(8, 1 / 8), None, {"friendly": 1.0},
+                          model.n_components, cfg, np.ones(len(region_of), dtype=bool), expression_bounds=bounds)
+    rng = np.random.default_rng(3)
+    theta, betas, e = np.zeros(model.theta_size), np.zeros(len(region_of)), np.zeros(len(bounds))
+    kinds = set()
+    for _ in range(400):
+        p = sampler.propose(theta, betas, e, rng)
+        kinds.add(p.move)
+        theta, betas, e = p.theta, p.betas, p.expression
+        assert (e >= 0).all() and (e <= bounds + 1e-12).all() and e.sum() <= 1.0 + 1e-9
+    assert kinds == {"expression", "region"} and e.any()
+    # without channels (expression = "none") no move touches the expression
+    off = MoveSampler(model.delta_theta_table, region_of, np.full(8, 1 / 8), None, {"friendly": 1.0},
+                      model.n_components, cfg, np.ones(len(region_of), dtype=bool))
+    assert {off.propose(theta, betas, np.zeros(0), rng).move for _ in range(50)} == {"region"}
 
 
 def test_annealing_schedule_and_stop_rule_follow_the_paper():
@@ -90,7 +150,7 @@ def test_malformed_edits_file_names_the_line(tmp_path):
 
 
 def test_sampler_keeps_locked_attributes_and_bounds_beta(model):
-    table = model._delta_theta_table
+    table = model.delta_theta_table
     region_of = np.array([s.region_index for s in model.attributes])
     movable = np.ones(len(region_of), dtype=bool)
     locked = model.attribute_names.index("mouth-angles-up")
@@ -100,7 +160,7 @@ def test_sampler_keeps_locked_attributes_and_bounds_beta(model):
     rng = np.random.default_rng(0)
     theta, betas = np.zeros(model.theta_size), np.zeros(len(region_of))
     for _ in range(300):
-        p = sampler.propose(theta, betas, rng)
+        p = sampler.propose(theta, betas, np.zeros(0), rng)
         theta, betas = p.theta, p.betas
     assert betas[locked] == 0.0
     assert np.abs(betas).max() <= 1.0
@@ -120,7 +180,7 @@ def test_women_do_not_gain_facial_hair_but_keep_what_they_have(model):
     # what the start face has (a user's lock) is the reference, not zero
     assert sex_bound_penalty(start + 0.59 * moustache, start + 0.5 * moustache, woman) == 0.0
     # and Region-Move does not propose them for her
-    table = model._delta_theta_table
+    table = model.delta_theta_table
     region_of = np.array([s.region_index for s in model.attributes])
     movable = np.ones(len(region_of), dtype=bool)
     proposable = np.array([n not in FACIAL_HAIR_ATTRIBUTES for n in model.attribute_names])
@@ -129,7 +189,7 @@ def test_women_do_not_gain_facial_hair_but_keep_what_they_have(model):
     rng = np.random.default_rng(0)
     theta, betas = np.zeros(model.theta_size), np.zeros(len(region_of))
     for _ in range(300):
-        p = sampler.propose(theta, betas, rng)
+        p = sampler.propose(theta, betas, np.zeros(0), rng)
         theta, betas = p.theta, p.betas
     assert not betas[~proposable].any() and betas[proposable].any()
 
@@ -154,13 +214,13 @@ def test_prior_move_keeps_the_characters_identity_and_head_position(model):
     theta = face_theta(model, woman)
     region_of = np.array([s.region_index for s in model.attributes])
     movable = np.ones(len(region_of), dtype=bool)
-    sampler = MoveSampler(model._delta_theta_table, region_of, np.full(8, 1 / 8), priors, {"hostile": 1.0},
+    sampler = MoveSampler(model.delta_theta_table, region_of, np.full(8, 1 / 8), priors, {"hostile": 1.0},
                           model.n_components, SynthesisConfig(alpha=0.0), movable,
                           prior_base=prior_base(model, theta, woman, priors))
     rng = np.random.default_rng(1)
     start = model.decode_geometry(theta)
     for _ in range(20):
-        p = sampler.propose(theta, np.zeros(len(region_of)), rng)
+        p = sampler.propose(theta, np.zeros(len(region_of)), np.zeros(0), rng)
         assert p.move == "prior"
         moved = np.linalg.norm(model.decode_geometry(p.theta) - start, axis=1)
         assert moved.max() < 0.3  # decimetres: a feature's shape changes, the head does not jump
@@ -221,7 +281,15 @@ def test_synthesis_result_has_the_documented_fields(short_run):
     for key in ("theta", "impressions", "lambda", "seed", "cost_trace", "scores_before", "scores_after",
                 "identity_distance", "iterations", "seconds"):
         assert key in record
-    assert len(record["cost_trace"]) == record["iterations"] == 4
+    # 4 iterations, then 2 retries of 2 (half the budget) from the best state: the level was not reached
+    assert len(record["cost_trace"]) == record["iterations"] == 8
+    assert [r["iterations"] for r in record["rounds"]] == [4, 2, 2]
+    level = record["levels"]["hostile"]
+    assert record["reached"] is False and level["needed"] == 1.5 and not level["reached"]
+    assert record["shortfall"]["hostile"] == pytest.approx(1.5 - level["change"], abs=1e-4)
+    assert record["strength"] == {"label": "clear", "sd": 1.5, "percentile": None}
+    assert len(record["theta_input"]) == len(record["theta"]) and record["expression_mode"] == "resting"
+    assert set(record["expression"]) <= set(RESTING_CHANNELS)
     assert set(record["scores_after"]) == {"smart", "silly", "friendly", "hostile", "humorous", "boring",
                                            "confident", "unconfident"}
     assert all(0.0 <= p <= 1.0 for p in record["scores_after"].values())

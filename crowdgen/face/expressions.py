@@ -43,10 +43,18 @@ def _unit(base_index_key: bytes, n_base: int, unit: str, ethnicity: str) -> np.n
 
 
 def expression_delta(model, expression: str | dict[str, float], macro: Macro) -> np.ndarray:
-    """(n, 3) vertex offsets of a named expression (or unit → weight dict) for this identity."""
+    """(n, 3) vertex offsets of a named expression, or of a dict of expression units and
+    resting-expression channels (:data:`RESTING_CHANNELS`) → weight, for this identity."""
     units = EXPRESSIONS.get(expression) if isinstance(expression, str) else expression
     if units is None:
         raise unknown_name("expression", str(expression), EXPRESSIONS)
+    channels = {k: w for k, w in units.items() if k in RESTING_CHANNELS}
+    if channels:
+        units = dict(units)
+        for name in channels:
+            del units[name]
+        for unit, w in resting_units(channels).items():
+            units[unit] = units.get(unit, 0.0) + w
     known = set(unit_names())
     n_base = len(assets.load_base_mesh().vertices)
     key = model.arrays["base_index"].astype(np.int64).tobytes()
@@ -58,3 +66,54 @@ def expression_delta(model, expression: str | dict[str, float], macro: Macro) ->
             if share > 0:
                 delta += weight * share * _unit(key, n_base, unit, ethnicity)
     return delta
+
+
+#: The resting expression a synthesis may set: channels of MakeHuman's expression units (left and
+#: right together, so the face stays symmetric), each with the largest weight it may take. The
+#: bounds keep a face at rest (a hint of a smile, lowered brows, narrowed eyes), not a grimace.
+RESTING_CHANNELS: dict[str, tuple[dict[str, float], float]] = {
+    "smile": ({"mouth-corner-puller": 1.0}, 1.0),
+    "mouth-corners-down": ({"mouth-depression": 1.0, "mouth-compression": 0.6}, 0.6),
+    "lips-pressed": ({"mouth-compression": 1.0}, 0.6),
+    "brows-down": ({"eyebrows-left-down": 1.0, "eyebrows-right-down": 1.0}, 0.8),
+    "brows-inner-up": ({"eyebrows-left-inner-up": 1.0, "eyebrows-right-inner-up": 1.0}, 0.6),
+    "brows-up": ({"eyebrows-left-up": 1.0, "eyebrows-right-up": 1.0}, 0.6),
+    "brows-outer-up": ({"eyebrows-left-extern-up": 1.0, "eyebrows-right-extern-up": 1.0}, 0.5),
+    "eyes-narrow": ({"eye-left-slit": 1.0, "eye-right-slit": 1.0}, 0.5),
+    "eyes-wide": ({"eye-left-opened-up": 1.0, "eye-right-opened-up": 1.0}, 0.4),
+}
+EXPRESSION_MODES = ("resting", "none")
+
+
+def resting_channel_names() -> tuple[str, ...]:
+    return tuple(RESTING_CHANNELS)
+
+
+def resting_bounds() -> np.ndarray:
+    """(C,) the largest weight of each resting-expression channel."""
+    return np.array([bound for _, bound in RESTING_CHANNELS.values()])
+
+
+def resting_deltas(model, macro: Macro) -> np.ndarray:
+    """(C, n, 3) vertex offsets of the resting-expression channels at weight 1 for this identity."""
+    return np.stack([expression_delta(model, units, macro) for units, _ in RESTING_CHANNELS.values()])
+
+
+def resting_units(weights: dict[str, float]) -> dict[str, float]:
+    """Expression-unit weights of resting-channel weights (channel → weight)."""
+    units: dict[str, float] = {}
+    for name, w in weights.items():
+        if name not in RESTING_CHANNELS:
+            raise unknown_name("resting-expression channel", name, RESTING_CHANNELS)
+        for unit, share in RESTING_CHANNELS[name][0].items():
+            units[unit] = units.get(unit, 0.0) + float(w) * share
+    return units
+
+
+def channel_deltas(model, weights: dict[str, float], macro: Macro) -> np.ndarray:
+    """(C, n, 3) offsets at weight 1 of the resting-expression channels named in ``weights``, in its order."""
+    for name in weights:
+        if name not in RESTING_CHANNELS:
+            raise unknown_name("resting-expression channel", name, RESTING_CHANNELS)
+    return np.stack([expression_delta(model, RESTING_CHANNELS[n][0], macro) for n in weights]).reshape(
+        len(weights), -1, 3) if weights else np.zeros((0, len(model.arrays["base_index"]), 3))

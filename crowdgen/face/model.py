@@ -286,6 +286,13 @@ class FaceModel:
             raise unknown_name("attribute", name, self._index)
         return self._delta_theta_table[i]
 
+    @property
+    def delta_theta_table(self) -> np.ndarray:
+        """(A, D) Δθ of every attribute, in :attr:`attributes` order (read-only view)."""
+        view = self._delta_theta_table.view()
+        view.flags.writeable = False
+        return view
+
     @cached_property
     def _delta_theta_table(self) -> np.ndarray:
         m = self.n_components

@@ -32,6 +32,17 @@ class Framing:
         pose[:3, 3] = (self.centre[0], self.centre[1], self.pivot[2] + distance)
         return pose
 
+    def orbit_pose(self, yaw_degrees: float, distance: float = 20.0) -> np.ndarray:
+        """Camera pose that shows the head turned by ``yaw`` degrees (as :func:`rotate_about`
+        would turn it) while the head stays put: the camera goes round the pivot the other way."""
+        pose = self.camera_pose(distance)
+        if yaw_degrees == 0.0:
+            return pose
+        inverse = np.eye(4)
+        inverse[:3, :3] = yaw_matrix(yaw_degrees).T
+        inverse[:3, 3] = self.pivot - inverse[:3, :3] @ self.pivot
+        return inverse @ pose
+
     def project(self, points: np.ndarray, resolution: int) -> np.ndarray:
         """Orthographic projection of (N, 3) points to pixel coordinates (x right, y down)."""
         scale = resolution / (2.0 * self.half_size)
@@ -77,6 +88,10 @@ def rotate_about(vertices: np.ndarray, pivot: np.ndarray, yaw_degrees: float) ->
     """Turn the head by ``yaw`` degrees about the vertical axis through ``pivot``."""
     if yaw_degrees == 0.0:
         return vertices
+    return (vertices - pivot) @ yaw_matrix(yaw_degrees).T + pivot
+
+
+def yaw_matrix(yaw_degrees: float) -> np.ndarray:
+    """(3, 3) rotation by ``yaw`` degrees about the vertical (y) axis."""
     t = np.radians(yaw_degrees)
-    rot = np.array([[np.cos(t), 0, np.sin(t)], [0, 1, 0], [-np.sin(t), 0, np.cos(t)]])
-    return (vertices - pivot) @ rot.T + pivot
+    return np.array([[np.cos(t), 0, np.sin(t)], [0, 1, 0], [-np.sin(t), 0, np.cos(t)]])

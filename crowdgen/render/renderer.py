@@ -178,9 +178,11 @@ class FaceRenderer:
 
     def render_many(self, vertices: np.ndarray, texture: np.ndarray, shots, *, view: str | float = "front",
                     framing: cam.Framing | None = None, appearance: Appearance | None = None) -> list[RenderResult]:
-        """Several renders of one face, one per shot ``(dx_px, dy_px, sh)``: the camera moved by
-        (dx, dy) pixels and lit by ``sh`` (None: the renderer's light). The mesh, textures and
-        appearance are prepared once; shots with the same light reuse the uploaded meshes."""
+        """Several renders of one face, one per shot ``(dx_px, dy_px, sh)`` or ``(dx_px, dy_px, sh,
+        orbit_deg)``: the camera moved by (dx, dy) pixels, lit by ``sh`` (None: the renderer's light)
+        and taken round the head so that it looks turned by ``orbit_deg`` more (the light stays with
+        the head). The mesh, textures and appearance are prepared once; shots with the same light
+        reuse the uploaded meshes, so an extra orbit costs one rasterisation."""
         pyrender = self._pyrender
         if isinstance(view, str) and view not in VIEWS:
             raise ValueRangeError(f"unknown view {view!r}; use one of {', '.join(VIEWS)}")
@@ -197,7 +199,8 @@ class FaceRenderer:
             albedo_tex = pyrender.Texture(source=self.model.texture_image(texture), source_channels="RGB")
         meshes_by_light: dict = {}
         results = []
-        for dx, dy, sh in shots:
+        for dx, dy, sh, *orbit in shots:
+            orbit = float(orbit[0]) if orbit else 0.0
             sh = self.sh if sh is None else as_rgb_coefficients(sh)
             key = sh.tobytes()
             meshes = meshes_by_light.get(key)
@@ -222,13 +225,14 @@ class FaceRenderer:
             for mesh in meshes:
                 scene.add(mesh)
             camera = pyrender.OrthographicCamera(xmag=shot.half_size, ymag=shot.half_size, znear=0.01, zfar=100.0)
-            scene.add(camera, pose=shot.camera_pose())
+            scene.add(camera, pose=shot.orbit_pose(orbit))
             colour, depth = self._renderer.render(scene, flags=pyrender.RenderFlags.FLAT)
             image = np.ascontiguousarray(colour[..., :3])
             landmarks = landmarks5 = None
             if lm is not None:
-                landmarks = shot.project(posed[lm.ibug68], self.resolution)
-                landmarks5 = shot.project(posed[lm.five], self.resolution)
+                seen = cam.rotate_about(posed, framing.pivot, orbit) if orbit else posed
+                landmarks = shot.project(seen[lm.ibug68], self.resolution)
+                landmarks5 = shot.project(seen[lm.five], self.resolution)
             results.append(RenderResult(image=image, landmarks=landmarks, landmarks5=landmarks5, mask=depth > 0))
         return results
 

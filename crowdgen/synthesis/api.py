@@ -20,18 +20,26 @@ import numpy as np
 from crowdgen.datacheck import DataCheck, warn_unusable
 from crowdgen.errors import CrowdgenError, ValueRangeError, check_seed
 from crowdgen.face import Face, load_face_model
+from crowdgen.face.expressions import EXPRESSION_MODES, RESTING_CHANNELS, resting_bounds, resting_deltas
+from crowdgen.face.macro import Macro
 from crowdgen.face.model import FaceModel, appearance_for
 from crowdgen.face.signature import check_landmarks
-from crowdgen.impression import IMPRESSION_TYPES, load_default_model
+from crowdgen.impression import IMPRESSION_TYPES
 from crowdgen.impression.calibration import check_calibration
+from crowdgen.impression.ensemble import agreed_change, load_ensemble
 from crowdgen.reconstruct.priors import PRIORS_PATH, check_priors, load_priors
+from crowdgen.similarity import SimilarityCost, identity_distance
 from crowdgen.similarity.metric import check_reference
 from crowdgen.synthesis.edits import DEFAULT_EDITS, check_edits, edit_statistics, read_edits
 from crowdgen.synthesis.evaluator import Evaluation, FaceEvaluator
 from crowdgen.synthesis.optimizer import (MoveSampler, SynthesisConfig, block_norm_bounds, plausibility_penalty,
                                           sex_bound_attributes, sex_bound_directions, sex_bound_penalty, should_stop,
                                           temperature)
-from crowdgen.synthesis.targets import parse_impressions
+from crowdgen.synthesis.targets import parse_impressions, parse_strength, type_needs
+
+#: Slack (population SD) within which a level counts as reached: the detected landmarks move by a
+#: pixel between near-identical renders.
+REACHED_TOLERANCE = 0.02
 
 
 @dataclass
@@ -55,6 +63,19 @@ class SynthesisResult:
     descriptor: np.ndarray
     details: dict = field(default_factory=dict)
     appearance: object = None  # crowdgen.face.model.Appearance used for renders and export
+    expression: dict = field(default_factory=dict)  # resting-expression channel → weight (not in vertices)
+    reached: bool = True  # every target type rose to its level
+
+    @property
+    def shown_vertices(self) -> np.ndarray:
+        """The vertices with the resting expression applied (what the renders show)."""
+        if not self.expression:
+            return self.vertices
+        model = load_face_model()
+        macro = self.input_face.macro if self.input_face is not None else Macro()
+        deltas = resting_deltas(model, macro)
+        weights = np.array([self.expression.get(n, 0.0) for n in RESTING_CHANNELS])
+        return self.vertices + np.tensordot(weights, deltas, axes=1)
 
     def to_json(self) -> dict:
         return {
@@ -72,6 +93,7 @@ class SynthesisResult:
             "input_face": None if self.input_face is None else self.input_face.to_dict(),
             "locked": self.locked,
             "config": self.config.to_dict(),
+            "reached": self.reached,
             **self.details,
         }
 
@@ -140,8 +162,6 @@ def prior_base(model: FaceModel, theta_input: np.ndarray, input_face: Face | Non
 
 
 def _similarity(input_descriptor: np.ndarray):
-    from crowdgen.similarity import SimilarityCost
-
     return SimilarityCost(input_descriptor)
 
 
@@ -204,9 +224,47 @@ def _face_field(value, path: Path) -> Face:
         raise CrowdgenError(f"field 'face' is malformed ({exc})", where=str(path)) from None
 
 
+@dataclass
+class _State:
+    """One state of the chain: θ, the attributes' accumulated β, the resting expression and its scores."""
+
+    cost: float
+    theta: np.ndarray
+    betas: np.ndarray
+    expression: np.ndarray
+    evaluation: Evaluation
+    texture: np.ndarray
+    parts: dict
+
+
+#: Sub-pixel camera shifts of the final check: the best of many noisy evaluations is biased up
+#: (a chain keeps what happened to score well), so the level reached is read again on fresh renders.
+VERIFY_SHIFTS = ((0.0, 0.0), (0.5, -0.5), (-0.5, 0.5))
+
+
+def _verified_change(evaluator: FaceEvaluator, before, after, type_index: np.ndarray, spread: float) -> np.ndarray:
+    """The agreed change of the target types, averaged over renders with :data:`VERIFY_SHIFTS`."""
+    framing = evaluator.framing
+    changes = []
+    try:
+        for dx, dy in VERIFY_SHIFTS:
+            evaluator.framing = framing.shifted(dx, dy, evaluator.renderer.resolution) if (dx or dy) else framing
+            z0, z1 = evaluator.evaluate_arrays(*before).z, evaluator.evaluate_arrays(*after).z
+            changes.append(agreed_change(z1, z0, spread)[type_index])
+    finally:
+        evaluator.framing = framing
+    return np.mean(changes, axis=0)
+
+
 def synthesize(face, impressions, lam: float = 0.5, seed: int = 0, locked: dict[str, float] | None = None,
-               config: SynthesisConfig | None = None, *, progress=None) -> SynthesisResult:
-    """Optimise a face toward ``impressions`` (see the module docstring for the cost)."""
+               config: SynthesisConfig | None = None, *, strength=None, expression: str = "resting",
+               progress=None) -> SynthesisResult:
+    """Optimise a face toward ``impressions`` at ``strength`` (see the module docstring for the cost).
+
+    ``strength`` is a :class:`~crowdgen.synthesis.targets.Strength`, a name (``subtle``, ``clear``,
+    ``strong``), a number of population SDs above the input or a percentile (``"p90"``);
+    ``expression`` is ``"resting"`` (the search may also set a mild resting expression, kept
+    apart from the identity) or ``"none"``."""
     t_start = time.perf_counter()
     config = config or SynthesisConfig()
     try:
@@ -220,6 +278,10 @@ def synthesize(face, impressions, lam: float = 0.5, seed: int = 0, locked: dict[
         raise CrowdgenError(f"locked must be a dict attribute → β, got {type(locked).__name__}", where="locked")
     if not isinstance(config, SynthesisConfig):
         raise CrowdgenError(f"config must be a SynthesisConfig, got {type(config).__name__}", where="config")
+    if expression not in EXPRESSION_MODES:
+        raise CrowdgenError(f"expression must be one of {', '.join(EXPRESSION_MODES)}, got {expression!r}",
+                            where="expression")
+    strength = parse_strength(strength)
     model = load_face_model()
     weights = parse_impressions(impressions)
     unusable = warn_unusable(data_checks(model))  # loud: on stderr through the CLI, and in the result
@@ -237,8 +299,8 @@ def synthesize(face, impressions, lam: float = 0.5, seed: int = 0, locked: dict[
     movable = np.ones(len(names), dtype=bool)
     movable[[index[n] for n in locked]] = False
 
-    impression_model = load_default_model()
-    evaluator = FaceEvaluator(model, impression_model, _renderer(config.render_resolution))
+    evaluator = FaceEvaluator(model, load_ensemble(), _renderer(config.render_resolution), views=config.views,
+                              landmarks=config.landmarks)
     # hair, brows and identity cues of the character stay fixed for the whole run
     appearance = appearance_for(input_face) if input_face is not None else None
     evaluator.fix_framing(theta_input, appearance=appearance)
@@ -247,6 +309,16 @@ def synthesize(face, impressions, lam: float = 0.5, seed: int = 0, locked: dict[
     similarity = _similarity(eval_input.descriptor)
     type_index = np.array([IMPRESSION_TYPES.index(t) for t in weights])
     w = np.array(list(weights.values()))
+    levels_in = eval_input.levels()
+    needs = type_needs(strength, weights, levels_in)
+    need = np.array([needs[t] for t in weights])
+
+    macro = input_face.macro if input_face is not None else Macro()
+    resting = expression == "resting"
+    expr_deltas = resting_deltas(model, macro) if resting else np.zeros((0, len(v_in), 3))
+
+    def with_expression(vertices: np.ndarray, e: np.ndarray) -> np.ndarray:
+        return vertices + np.tensordot(e, expr_deltas, axes=1) if len(e) else vertices
 
     # faces that start outside the bound are not punished for where they start
     bound = np.maximum(config.plausibility_bound, np.abs(theta_input))
@@ -258,83 +330,116 @@ def synthesize(face, impressions, lam: float = 0.5, seed: int = 0, locked: dict[
     proposable = ~np.isin(names, sex_bound_attributes(model, gender))  # Region-Move does not propose them
     theta_start = theta.copy()  # the input with the locked attributes: what a user set stays allowed
 
+    def agreed(ev: Evaluation) -> np.ndarray:
+        return agreed_change(ev.z, eval_input.z, config.agreement_spread)[type_index]
+
     def total_cost(ev: Evaluation, th: np.ndarray) -> tuple[float, dict]:
-        cp = 1.0 - ev.probabilities[type_index]
+        # each type pulls until the agreed change reaches its level, then leaves the rest to identity
+        change = agreed(ev)
+        cp = np.where(need > 0, np.clip(1.0 - change / np.maximum(need, 1e-9), 0.0, 2.0), 0.0)
         cs = similarity(ev.descriptor)
         plaus = (plausibility_penalty(th, bound, block_bound, model.n_components)
                  + sex_bound_penalty(th, theta_start, sex_bound))
         c = float(w @ cp + lam * cs + config.plausibility_weight * plaus)
-        return c, {"cp": cp, "cs": cs, "plausibility": plaus}
+        return c, {"cp": cp, "cs": cs, "plausibility": plaus, "change": change}
 
     stats = _edit_stats(str(DEFAULT_EDITS), model.n_components)
     priors, priors_status = _priors(model)
     sampler = MoveSampler(
-        model._delta_theta_table, np.array([s.region_index for s in model.attributes]),
+        model.delta_theta_table, np.array([s.region_index for s in model.attributes]),
         stats.for_targets(weights), priors, weights, model.n_components, config, movable,
         prior_base=prior_base(model, theta_input, input_face, priors, config.photo_demographics),
-        proposable=proposable,
+        proposable=proposable, expression_bounds=resting_bounds() if resting else None,
     )
-    rng = np.random.default_rng(seed)
+    expression0 = np.zeros(len(expr_deltas))
     v0, t0 = evaluator.decode(theta)
-    current = evaluator.evaluate_arrays(v0, t0)
-    evaluator.accept(theta, t0)
-    cost, parts = total_cost(current, theta)
-    start_cost = cost
-    best = (cost, theta, betas, current, t0, parts)
-    trace, accepted, moves = [], 0, {"region": 0, "prior": 0, "baseline": 0}
-    iteration = 0
-    for iteration in range(config.max_iterations):
-        ts = time.perf_counter()
-        proposal = sampler.propose(theta, betas, rng)
-        evaluator.timings.sampler += time.perf_counter() - ts
-        vp, tp = evaluator.decode(proposal.theta, proposal.changed_regions)
-        candidate = evaluator.evaluate_arrays(vp, tp)
-        c_new, parts_new = total_cost(candidate, proposal.theta)
-        t = temperature(iteration, config)
-        moves[proposal.move] += 1
-        if c_new <= cost or rng.uniform() < np.exp(-(c_new - cost) / t):
-            theta, betas, current, cost, parts = proposal.theta, proposal.betas, candidate, c_new, parts_new
-            evaluator.accept(theta, tp)
-            accepted += 1
-            if cost < best[0]:
-                best = (cost, theta, betas, current, tp, parts)
-        trace.append(cost)
-        if progress:
-            progress(iteration, cost)
-        if should_stop(trace, iteration, config):
+    first = evaluator.evaluate_arrays(with_expression(v0, expression0), t0)
+    cost0, parts0 = total_cost(first, theta)
+    best = _State(cost0, theta, betas, expression0, first, t0, parts0)
+    trace: list[float] = []
+    moves = {"region": 0, "prior": 0, "baseline": 0, "expression": 0}
+    accepted = iterations = 0
+    rounds = []
+    for round_index in range(1 + config.retries):
+        if round_index and bool(np.all(best.parts["change"] >= need - REACHED_TOLERANCE)):
             break
+        # a retry starts from the best state with its own seed and half the budget
+        rng = np.random.default_rng(seed if round_index == 0 else [seed, 1, round_index])
+        budget = config.max_iterations if round_index == 0 else max(1, config.max_iterations // 2)
+        state = best
+        evaluator.accept(state.texture)
+        n = 0
+        for n in range(budget):
+            ts = time.perf_counter()
+            proposal = sampler.propose(state.theta, state.betas, state.expression, rng)
+            evaluator.timings.sampler += time.perf_counter() - ts
+            vp, tp = evaluator.decode(proposal.theta, proposal.changed_regions)
+            candidate = evaluator.evaluate_arrays(with_expression(vp, proposal.expression), tp)
+            c_new, parts_new = total_cost(candidate, proposal.theta)
+            t = temperature(n, config)
+            moves[proposal.move] += 1
+            if c_new <= state.cost or rng.uniform() < np.exp(-(c_new - state.cost) / t):
+                state = _State(c_new, proposal.theta, proposal.betas, proposal.expression, candidate, tp, parts_new)
+                evaluator.accept(tp)
+                accepted += 1
+                if state.cost < best.cost:
+                    best = state
+            trace.append(state.cost)
+            if progress:
+                progress(iterations + n, state.cost)
+            if should_stop(trace[len(trace) - n - 1:], n, replace(config, max_iterations=budget)):
+                break
+        iterations += n + 1
+        rounds.append({"iterations": n + 1, "best_cost": round(best.cost, 6)})
 
-    best_cost, theta_best, betas_best, eval_best, tex_best, parts_best = best
-    vertices = model.decode_geometry(theta_best)
-    renders = {"front": eval_best.image}
-    renders["three_quarter"] = evaluator.renderer.render(vertices, tex_best, view="three_quarter",
+    vertices = model.decode_geometry(best.theta)  # the identity; the resting expression is kept apart
+    shown = with_expression(vertices, best.expression)
+    renders = {"front": best.evaluation.image, "input_front": eval_input.image}
+    renders["three_quarter"] = evaluator.renderer.render(shown, best.texture, view="three_quarter",
                                                          framing=evaluator.framing).image
-    from crowdgen.similarity import identity_distance
-
+    change = _verified_change(evaluator, (v_in, t_in), (shown, best.texture), type_index, config.agreement_spread)
+    levels = {t: {"needed": round(float(need[k]), 4), "change": round(float(change[k]), 4),
+                  "change_in_search": round(float(best.parts["change"][k]), 4),
+                  "reached": bool(change[k] >= need[k] - REACHED_TOLERANCE)} for k, t in enumerate(weights)}
+    reached = all(v["reached"] for v in levels.values())
+    expression_weights = ({name: round(float(x), 4) for name, x in zip(RESTING_CHANNELS, best.expression) if x > 0}
+                          if resting else {})
     details = {
-        "start_cost": start_cost,
-        "best_cost": best_cost,
-        "cost_parts": {"impression": float(w @ parts_best["cp"]), "similarity": float(parts_best["cs"]),
-                       "plausibility": float(parts_best["plausibility"])},
-        "acceptance_rate": accepted / max(iteration + 1, 1),
+        "start_cost": cost0,
+        "best_cost": best.cost,
+        "cost_parts": {"impression": float(w @ best.parts["cp"]), "similarity": float(best.parts["cs"]),
+                       "plausibility": float(best.parts["plausibility"])},
+        "acceptance_rate": accepted / max(iterations, 1),
         "moves": moves,
-        "attribute_betas": {names[i]: round(float(b), 4) for i, b in enumerate(betas_best) if b != 0.0},
+        "rounds": rounds,
+        "strength": strength.to_json(),
+        "levels": levels,
+        "reached": reached,
+        "shortfall": {t: round(max(0.0, v["needed"] - v["change"]), 4) for t, v in levels.items()},
+        "levels_before": levels_in,
+        "levels_after": best.evaluation.levels(),
+        "expression_mode": expression,
+        "expression": expression_weights,
+        "attribute_betas": {names[i]: round(float(b), 4) for i, b in enumerate(best.betas) if b != 0.0},
         "scores_photo_before": eval_input.photo_scores(),
-        "scores_photo_after": eval_best.photo_scores(),
+        "scores_photo_after": best.evaluation.photo_scores(),
         "predicted_before": {k: round(v, 2) for k, v in eval_input.predicted.items() if k in ("gender", "age")},
-        "predicted_after": {k: round(v, 2) for k, v in eval_best.predicted.items() if k in ("gender", "age")},
+        "predicted_after": {k: round(v, 2) for k, v in best.evaluation.predicted.items() if k in ("gender", "age")},
+        "scoring": {"views": config.views, "landmarks": config.landmarks, "members": list(evaluator.ensemble.names),
+                    "agreement_spread": config.agreement_spread},
         "timings": evaluator.timings.as_dict(),
         "edit_counts": stats.counts,
         "priors": priors_status,
         "data_problems": [c.to_dict() for c in unusable],
         # no accepted move lowered the cost: the result is the input (with any locked attributes)
-        "unchanged": bool(np.array_equal(theta_best, theta_start)),
+        "unchanged": bool(np.array_equal(best.theta, theta_start) and not best.expression.any()),
+        "theta_input": np.round(theta_input, 6).tolist(),
     }
     return SynthesisResult(
-        theta=theta_best, vertices=vertices, texture=tex_best, renders=renders, impressions=weights, lam=lam,
-        seed=int(seed), cost_trace=trace, scores_before=eval_input.scores(), scores_after=eval_best.scores(),
-        identity_distance=float(identity_distance(eval_best.descriptor, eval_input.descriptor)),
-        iterations=iteration + 1, seconds=time.perf_counter() - t_start, input_face=input_face, locked=locked,
-        config=config, descriptor=eval_best.descriptor, details=details,
-        appearance=evaluator.framing.appearance,
+        theta=best.theta, vertices=vertices, texture=best.texture, renders=renders, impressions=weights, lam=lam,
+        seed=int(seed), cost_trace=trace, scores_before=eval_input.scores(), scores_after=best.evaluation.scores(),
+        identity_distance=float(identity_distance(best.evaluation.descriptor, eval_input.descriptor)),
+        iterations=iterations, seconds=time.perf_counter() - t_start, input_face=input_face, locked=locked,
+        config=config, descriptor=best.evaluation.descriptor, details=details,
+        appearance=evaluator.framing.appearance, expression=expression_weights, reached=reached,
     )

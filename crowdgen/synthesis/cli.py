@@ -12,7 +12,9 @@ import numpy as np
 
 from crowdgen.errors import CrowdgenError, ValueRangeError, check_seed
 from crowdgen.export.outdir import claim_output_dir, publish_staged
+from crowdgen.face.expressions import EXPRESSION_MODES
 from crowdgen.recipe.schema import LAMBDA_RANGE
+from crowdgen.impression.strength import DEFAULT_STRENGTH, parse_strength
 
 
 def _locked(text: str | None) -> dict[str, float]:
@@ -85,6 +87,10 @@ def _write_usd(parts, path: Path, name: str, result) -> None:
 
     custom = {
         "crowdgen:impressions": result.impressions,
+        "crowdgen:strength": result.details["strength"]["label"],
+        "crowdgen:reached": result.reached,
+        "crowdgen:levels": result.details["levels"],
+        "crowdgen:expression": result.expression,
         "crowdgen:seed": result.seed,
         "crowdgen:lambda": result.lam,
         "crowdgen:scores": result.scores_after,
@@ -92,6 +98,18 @@ def _write_usd(parts, path: Path, name: str, result) -> None:
         "crowdgen:theta": f"{name}.json",
     }
     write_face_usd(parts, path, name, custom)
+
+
+def reached_line(details: dict) -> str:
+    """One line: the level asked for each target and the change the scorers agreed on."""
+    parts = [f"{t} {v['change']:+.2f} of {v['needed']:+.2f} SD {'reached' if v['reached'] else 'NOT reached'}"
+             for t, v in details["levels"].items()]
+    return f"strength {details['strength']['label']}: " + "; ".join(parts)
+
+
+def shortfall_line(details: dict) -> str:
+    short = [f"{t} by {s:.2f} SD" for t, s in details["shortfall"].items() if s > 0]
+    return f"reached: false: the level was not reached ({', '.join(short)})"
 
 
 def cmd_face_synth(args) -> int:
@@ -118,21 +136,26 @@ def cmd_face_synth(args) -> int:
         if not args.quiet and i % 10 == 0:
             print(f"[synth] iteration {i:4d}  cost {cost:.4f}", file=sys.stderr)
 
+    strength = parse_strength(args.strength, where="--strength")
     result = synthesize(face, weights, lam=args.lam, seed=seed, locked=locked, config=config,
-                        progress=progress)
+                        strength=strength, expression=args.expression, progress=progress)
     for path in write_synthesis_outputs(result, args.out, force=args.force):
         print(path)
     before = {t: round(result.scores_before[t], 3) for t in weights}
     after = {t: round(result.scores_after[t], 3) for t in weights}
     print(f"[synth] {result.iterations} iterations, {result.seconds:.1f} s; scores {before} → {after}; "
           f"identity distance {result.identity_distance:.3f}", file=sys.stderr)
+    print(f"[synth] {reached_line(result.details)}", file=sys.stderr)
+    if not result.reached:
+        print(f"crowdgen: warning: {shortfall_line(result.details)}; try another --seed, a larger "
+              "--max-iterations, a smaller --lambda or a lower --strength", file=sys.stderr)
     if result.details.get("unchanged"):
         print("crowdgen: warning: no edit lowered the cost: the result is the input face, unchanged "
               f"(its {'+'.join(weights)} score stays {', '.join(str(v) for v in after.values())}); "
               "try another --seed, a larger --max-iterations or a smaller --lambda", file=sys.stderr)
     moves = result.details["moves"]
     print(f"[synth] priors: {result.details['priors']}; proposals: {moves['region']} Region-Move, "
-          f"{moves['prior']} Prior-Move", file=sys.stderr)
+          f"{moves['prior']} Prior-Move, {moves['expression']} Expression-Move", file=sys.stderr)
     return 0
 
 
@@ -181,6 +204,12 @@ def register(sub) -> None:
     synth.add_argument("--lambda", dest="lam", type=float, default=0.5, help="similarity weight λ (default 0.5)")
     synth.add_argument("--lock", default=None, help="NAME=BETA,…: attributes the optimiser must keep")
     synth.add_argument("--max-iterations", type=int, default=150)
+    synth.add_argument("--strength", default=DEFAULT_STRENGTH,
+                       help="how strong: subtle, clear (default), strong, population SDs above the input "
+                            "(e.g. 1.2) or a percentile (p90)")
+    synth.add_argument("--expression", choices=EXPRESSION_MODES, default="resting",
+                       help="resting (default): the search may also set a mild resting expression, "
+                            "exported as its own blend shapes; none: identity edits only")
     synth.add_argument("--sampler", choices=("data-driven", "baseline"), default="data-driven")
     synth.add_argument("--out", required=True)
     synth.add_argument("--quiet", action="store_true")

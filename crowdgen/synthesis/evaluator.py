@@ -1,44 +1,52 @@
-"""θ → rendered image I_θ → impression probabilities and identity descriptor.
+"""θ → rendered images I_θ → impression scores and identity descriptor.
 
-The camera framing and the light are fixed for the whole optimisation of a face
-(computed once from the input face), so scores change only because the face does.
+The camera framing is fixed for the whole optimisation of a face (computed once from the
+input face), so scores change only because the face does.
 
-Optional jitter averaging (``jitter=n``): the face is rendered ``n`` times, the
-camera moved by a fixed pattern of sub- to 2-pixel shifts and the light turned
-(±4°) and dimmed (±3 %) a little, and the descriptors of the ``n`` renders are averaged
-before the classifier (the landmark geometry does not change under these shifts); the
-scores are linear in the features, so this averages the scores. The renders share one prepared scene
-(``FaceRenderer.render_many``) and the descriptors run as one batch. The pattern
-is fixed, so an evaluation stays a deterministic function of θ.
+A face is read the way a viewer would read it, not through the mesh:
+
+* **Several views** (``views``): the head turned a little (the first of
+  :data:`VIEW_PATTERN`: front, ±7° yaw, …) under lights that differ a little; the features of
+  the views are averaged (the heads are linear, so this averages the scores).
+* **Landmarks found on the image** (``landmarks="detected"``): dlib's 68-point predictor
+  runs on each render, started from the box the projected mesh points give; an edit that
+  moves mesh vertices without the picture showing it moves nothing. ``"mesh"`` uses the
+  projected vertices themselves (smooth in θ; the paper's setting).
+* **An ensemble** (:mod:`crowdgen.impression.ensemble`): each member's type scores in SD
+  units of the photographed population (``Evaluation.z``, members × types).
+
+The renders of an evaluation share one prepared scene per view and the descriptors run as
+one batch. The pattern is fixed, so an evaluation is a deterministic function of θ.
 """
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
+import dlib
 import numpy as np
 
 from crowdgen.face.landmarks import FIVE_FROM_68
 from crowdgen.face.model import FaceModel
-from crowdgen.impression import IMPRESSION_TYPES, extract_features
+from crowdgen.impression import IMPRESSION_TYPES, dlib_models
 from crowdgen.impression.calibration import load_calibration
+from crowdgen.impression.dlib_torch import descriptors
+from crowdgen.impression.ensemble import ScoreEnsemble
 from crowdgen.impression.features import FaceFeatures
 from crowdgen.impression.geometry import geometry_features
 from crowdgen.render import FaceRenderer, Framing, frame_face
 
-#: The jitter pattern: (dx, dy) camera shifts in pixels and a light change per render
-#: (rotation of the key light in degrees about the vertical and horizontal axes, intensity
-#: factor). Shot 0 is the unjittered render.
-JITTER_PATTERN = (
-    (0.0, 0.0, 0.0, 0.0, 1.00),
-    (1.0, -0.5, 4.0, 0.0, 0.97),
-    (-0.5, 1.5, -4.0, 3.0, 1.03),
-    (-1.5, -1.0, 0.0, -3.0, 1.00),
-    (0.5, 2.0, 3.0, -2.0, 0.98),
-    (2.0, 0.5, -3.0, 2.0, 1.02),
-    (-2.0, 0.0, 2.0, 4.0, 0.99),
-    (0.0, -2.0, -2.0, -4.0, 1.01),
+#: The views an evaluation averages: (head yaw in degrees, key light turned about the vertical
+#: and horizontal axes in degrees, light intensity factor). View 0 is the plain front render.
+#: The turned views keep the light on the head, so it falls differently in each picture, and
+#: share one upload of the meshes; the last changes the light itself.
+VIEW_PATTERN = (
+    (0.0, 0.0, 0.0, 1.00),
+    (-7.0, 0.0, 0.0, 1.00),
+    (7.0, 0.0, 0.0, 1.00),
+    (0.0, 6.0, -4.0, 0.97),
 )
+LANDMARK_SOURCES = ("detected", "mesh")
 
 
 def jittered_light(sh: np.ndarray, yaw_deg: float, pitch_deg: float, gain: float) -> np.ndarray:
@@ -54,14 +62,37 @@ def jittered_light(sh: np.ndarray, yaw_deg: float, pitch_deg: float, gain: float
     return out * gain
 
 
+def detector_box(five: np.ndarray) -> dlib.rectangle:
+    """The box dlib's HOG detector draws around a face with these 5 points (dlib order): the
+    template measured on OMI photos, so the 68-point predictor starts where it was trained to."""
+    eye_r, eye_l = five[2:4].mean(0), five[0:2].mean(0)
+    mid, iod = 0.5 * (eye_r + eye_l), max(float(np.linalg.norm(eye_l - eye_r)), 1.0)
+    return dlib.rectangle(int(mid[0] - 1.25 * iod), int(mid[1] - 0.72 * iod),
+                          int(mid[0] + 1.25 * iod), int(mid[1] + 1.80 * iod))
+
+
+def detected_landmarks(image: np.ndarray, landmarks5: np.ndarray) -> np.ndarray:
+    """(68, 2) landmarks the 68-point predictor finds on ``image`` from the box of ``landmarks5``."""
+    shape = dlib_models.shape_predictor_68()(np.ascontiguousarray(image), detector_box(landmarks5))
+    return np.array([[p.x, p.y] for p in shape.parts()], dtype=np.float64)
+
+
+def _chip(image: np.ndarray, five: np.ndarray) -> np.ndarray:
+    pts = dlib.points([dlib.point(int(round(x)), int(round(y))) for x, y in five])
+    lo, hi = np.floor(five.min(0)), np.ceil(five.max(0))
+    shape = dlib.full_object_detection(dlib.rectangle(int(lo[0]), int(lo[1]), int(hi[0]), int(hi[1])), pts)
+    return dlib.get_face_chip(np.ascontiguousarray(image), shape, size=150, padding=0.25)
+
+
 @dataclass
 class Evaluation:
-    probabilities: np.ndarray  # (8,) CG-relative, in IMPRESSION_TYPES order (what the cost uses)
+    z: np.ndarray  # (M, 8) each ensemble member's type scores in photo-population SD units
+    probabilities: np.ndarray  # (8,) CG-relative probabilities of the first member (reported scores)
     photo_probabilities: np.ndarray  # (8,) relative to the OMI photographs
-    descriptor: np.ndarray  # (128,)
-    predicted: dict  # OMI attributes predicted from the render (gender, age, …)
-    image: np.ndarray
-    landmarks: np.ndarray
+    descriptor: np.ndarray  # (128,) of the front view: the identity descriptor
+    predicted: dict  # OMI attributes predicted from the renders (gender, age, …)
+    image: np.ndarray  # the front view
+    landmarks: np.ndarray  # (68, 2) of the front view, as read (detected or projected)
 
     def scores(self) -> dict[str, float]:
         return {t: round(float(p), 6) for t, p in zip(IMPRESSION_TYPES, self.probabilities)}
@@ -69,18 +100,21 @@ class Evaluation:
     def photo_scores(self) -> dict[str, float]:
         return {t: round(float(p), 6) for t, p in zip(IMPRESSION_TYPES, self.photo_probabilities)}
 
+    def levels(self) -> dict[str, float]:
+        """Type → the members' mean level in photo SD units."""
+        return {t: round(float(v), 4) for t, v in zip(IMPRESSION_TYPES, self.z.mean(axis=0))}
+
 
 @dataclass
 class Timings:
     """Seconds spent in each stage (summed over evaluations)."""
 
     decode: float = 0.0
-    render: float = 0.0  # rendering (all jittered shots)
-    descriptor: float = 0.0  # face chips, the ResNet descriptor and landmark geometry
+    render: float = 0.0  # rendering (all views)
+    descriptor: float = 0.0  # landmark detection, face chips, the ResNet descriptor and geometry
     features: float = 0.0  # impression heads, calibration, attribute regressors
     sampler: float = 0.0
     evaluations: int = 0
-    extra: dict = field(default_factory=dict)
 
     def as_dict(self) -> dict:
         return {"decode_s": round(self.decode, 3), "render_s": round(self.render, 3),
@@ -92,19 +126,22 @@ class Timings:
 class FaceEvaluator:
     """Scores θ for one face; keeps the decoded texture to update only changed regions."""
 
-    def __init__(self, model: FaceModel, impression_model, renderer: FaceRenderer, framing: Framing | None = None,
-                 jitter: int = 1):
-        if not 1 <= int(jitter) <= len(JITTER_PATTERN):
-            raise ValueError(f"jitter must be between 1 and {len(JITTER_PATTERN)} renders, got {jitter}")
+    def __init__(self, model: FaceModel, ensemble: ScoreEnsemble, renderer: FaceRenderer,
+                 framing: Framing | None = None,
+                 views: int = 1, landmarks: str = "detected"):
+        if not 1 <= int(views) <= len(VIEW_PATTERN):
+            raise ValueError(f"views must be between 1 and {len(VIEW_PATTERN)}, got {views}")
+        if landmarks not in LANDMARK_SOURCES:
+            raise ValueError(f"landmarks must be one of {', '.join(LANDMARK_SOURCES)}, got {landmarks!r}")
         self.model = model
-        self.impression_model = impression_model
+        self.ensemble = ensemble
         self.renderer = renderer
         self.framing = framing
-        self.jitter = int(jitter)
+        self.views = int(views)
+        self.landmarks = landmarks
         self.calibration = load_calibration()
         self.timings = Timings()
         self._texture: np.ndarray | None = None
-        self._theta: np.ndarray | None = None
 
     def fix_framing(self, theta: np.ndarray, appearance=None) -> Framing:
         """Fix the camera (and the character's appearance: hair, brows …) from the input face."""
@@ -112,40 +149,33 @@ class FaceEvaluator:
         self.framing = frame_face(self.model, vertices, texture=texture, appearance=appearance)
         return self.framing
 
-    def shots(self) -> list[tuple[float, float, np.ndarray | None]]:
-        """The (dx, dy, light) of each render an evaluation averages over."""
+    def renders(self, vertices: np.ndarray, texture: np.ndarray) -> list:
+        """One :class:`~crowdgen.render.RenderResult` per view."""
         base = self.renderer.sh
-        return [(dx, dy, None if k == 0 else jittered_light(base, a, b, g))
-                for k, (dx, dy, a, b, g) in enumerate(JITTER_PATTERN[: self.jitter])]
+        shots = [(0.0, 0.0, None if gain == 1.0 and not (light_yaw or light_pitch)
+                  else jittered_light(base, light_yaw, light_pitch, gain), yaw)
+                 for k, (yaw, light_yaw, light_pitch, gain) in enumerate(VIEW_PATTERN[: self.views])]
+        return self.renderer.render_many(vertices, texture, shots, framing=self.framing)
 
-    def features(self, vertices: np.ndarray, texture: np.ndarray):
-        """(mean features over the jittered renders, the unjittered render)."""
+    def features(self, vertices: np.ndarray, texture: np.ndarray) -> tuple[FaceFeatures, object, np.ndarray]:
+        """(features averaged over the views, the front render, its 68 landmarks as read)."""
         t0 = time.perf_counter()
-        results = self.renderer.render_many(vertices, texture, self.shots(), framing=self.framing)
-        self.timings.render += time.perf_counter() - t0
-        t0 = time.perf_counter()
-        try:
-            return self._features_of(results), results[0]
-        finally:
-            self.timings.descriptor += time.perf_counter() - t0
-
-    def _features_of(self, results):
-        if len(results) == 1:
-            res = results[0]
-            return extract_features(res.image, landmarks68=res.landmarks)
-        import dlib  # noqa: PLC0415
-
-        from crowdgen.impression.dlib_torch import descriptors  # noqa: PLC0415
-        from crowdgen.impression.features import _shape  # noqa: PLC0415
-
-        chips = [dlib.get_face_chip(r.image, _shape(dlib, r.landmarks[list(FIVE_FROM_68)]), size=150, padding=0.25)
-                 for r in results]
-        desc = descriptors(np.stack(chips)).mean(axis=0)
-        res = results[0]
-        lm = res.landmarks  # geometry features do not see the shifts; the lights do not move landmarks
-        geometry = geometry_features(lm)
-        lo, hi = np.floor(res.landmarks.min(0)), np.ceil(res.landmarks.max(0))
-        return FaceFeatures(desc, lm, geometry, (int(lo[0]), int(lo[1]), int(hi[0]), int(hi[1])))
+        results = self.renders(vertices, texture)
+        t1 = time.perf_counter()
+        self.timings.render += t1 - t0
+        if self.landmarks == "detected":
+            lms = [detected_landmarks(r.image, r.landmarks5) for r in results]
+        else:
+            lms = [np.asarray(r.landmarks, dtype=np.float64) for r in results]
+        chips = [_chip(r.image, lm[list(FIVE_FROM_68)]) for r, lm in zip(results, lms)]
+        desc = descriptors(np.stack(chips))
+        geometry = geometry_features(np.stack(lms)).mean(axis=0)
+        front = lms[0]
+        lo, hi = np.floor(front.min(0)), np.ceil(front.max(0))
+        feats = FaceFeatures(desc.mean(axis=0), front, geometry, (int(lo[0]), int(lo[1]), int(hi[0]), int(hi[1])))
+        self._front_descriptor = desc[0]
+        self.timings.descriptor += time.perf_counter() - t1
+        return feats, results[0], front
 
     def decode(self, theta: np.ndarray, changed_regions=None) -> tuple[np.ndarray, np.ndarray]:
         """Vertices and texture of θ, reusing the last texture when only some regions changed."""
@@ -158,20 +188,22 @@ class FaceEvaluator:
         self.timings.decode += time.perf_counter() - t0
         return vertices, texture
 
-    def accept(self, theta: np.ndarray, texture: np.ndarray) -> None:
+    def accept(self, texture: np.ndarray) -> None:
         """Remember the accepted state's texture for incremental decoding."""
-        self._theta, self._texture = theta, texture
+        self._texture = texture
 
     def evaluate_arrays(self, vertices: np.ndarray, texture: np.ndarray) -> Evaluation:
         if self.framing is None:
             self.framing = frame_face(self.model, vertices, texture=texture)
-        feats, res = self.features(vertices, texture)
+        feats, res, landmarks = self.features(vertices, texture)
         t1 = time.perf_counter()
-        type_scores = np.asarray(self.impression_model.type_scores(feats), dtype=np.float64)
-        photo = np.asarray(self.impression_model.probabilities(feats), dtype=np.float64)
+        main = self.ensemble.models[0]
+        z = self.ensemble.z(feats)
+        type_scores = np.asarray(main.type_scores(feats), dtype=np.float64)
+        photo = np.asarray(main.probabilities(feats), dtype=np.float64)
         probs = self.calibration.probabilities(type_scores)
-        predicted = self.impression_model.predict_attributes(feats)
-        t2 = time.perf_counter()
-        self.timings.features += t2 - t1
+        predicted = main.predict_attributes(feats)
+        self.timings.features += time.perf_counter() - t1
         self.timings.evaluations += 1
-        return Evaluation(probs, photo, feats.descriptor, {k: float(v) for k, v in predicted.items()}, res.image, res.landmarks)
+        return Evaluation(z, probs, photo, self._front_descriptor, {k: float(v) for k, v in predicted.items()},
+                          res.image, landmarks)

@@ -5,6 +5,9 @@ bounded: the total β of an attribute never leaves [−1, 1]). Moves:
 
 * **Region-Move** (probability α): a region r from the per-type edit statistics,
   an attribute a of r uniformly, β ~ U(−1, 1): ``θ' = θ + (β_a' − β_a) Δθ_a``.
+* **Expression-Move** (probability ``expression_rate``, when the resting-expression channel
+  is on): one channel of the resting expression (:data:`~crowdgen.face.expressions.RESTING_CHANNELS`)
+  moved by U(−0.25, 0.25), kept in [0, its bound] and the channels' sum under ``expression_total``.
 * **Prior-Move** (1 − α): region r as above, its geometry block drawn from the
   target type's normal prior fitted on reconstructed annotated faces, as an offset
   from the character's own macro θ: ``v_r' = v_r(macro) + z − μ_all``,
@@ -56,6 +59,12 @@ class SynthesisConfig:
     # a parametric input face starts from its macro θ plus the photographic demographic offset
     # of its gender, age and ethnicity, shape only (crowdgen.reconstruct.priors; docs/impressions.md)
     photo_demographics: bool = True
+    expression_rate: float = 0.3  # share of Expression-Moves when the resting expression is on
+    expression_total: float = 1.5  # bound on the sum of the resting-expression weights
+    views: int = 2  # renders an evaluation averages (crowdgen.synthesis.evaluator.VIEW_PATTERN)
+    landmarks: str = "detected"  # or "mesh": projected vertices instead of landmarks found on the image
+    agreement_spread: float = 0.5  # member SDs of disagreement taken off the ensemble's mean change
+    retries: int = 2  # extra rounds (from the best state, other seeds) when the level is not reached
 
     def __post_init__(self):
         if not 0.0 <= self.alpha <= 1.0:
@@ -68,6 +77,16 @@ class SynthesisConfig:
             raise ValueRangeError("temperatures must be > 0")
         if not 0.5 <= self.plausibility_quantile < 1.0:
             raise ValueRangeError(f"plausibility_quantile must be in [0.5, 1), got {self.plausibility_quantile}")
+        if not 0.0 <= self.expression_rate < 1.0:
+            raise ValueRangeError(f"expression_rate must be in [0, 1), got {self.expression_rate}")
+        if not 0.0 <= self.expression_total <= 3.0:
+            raise ValueRangeError(f"expression_total must be in [0, 3], got {self.expression_total}")
+        if not 1 <= self.views <= 4:
+            raise ValueRangeError(f"views must be between 1 and 4, got {self.views}")
+        if self.landmarks not in ("detected", "mesh"):
+            raise ValueRangeError(f"landmarks must be 'detected' or 'mesh', got {self.landmarks!r}")
+        if not 0 <= self.retries <= 5:
+            raise ValueRangeError(f"retries must be between 0 and 5, got {self.retries}")
         if self.sampler not in ("data-driven", "baseline"):
             raise ValueRangeError(f"sampler must be 'data-driven' or 'baseline', got {self.sampler!r}")
 
@@ -154,6 +173,7 @@ class Proposal:
     betas: np.ndarray
     changed_regions: tuple[int, ...]  # regions whose texture block changed
     move: str
+    expression: np.ndarray  # (C,) resting-expression weights
 
 
 class MoveSampler:
@@ -161,7 +181,8 @@ class MoveSampler:
 
     def __init__(self, delta_theta: np.ndarray, attribute_region: np.ndarray, region_probs: np.ndarray,
                  priors, target_weights: dict[str, float], components: int, config: SynthesisConfig,
-                 movable: np.ndarray, prior_base: np.ndarray | None = None, proposable: np.ndarray | None = None):
+                 movable: np.ndarray, prior_base: np.ndarray | None = None, proposable: np.ndarray | None = None,
+                 expression_bounds: np.ndarray | None = None):
         self.delta = delta_theta  # (A, 640)
         self.region_of = attribute_region  # (A,)
         self.region_probs = region_probs  # (8,)
@@ -186,8 +207,29 @@ class MoveSampler:
         half = len(region_probs) * components
         self.is_texture = np.abs(delta_theta[:, half:]).sum(axis=1) > 0
         self.prior_regions = np.array([not np.any((attribute_region == r) & ~movable) for r in range(len(region_probs))])
+        # per channel of the resting expression, its largest weight (no channels: the channel is off)
+        self.expression_bounds = np.zeros(0) if expression_bounds is None else np.asarray(expression_bounds, float)
 
-    def propose(self, theta: np.ndarray, betas: np.ndarray, rng: np.random.Generator) -> Proposal:
+    def propose(self, theta: np.ndarray, betas: np.ndarray, expression: np.ndarray, rng: np.random.Generator
+                ) -> Proposal:
+        """θ', β' and the resting expression of one move from the state (θ, β, expression)."""
+        if self.config.sampler != "baseline" and len(self.expression_bounds) and \
+                rng.uniform() < self.config.expression_rate:
+            return self._expression_move(theta, betas, expression, rng)
+        p = self._propose(theta, betas, rng)
+        p.expression = expression
+        return p
+
+    def _expression_move(self, theta, betas, expression, rng) -> Proposal:
+        c = int(rng.integers(len(self.expression_bounds)))
+        e = expression.copy()
+        e[c] = float(np.clip(e[c] + rng.uniform(-0.25, 0.25), 0.0, self.expression_bounds[c]))
+        total = e.sum()
+        if total > self.config.expression_total:  # the face stays at rest: take the excess off this channel
+            e[c] = max(0.0, e[c] - (total - self.config.expression_total))
+        return Proposal(theta, betas, (), "expression", e)
+
+    def _propose(self, theta: np.ndarray, betas: np.ndarray, rng: np.random.Generator) -> Proposal:
         if self.config.sampler == "baseline":
             return self._reset_attribute(theta, betas, rng)
         if self.priors is not None and rng.uniform() >= self.config.alpha:
@@ -204,7 +246,7 @@ class MoveSampler:
         betas2[a] = new_beta
         # only texture attributes change texels; geometry moves need no texture decode
         changed = (int(self.region_of[a]),) if self.is_texture[a] else ()
-        return Proposal(theta2, betas2, changed, move)
+        return Proposal(theta2, betas2, changed, move, np.zeros(0))
 
     def _region_move(self, theta, betas, rng) -> Proposal:
         r = rng.choice(len(self.region_probs), p=self.region_probs)
@@ -236,4 +278,4 @@ class MoveSampler:
         theta2[block] = self.prior_base[block] + z - self.priors.offset_mean(None, name, "v")
         betas2 = betas.copy()
         betas2[(self.region_of == r) & ~self.is_texture] = 0.0  # the region's shape was replaced
-        return Proposal(theta2, betas2, (), "prior")
+        return Proposal(theta2, betas2, (), "prior", np.zeros(0))

@@ -11,6 +11,8 @@ import math
 from crowdgen.errors import CrowdgenError, ValueRangeError
 from crowdgen.impression import IMPRESSION_TYPES
 from crowdgen.impression.labels import SYNONYMS, impression_word, opposites_in  # noqa: F401 (re-exported)
+from crowdgen.impression.strength import (DEFAULT_STRENGTH, STRENGTHS, Strength,  # noqa: F401 (re-exported)
+                                         parse_strength)
 
 
 def parse_impressions(spec, weights: str | dict | None = None, where: str = "impressions") -> dict[str, float]:
@@ -67,3 +69,14 @@ def _weight(value, name) -> float:
     if not math.isfinite(w) or w <= 0:
         raise ValueRangeError(f"weight of {name!r} must be > 0, got {value!r}")
     return w
+
+
+def type_needs(strength: Strength, weights: dict[str, float], z_input: dict[str, float]) -> dict[str, float]:
+    """Per target type, the rise (SD) it must make: its share of the strength (weight over the
+    largest weight) for a relative level; for a percentile, the distance to it (≥ 0)."""
+    top = max(weights.values())
+    out = {}
+    for t, w in weights.items():
+        need = strength.needed(z_input[t])
+        out[t] = max(0.0, need * (w / top) if strength.sd is not None else need)
+    return out
