@@ -134,7 +134,6 @@ def main(argv=None) -> int:
         "landmark_sources": counts, "seed": SEED,
         "cv": {"k": K, **cv}, "optimiser_correlation": corr,
         "sd_units": "score = (prediction - oof_mean) / oof_sd, over the 5-fold OOF predictions of the OMI faces",
-        "seconds_per_image_features": per_image,
     })
     model.save(args.out)
     print(f"wrote {args.out} ({args.out.stat().st_size / 1e6:.2f} MB); landmark sources {counts}; "

@@ -4,6 +4,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import dlib
 import numpy as np
 import pytest
 
@@ -111,7 +112,7 @@ def test_image_blocks_deterministic_with_right_shapes(renders):
 def test_landmark_fallback_on_a_render_is_close_to_the_detector(renders):
     img = renders[0]
     detected, _ = F.detect_landmarks(img)
-    shape = dlib_models.shape_predictor_68()(img, dlib_models._dlib().rectangle(*F.background_box(img)))
+    shape = dlib_models.shape_predictor_68()(img, dlib.rectangle(*F.background_box(img)))
     fallback = np.array([[p.x, p.y] for p in shape.parts()], float)
     assert np.linalg.norm(fallback - detected, axis=1).mean() < 8.0
 

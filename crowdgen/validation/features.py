@@ -10,6 +10,7 @@ statistics (HOG, uniform LBP), patch colours (CIE Lab) and the Procrustes-aligne
 """
 from __future__ import annotations
 
+import dlib
 import numpy as np
 
 from crowdgen.errors import ImageError
@@ -50,7 +51,6 @@ def background_box(image: np.ndarray, tol: int = 6) -> tuple[int, int, int, int]
 
 def detect_landmarks(image: np.ndarray) -> tuple[np.ndarray, str]:
     """(68, 2) landmarks (x, y pixels) of the largest face and their source (see :data:`SOURCES`)."""
-    dlib = dlib_models._dlib()
     img = np.ascontiguousarray(np.asarray(image, dtype=np.uint8)[..., :3])
     det = dlib_models.detector()
     rects, source = list(det(img, 0)), SOURCES[0]

@@ -100,7 +100,7 @@ class ValidatorModel:
             Xs = (X - mean) / sd
             k = min(int(cfg["dims"][b]), *Xs.shape)
             _, sv, vt = np.linalg.svd(Xs, full_matrices=False)
-            comps = vt[:k] * np.sign(vt[:k, :1] + 1e-300)   # deterministic component signs
+            comps = vt[:k] * np.sign(vt[np.arange(k), np.abs(vt[:k]).argmax(1)])[:, None]  # largest entry > 0
             total = np.sqrt((sv[:k] ** 2).sum() / len(Xs))
             arrays[f"{b}_mean"] = mean.astype(np.float32)
             arrays[f"{b}_sd"] = sd.astype(np.float32)
