@@ -174,15 +174,17 @@ def test_ranks_and_summarise_by_hand():
     changes = np.array([[3.0, 1, 1, 0, 0, 0, 0, -1],      # smart first
                         [0.5, 2, 2, 0, 0, 0, 0, 0],       # friendly ties silly for first
                         [0.0, 0, -1, 0, 0, 0, 0, 0.2]])   # friendly last; unconfident first
-    assert ranks(changes)[0].tolist() == [1, 2, 2, 4, 4, 4, 4, 8]
-    assert ranks(changes)[1].tolist() == [3, 1, 1, 4, 4, 4, 4, 4]
+    assert ranks(changes)[0].tolist() == [1, 3, 3, 7, 7, 7, 7, 8]   # ties take the worst rank
+    assert ranks(changes)[1].tolist() == [3, 2, 2, 8, 8, 8, 8, 8]
+    assert ranks(np.zeros((1, 8))).tolist() == [[8] * 8]              # unchanged: nothing ranks first
     s = summarise(changes, [["smart"], ["friendly"], ["friendly", "unconfident"]])
     assert s["runs"] == 3 and s["pairs"] == 4
-    # first: smart rank 1, friendly rank 1 (tie), friendly rank 8 > 2 (no), unconfident rank 1 <= 2 (yes)
-    assert s["share_target_first"] == 0.75
+    # first: smart rank 1 (yes), friendly rank 2 tied (no), friendly rank 8 > 2 (no), unconfident 1 <= 2 (yes)
+    assert s["share_target_first"] == 0.5
     assert s["share_target_rose"] == 0.75
     assert np.isclose(s["mean_target_change"], (3 + 2 - 1 + 0.2) / 4)
-    assert s["per_type"]["friendly"] == {"runs": 2, "mean_change": 0.5, "share_first": 0.5}
+    assert s["per_type"]["friendly"] == {"runs": 2, "mean_change": 0.5, "share_first": 0.0}
+    assert s["per_type"]["unconfident"]["share_first"] == 1.0
     assert set(s["per_type"]) == {"smart", "friendly", "unconfident"}
     assert summarise(np.zeros((1, 8)), [[]])["share_target_first"] is None
 

@@ -129,9 +129,10 @@ def render_pair(record: Record, model, renderer) -> tuple[np.ndarray, np.ndarray
 
 # --------------------------------------------------------------------------- maths
 def ranks(changes: np.ndarray) -> np.ndarray:
-    """(N, 8) rank of each type's change within its row: 1 = largest; ties share the best rank."""
+    """(N, 8) rank of each type's change within its row: 1 = largest.  Ties share the *worst*
+    rank (the number of types changing at least as much), so an unchanged face ranks 8th, not 1st."""
     c = np.asarray(changes, dtype=np.float64)
-    return 1 + (c[:, None, :] > c[:, :, None]).sum(-1)
+    return (c[:, None, :] >= c[:, :, None]).sum(-1)
 
 
 def summarise(changes: np.ndarray, targets: Sequence[Iterable[str]], types: Sequence[str] = IMPRESSION_TYPES
@@ -141,7 +142,7 @@ def summarise(changes: np.ndarray, targets: Sequence[Iterable[str]], types: Sequ
     Over all (run, target) pairs: ``share_target_first`` (the target's rank is ≤ the run's
     number of targets, i.e. rank 1 for a single target), ``share_target_rose``,
     ``mean_target_change``; ``per_type`` gives, per type that was a target, its number of
-    runs, mean change and share ranked first.  Ties share the best rank (see :func:`ranks`)."""
+    runs, mean change and share ranked first.  Ties share the worst rank (see :func:`ranks`)."""
     c = np.asarray(changes, dtype=np.float64).reshape(-1, len(types))
     targets = [list(t) for t in targets]
     if len(targets) != len(c):
