@@ -51,9 +51,31 @@ def test_phrase_words_plurals_looking_and_multi_impressions():
     got = [(g.name, g.count, g.role, g.impressions) for g in r.groups]
     assert got == [("boring-man", 1, "man", {"boring": 1.0}),
                    ("smart-hostile-guard", 2, "guard", {"smart": 1.0, "hostile": 1.0}),
-                   ("humorous-old-woman", 3, "old woman", {"humorous": 0.5}),
+                   ("humorous-old-woman", 3, "old woman", {"humorous": 1.0}),
                    ("passer-by", 4, "passer-by", {})]
     assert parse_text("office: 1 man, 1 man").groups[1].name == "man-2"
+
+
+def test_modifiers_set_the_strength_and_toml_takes_strength_and_expression(tmp_path):
+    # "slightly" and "very" used to scale a weight that normalisation then undid
+    groups = parse_text("office: 1 slightly funny man, 1 very hostile guard, 1 very hostile slightly smart boss, "
+                        "1 silly woman").groups
+    assert [(g.strength, g.impressions) for g in groups] == [
+        ("subtle", {"humorous": 1.0}), ("strong", {"hostile": 1.0}),
+        (None, {"hostile": 1.5, "smart": 0.5}), (None, {"silly": 1.0})]
+    jobs = expand(parse_text("office: 1 very hostile guard, 1 silly woman"))
+    assert [(j.strength, j.expression) for j in jobs] == [("strong", "resting"), ("clear", "resting")]
+    ok = 'name = "t"\nscene = "office"\n[[group]]\nname = "g"\nimpressions = ["hostile"]\n'
+    r = parse_text(ok + 'strength = 2.0\nexpression = "none"\n')
+    assert (r.groups[0].strength, r.groups[0].expression) == (2.0, "none")
+    assert parse_text(ok + 'strength = "p90"\n').groups[0].strength == "p90"
+    for bad, words in (('strength = "huge"', ["strength", "unknown strength", "subtle"]),
+                       ("strength = 9.0", ["strength", "4"]),
+                       ('expression = "grin"', ["expression", "'resting'"])):
+        with pytest.raises(RecipeError) as exc:
+            parse_text(ok + bad + "\n", "t.toml")
+        text = str(exc.value)
+        assert text.startswith("t.toml:6:") and all(w in text for w in words), text
 
 
 @pytest.mark.parametrize("phrase, column, words", [

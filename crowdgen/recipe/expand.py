@@ -33,6 +33,8 @@ class CharacterJob:
     max_iterations: int = 60
     face_file: str | None = None
     locked: tuple[tuple[str, float], ...] = ()  # (attribute, β) pairs, sorted
+    strength: str | float = "clear"  # the target level (crowdgen.impression.strength)
+    expression: str = "resting"  # "resting" or "none"
     position: tuple[float, float, float] = (0.0, 0.0, 0.0)
     yaw: float = 0.0
     spawn: str | None = None  # spawn point name, None when placed in a region
@@ -147,7 +149,8 @@ def expand(recipe: Recipe, template=None) -> list[CharacterJob]:
                 name=f"{g.name}-{i}", group=g.name, index=i, seed=character_seed(recipe, g.name, i), role=g.role,
                 impressions=dict(g.impressions), lam=recipe.lam if g.lam is None else g.lam,
                 max_iterations=recipe.max_iterations if g.max_iterations is None else g.max_iterations,
-                face_file=g.face, locked=g.locked, position=tuple(float(v) for v in position), yaw=float(yaw),
+                face_file=g.face, locked=g.locked, strength="clear" if g.strength is None else g.strength,
+                expression=g.expression or "resting", position=tuple(float(v) for v in position), yaw=float(yaw),
                 spawn=spawn))
     return jobs
 

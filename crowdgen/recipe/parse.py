@@ -22,7 +22,9 @@ from dataclasses import replace
 from pathlib import Path
 
 from crowdgen.errors import CrowdgenError, UnknownNameError, closest_names
+from crowdgen.face.expressions import EXPRESSION_MODES
 from crowdgen.impression.labels import IMPRESSION_TYPES, IMPRESSION_WORDS, lookup_impression, opposites_in
+from crowdgen.impression.strength import parse_strength
 from crowdgen.recipe import roles as roles_mod
 from crowdgen.recipe.schema import (
     DEFAULT_ITERATIONS, DEFAULT_LAMBDA, DEFAULT_VARIETY, LAMBDA_RANGE, MAX_CHARACTERS, MAX_GROUP_COUNT,
@@ -41,8 +43,10 @@ FILLERS = {"looking", "of"}
 _PHRASE_CHARS = re.compile(r"[A-Za-z0-9 \t,;:'\-.]*")
 _TOKEN = re.compile(r"[A-Za-z0-9.'\-]+")
 TOP_KEYS = ("name", "scene", "phrase", "lambda", "seed", "max_iterations", "variety", "group")
-GROUP_KEYS = ("name", "count", "role", "impressions", "lambda", "max_iterations", "face", "locked",
-              "spawn", "region", "spacing", "facing")
+GROUP_KEYS = ("name", "count", "role", "impressions", "strength", "expression", "lambda", "max_iterations",
+              "face", "locked", "spawn", "region", "spacing", "facing")
+#: A phrase whose impression words all carry one kind of modifier asks for this strength.
+MODIFIER_STRENGTH = {1.5: "strong", 0.5: "subtle"}
 
 
 # ------------------------------------------------------------------ paths
@@ -282,7 +286,12 @@ def _phrase_item(tokens: list[tuple[str, int]], err) -> Group:
     if problem:
         raise err(problem, tokens[0][1])
     name = "-".join(list(impressions) + [role.name.replace(" ", "-")])
-    return Group(name=name, count=count, role=role.name, impressions=impressions)
+    # "very hostile": one modifier on every type is the strength; mixed ones keep their relative weights
+    kinds = set(impressions.values())
+    strength = MODIFIER_STRENGTH.get(next(iter(kinds))) if len(kinds) == 1 else None
+    if strength is not None:
+        impressions = dict.fromkeys(impressions, 1.0)
+    return Group(name=name, count=count, role=role.name, impressions=impressions, strength=strength)
 
 
 # -------------------------------------------------------------------- TOML
@@ -363,6 +372,17 @@ def _group(loc: Locator, g: dict, k: int, base: Path | None, allow_outside: bool
         except CrowdgenError as exc:
             raise loc.error(exc.message, "face", k, hint=exc.hint) from None
     locked = _locked(loc, g.get("locked", {}), k)
+    strength = None
+    if g.get("strength") is not None:
+        try:
+            parse_strength(g["strength"], where="strength")
+        except CrowdgenError as exc:
+            raise loc.error(exc.message, "strength", k, hint=exc.hint) from None
+        strength = g["strength"]
+    expression = g.get("expression")
+    if expression is not None and expression not in EXPRESSION_MODES:
+        raise loc.error(f"must be one of {', '.join(repr(m) for m in EXPRESSION_MODES)}, got {expression!r}",
+                        "expression", k)
     spawn = g.get("spawn", [])
     spawn = [spawn] if isinstance(spawn, str) else spawn
     if not isinstance(spawn, list) or not all(isinstance(s, str) for s in spawn):
@@ -385,7 +405,7 @@ def _group(loc: Locator, g: dict, k: int, base: Path | None, allow_outside: bool
     spacing = _number(loc, g.get("spacing", 0.8), "spacing", k, 0.1, 20.0)
     facing = _number(loc, g["facing"], "facing", k, -360.0, 360.0) if "facing" in g else None
     return Group(name=name, count=count, role=role, impressions=impressions, lam=lam, max_iterations=iters,
-                 face=face, locked=locked, placement=Placement(tuple(spawn), region, spacing, facing),
+                 face=face, locked=locked, strength=strength, expression=expression, placement=Placement(tuple(spawn), region, spacing, facing),
                  line=loc.groups[k] if k < len(loc.groups) else None)
 
 
@@ -475,6 +495,10 @@ def _group_data(loc: Locator, g, k: int) -> dict:
         data["lambda"] = g.lam
     if g.max_iterations is not None:
         data["max_iterations"] = g.max_iterations
+    if g.strength is not None:
+        data["strength"] = g.strength
+    if g.expression is not None:
+        data["expression"] = g.expression
     if g.face is not None:
         data["face"] = os.fspath(g.face) if isinstance(g.face, os.PathLike) else g.face
     try:

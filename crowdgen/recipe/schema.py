@@ -75,6 +75,8 @@ class Group:
     max_iterations: int | None = None
     face: str | None = None  # input face JSON (path as written in the recipe)
     locked: tuple[tuple[str, float], ...] = ()  # (attribute, β) set and kept fixed by the optimizer
+    strength: str | float | None = None  # subtle, clear, strong, SDs or "p90"; None → clear
+    expression: str | None = None  # "resting" or "none"; None → resting
     placement: Placement = field(default_factory=Placement)
     line: int | None = None  # where the group was written (for messages)
 
