@@ -326,3 +326,36 @@ def test_a_result_equal_to_its_input_says_so(model, tmp_path, capsys):
     err = capsys.readouterr().err
     record = json.loads((tmp_path / "o" / "face.json").read_text())
     assert code == 0 and ("the result is the input face, unchanged" in err) == record["unchanged"]
+
+
+def test_resting_expression_is_exported_as_named_morph_targets(model, tmp_path):
+    # the expression is not baked into the identity: the GLB carries it as morph targets at their
+    # weights, and neutral positions + Σ weight × target give the face the renders show
+    from types import SimpleNamespace
+
+    from crowdgen.export.validate import validate_glb, validator_available
+    from crowdgen.synthesis.cli import write_synthesis_outputs
+    from tests.gltf_reading import read_glb
+
+    r = synthesize(FACE, "friendly", seed=2, config=SynthesisConfig(max_iterations=3, retries=0))
+    weights = {"smile": 0.6, "brows-up": 0.3}
+    result = SimpleNamespace(**{k: getattr(r, k) for k in ("theta", "vertices", "texture", "renders", "impressions",
+                                                            "lam", "seed", "identity_distance", "appearance",
+                                                            "input_face", "details", "reached", "scores_after")},
+                             expression=weights, to_json=r.to_json)
+    written = write_synthesis_outputs(result, tmp_path / "out")
+    glb = next(p for p in written if p.suffix == ".glb")
+    doc, accessor = read_glb(glb.read_bytes())
+    skin = next(m for m in doc["meshes"] if m["name"] == "face_skin")
+    assert skin["extras"]["targetNames"] == ["smile", "brows-up"] and skin["weights"] == [0.6, 0.3]
+    prim = skin["primitives"][0]
+    shown = accessor(prim["attributes"]["POSITION"]) + sum(
+        w * accessor(t["POSITION"]) for w, t in zip(skin["weights"], prim["targets"]))
+    r.expression = weights
+    from crowdgen.export.parts import part_sources
+    expected = r.shown_vertices[part_sources(model)["skin"]] * 0.1
+    np.testing.assert_allclose(shown, expected, atol=1e-5)
+    assert np.abs(accessor(prim["targets"][0]["POSITION"])).max() > 1e-4  # the smile moves the skin
+    if validator_available():
+        report = validate_glb(glb)
+        assert report["numErrors"] == 0, report["messages"][:5]

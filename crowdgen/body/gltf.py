@@ -126,7 +126,9 @@ class GltfBuilder:
         self.materials.append(material)
         return len(self.materials) - 1
 
-    def _primitive(self, positions, normals, triangles, material: int, uv=None, joints=None, weights=None) -> dict:
+    def _primitive(self, positions, normals, triangles, material: int, uv=None, joints=None, weights=None,
+                   targets=None) -> dict:
+        """One primitive; ``targets`` (T, k, 3) are morph-target position offsets."""
         buf = self.buf
         attributes = {
             "POSITION": buf.accessor(np.asarray(positions, np.float32), _FLOAT, _ARRAY_BUFFER, bounds=True),
@@ -140,9 +142,13 @@ class GltfBuilder:
             attributes["JOINTS_0"] = buf.accessor(joints.astype(jdtype), jtype, _ARRAY_BUFFER)
             attributes["WEIGHTS_0"] = buf.accessor(normalised_weights(weights), _FLOAT, _ARRAY_BUFFER)
         indices = np.asarray(triangles).astype(np.uint16 if len(positions) < 65536 else np.uint32).ravel()
-        return {"attributes": attributes, "material": material, "mode": 4,
-                "indices": buf.accessor(indices, _USHORT if indices.dtype == np.uint16 else _UINT,
-                                        _ELEMENT_ARRAY_BUFFER)}
+        primitive = {"attributes": attributes, "material": material, "mode": 4,
+                     "indices": buf.accessor(indices, _USHORT if indices.dtype == np.uint16 else _UINT,
+                                             _ELEMENT_ARRAY_BUFFER)}
+        if targets is not None and len(targets):
+            primitive["targets"] = [{"POSITION": buf.accessor(np.asarray(t, np.float32), _FLOAT, _ARRAY_BUFFER,
+                                                              bounds=True)} for t in targets]
+        return primitive
 
     def add_body(self, body, name_prefix: str | None = None, transform: np.ndarray | None = None) -> None:
         """A skinned body; ``transform`` (4×4, column vectors) places it."""
@@ -171,20 +177,32 @@ class GltfBuilder:
             name = part_name(part, name_prefix)
             textured = part.texture is not None
             material = self._material(name, part.base_colour, part.texture, texture_wraps(part))
+            targets = body.expression_targets(part.name)
+            moved = bool(np.abs(targets).max(initial=0.0) > 0)
             primitive = self._primitive(part.positions, part.normals, part.triangles, material,
-                                        part.uv if textured else None, joints, weights)
-            self.meshes.append({"name": name, "primitives": [primitive]})
+                                        part.uv if textured else None, joints, weights, targets if moved else None)
+            mesh = {"name": name, "primitives": [primitive]}
+            if moved:  # the resting expression: named morph targets at their weights, for an animator to zero
+                mesh["weights"] = [w for _, w in body.expression]
+                mesh["extras"] = {"targetNames": [n for n, _ in body.expression]}
+            self.meshes.append(mesh)
             self.nodes.append({"name": name, "mesh": len(self.meshes) - 1, "skin": len(self.skins) - 1})
             self.scene_nodes.append(len(self.nodes) - 1)
 
     def add_mesh(self, name: str, positions, normals, triangles, colour, transform: np.ndarray | None = None,
-                 uv: np.ndarray | None = None, texture: np.ndarray | None = None) -> None:
-        """A plain (unskinned) mesh with one colour, or a texture read through ``uv``."""
+                 uv: np.ndarray | None = None, texture: np.ndarray | None = None,
+                 targets: np.ndarray | None = None, target_names=(), target_weights=()) -> None:
+        """A plain (unskinned) mesh with one colour, or a texture read through ``uv``; ``targets``
+        (T, k, 3) are named morph targets (``target_names``) at ``target_weights``."""
         wraps = texture is not None and uv is not None and len(uv) > 0 and bool(
             np.min(uv) < -1e-6 or np.max(uv) > 1.0 + 1e-6)  # hair strands repeat around the head
         primitive = self._primitive(positions, normals, triangles, self._material(name, colour, texture, wraps),
-                                    uv if texture is not None else None)
-        self.meshes.append({"name": name, "primitives": [primitive]})
+                                    uv if texture is not None else None, targets=targets)
+        mesh = {"name": name, "primitives": [primitive]}
+        if targets is not None and len(targets):
+            mesh["weights"] = [float(w) for w in target_weights]
+            mesh["extras"] = {"targetNames": list(target_names)}
+        self.meshes.append(mesh)
         node = {"name": name, "mesh": len(self.meshes) - 1}
         if transform is not None:
             node.update(_trs(transform))

@@ -304,6 +304,32 @@ class Body:
     clothing: clothing_mod.Clothing
     skin_colour: tuple[float, float, float]
     metrics: dict = field(default_factory=dict)
+    #: the resting expression, kept apart from the identity: (channel, weight) pairs and their
+    #: offsets at weight 1 on the head model's vertices, (C, n_head, 3) metres
+    expression: tuple[tuple[str, float], ...] = ()
+    expression_offsets: np.ndarray | None = None
+
+    def with_expression(self, weights: dict[str, float], offsets_dm: np.ndarray) -> "Body":
+        """This body with a resting expression (channel → weight; ``offsets_dm`` (C, n_head, 3)
+        decimetres at weight 1, in the same channel order) exported as blend shapes / morph targets."""
+        offsets = np.asarray(offsets_dm, dtype=np.float64)
+        if offsets.shape != (len(weights), len(self.head_index), 3):
+            raise CrowdgenError(f"expression offsets must have shape ({len(weights)}, {len(self.head_index)}, 3), "
+                                f"got {offsets.shape}")
+        return replace(self, expression=tuple((str(k), float(v)) for k, v in weights.items()),
+                       expression_offsets=frozen_array(offsets * METRES_PER_UNIT))
+
+    def expression_targets(self, name: str) -> np.ndarray:
+        """(C, k, 3) metres: each expression channel's offset at every render vertex of part ``name``
+        (zero off the head); (0, k, 3) without an expression."""
+        k = len(self.parts[self.part_index(name)].positions)
+        if not self.expression:
+            return np.zeros((0, k, 3))
+        rows = self.head_rows(name)
+        out = np.zeros((len(self.expression), k, 3))
+        on = rows >= 0
+        out[:, on] = self.expression_offsets[:, rows[on]]
+        return out
 
     @property
     def joint_names(self) -> tuple[str, ...]:

@@ -64,6 +64,22 @@ def glb_bytes(parts: Sequence[MeshPart], name_prefix: str | None = None) -> byte
         file_type="glb", include_normals=True, tree_postprocessor=_set_buffer_view_targets)
 
 
+def expression_glb_bytes(parts: Sequence[MeshPart], name_prefix: str | None, targets: dict[str, np.ndarray],
+                         names: Sequence[str], weights: Sequence[float]) -> bytes:
+    """A face GLB whose parts carry morph targets: ``targets`` maps a part name to its (T, k, 3)
+    offsets (metres) of the named shapes ``names``, set at ``weights`` (the resting expression,
+    kept apart from the identity so that an animator can zero it). trimesh writes no morph
+    targets, so these files go through the body exporter's glTF builder."""
+    from crowdgen.body.gltf import GltfBuilder, glb_bytes as pack
+
+    builder = GltfBuilder()
+    for part in parts:
+        builder.add_mesh(part_name(part, name_prefix), part.positions, part.normals, part.triangles, part.base_colour,
+                         uv=part.uv if part.texture is not None else None, texture=part.texture,
+                         targets=targets.get(part.name), target_names=names, target_weights=weights)
+    return pack(*builder.document(name_prefix or "face", generator="crowdgen"))
+
+
 def export_glb(parts: Sequence[MeshPart], path: str | os.PathLike, *, name_prefix: str | None = None) -> Path:
     """Write ``parts`` to a GLB file (metres, Y up, +Z forward), atomically."""
     return write_atomic(Path(path), glb_bytes(parts, name_prefix))

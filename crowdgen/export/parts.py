@@ -105,6 +105,16 @@ def face_parts(model, vertices: np.ndarray, albedo: np.ndarray, appearance=None)
     return parts
 
 
+def part_sources(model) -> dict[str, np.ndarray]:
+    """Per exported head part (skin, eyes, teeth), the head-model vertex of each part vertex
+    (``face_parts`` positions are ``vertices[src] * METRES_PER_UNIT``)."""
+    out = {}
+    for name, index in PARTS:
+        sel = model.triangle_part == index
+        out[name] = split_by_uv(model.triangles[sel], model.triangle_uv[sel])[0]
+    return out
+
+
 def realistic_albedo(model, albedo: np.ndarray, appearance) -> np.ndarray:
     """Head-texel albedo with the render's skin overlay and the brow hairs painted in."""
     out = realism.skin_overlay(model, appearance).apply(np.asarray(albedo, dtype=np.float64))

@@ -12,7 +12,10 @@ import numpy as np
 
 from crowdgen.errors import CrowdgenError, ValueRangeError, check_seed
 from crowdgen.export.outdir import claim_output_dir, publish_staged
-from crowdgen.face.expressions import EXPRESSION_MODES
+from crowdgen.export.gltf import expression_glb_bytes
+from crowdgen.export.parts import METRES_PER_UNIT, part_sources
+from crowdgen.face.expressions import EXPRESSION_MODES, channel_deltas
+from crowdgen.face.macro import Macro
 from crowdgen.recipe.schema import LAMBDA_RANGE
 from crowdgen.impression.strength import DEFAULT_STRENGTH, parse_strength
 
@@ -73,13 +76,25 @@ def _write_synthesis(result, folder, stem: str) -> list[Path]:
         for view, image in result.renders.items():
             Image.fromarray(image).save(staging / f"{view}.png")
         parts = face_parts(model, result.vertices, result.texture, appearance=result.appearance)
-        export_glb(parts, staging / f"{stem}.glb", name_prefix=stem)
+        if result.expression:
+            glb = expression_glb_bytes(parts, stem, expression_targets(model, result), list(result.expression),
+                                       list(result.expression.values()))
+            (staging / f"{stem}.glb").write_bytes(glb)
+        else:
+            export_glb(parts, staging / f"{stem}.glb", name_prefix=stem)
         _write_usd(parts, staging / f"{stem}.usda", stem, result)
         record = result.to_json()
         (staging / f"{stem}.json").write_text(json.dumps(record, indent=1) + "\n")
         return publish_staged(folder, staging, {"command": "face synth", "stem": stem})
     finally:
         shutil.rmtree(staging, ignore_errors=True)
+
+
+def expression_targets(model, result) -> dict[str, np.ndarray]:
+    """Per head part, the (C, k, 3) metre offsets of the result's resting-expression channels."""
+    macro = result.input_face.macro if result.input_face is not None else Macro()
+    deltas = channel_deltas(model, result.expression, macro)
+    return {name: deltas[:, src] * METRES_PER_UNIT for name, src in part_sources(model).items()}
 
 
 def _write_usd(parts, path: Path, name: str, result) -> None:
