@@ -17,6 +17,15 @@ def _fmt_impressions(impressions: dict[str, float]) -> str:
     return ", ".join(f"{t} {w:g}" for t, w in impressions.items()) or "none (kept face)"
 
 
+def _level_text(entry: dict, t: str, short: bool = False) -> str:
+    """``hostile +1.21/1.50 SD`` (the change the scorers agreed on over the level asked for)."""
+    level = (entry.get("levels") or {}).get(t)
+    name = t[:5] if short else t
+    if level is None:
+        return f"{name} {entry['scores_before'].get(t, float('nan')):.2f}→{entry['scores_after'].get(t, float('nan')):.2f}"
+    return f"{name} {level['change']:+.2f}/{level['needed']:.2f} SD" + ("" if level["reached"] else " ✗")
+
+
 def _png(fig) -> bytes:
     buffer = io.BytesIO()
     fig.savefig(buffer, format="png", dpi=100, metadata={"Software": None})
@@ -40,8 +49,7 @@ def contact_sheet(entries: Sequence[dict], renders: Sequence[np.ndarray]) -> byt
         ax.imshow(img)
         targets = e["impressions"]
         # full type names for one target; several are shortened so that the title fits a tile
-        scores = " ".join(f"{t if len(targets) == 1 else t[:5]} {e['scores_before'].get(t, float('nan')):.2f}→{e['scores_after'].get(t, float('nan')):.2f}"
-                          for t in targets) or "no target"
+        scores = " ".join(_level_text(e, t, short=len(targets) > 1) for t in targets) or "no target"
         ax.set_title(f"{e['name']}\n{_fmt_impressions(targets)}\n{scores}", fontsize=7)
     fig.tight_layout()
     data = _png(fig)
@@ -116,15 +124,22 @@ def write_report(folder: Path, model, entries: Sequence[dict], summary: dict, *,
         lines[-1:-1] = [f"- data files: all {len(data)} usable (`crowdgen doctor` lists them)"]
     if summary.get("failures"):
         lines += ["## Failed characters", ""] + [f"- **{n}**: {m}" for n, m in summary["failures"].items()] + [""]
+    if summary.get("not_reached"):
+        lines += ["## Characters that did not reach their level", "",
+                  "`reached: false` in their `characters/*.json` and USD customData.", ""]
+        lines += [f"- **{n}**: " + "; ".join(f"{t} {v['change']:+.2f} of {v['needed']:+.2f} SD" for t, v in lv.items())
+                  for n, lv in summary["not_reached"].items()] + [""]
     if summary.get("variety"):
         lines += ["## Variety", ""] + [f"- {v}" for v in summary["variety"]] + [""]
     lines += ["## Characters", "", sheet_note or "![contact sheet](contact_sheet.png)", "",
-              "| name | role | targets | score before → after | identity distance | iterations | seconds | source |",
-              "|---|---|---|---|---|---|---|---|"]
+              "| name | role | targets | strength | change / level (population SD) | reached | identity distance "
+              "| iterations | seconds | source |",
+              "|---|---|---|---|---|---|---|---|---|---|"]
     for e in entries:
-        scores = "; ".join(f"{t} {e['scores_before'].get(t, 0):.2f} → {e['scores_after'].get(t, 0):.2f}"
-                           for t in e["impressions"]) or "—"
-        lines.append(f"| {e['name']} | {e['role']} | {_fmt_impressions(e['impressions'])} | {scores} | "
+        scores = "; ".join(_level_text(e, t) for t in e["impressions"]) or "—"
+        reached = "—" if not e["impressions"] else ("yes" if e.get("reached", True) else "**no**")
+        lines.append(f"| {e['name']} | {e['role']} | {_fmt_impressions(e['impressions'])} | "
+                     f"{e.get('strength', '—') if e['impressions'] else '—'} | {scores} | {reached} | "
                      f"{e['identity_distance']:.3f} | {e['iterations']} | {e['seconds']:.1f} | "
                      f"{'cache' if e['cached'] else 'computed'} |")
     lines += ["", "## Cost curves", "", "![cost curves](cost_curves.png)", ""]

@@ -40,6 +40,7 @@ from crowdgen.errors import CrowdgenError
 from crowdgen.export.outdir import OutputDir, claim_output_dir, seal_manifest
 from crowdgen.export.usd import StageCharacter, write_scene_usd
 from crowdgen.face import load_face_model
+from crowdgen.face.expressions import channel_deltas
 from crowdgen.face.model import appearance_for
 from crowdgen.face.sampling import seed_from
 from crowdgen.jobs.cache import ResultCache
@@ -99,7 +100,7 @@ def _spec(job, model, max_iterations: int | None, seed: int | None = None) -> Jo
     seed = job.seed if seed is None else seed
     return JobSpec(name=job.name, face=input_face(job, model, seed), impressions=dict(job.impressions), lam=job.lam,
                    seed=seed, max_iterations=job.max_iterations if max_iterations is None else max_iterations,
-                   locked=tuple(job.locked))
+                   locked=tuple(job.locked), strength=job.strength, expression=job.expression)
 
 
 def recipe_specs(recipe, max_iterations: int | None = None, *, allow_outside: bool = False) -> list[JobSpec]:
@@ -116,7 +117,9 @@ def _character_record(job, spec: JobSpec, result: CharacterResult) -> dict:
             "position": list(job.position), "yaw": job.yaw, "spawn": job.spawn,
             "scores_before": result.scores_before, "scores_after": result.scores_after,
             "identity_distance": result.identity_distance, "iterations": result.iterations,
-            "cost_trace": result.cost_trace, "theta": [float(x) for x in result.theta]}
+            "cost_trace": result.cost_trace, "theta": [float(x) for x in result.theta],
+            "theta_input": result.theta_input, "expression": result.expression,
+            "reached": result.reached, **result.outcome}
 
 
 #: code an output file depends on beyond the characters' job keys (which cover the synthesis,
@@ -309,10 +312,14 @@ def _build_into(folder: OutputDir, recipe, template, jobs, o: BuildOptions, t0: 
             custom = {"impressions": dict(j.impressions), "seed": spec.seed, "scores": res.scores_after,
                       "identityDistance": round(res.identity_distance, 6), "lambda": j.lam,
                       "theta": f"characters/{j.prim_name}.json", "group": j.group, "role": j.role,
-                      "iterations": res.iterations}
+                      "iterations": res.iterations, "reached": res.reached,
+                      "strength": res.outcome.get("strength", {}).get("label", str(spec.strength)),
+                      "levels": res.outcome.get("levels", {}), "expression": res.expression}
             t_body = time.perf_counter()
             body = character_body(j.role, j.seed, spec.face.macro, res.vertices, res.texture, face_model=model,
                                   model=body_model, appearance=appearance_for(spec.face))
+            if res.expression:
+                body = body.with_expression(res.expression, channel_deltas(model, res.expression, spec.face.macro))
             body_seconds += time.perf_counter() - t_body
             custom["body"] = body_custom_data(body)
             characters.append(StageCharacter(j.prim_name, list(body.parts), standing_point(template, j.position),
@@ -322,7 +329,9 @@ def _build_into(folder: OutputDir, recipe, template, jobs, o: BuildOptions, t0: 
                             "identity_distance": res.identity_distance, "iterations": res.iterations,
                             "seconds": res.seconds, "cost_trace": res.cost_trace, "vertices": res.vertices,
                             "texture": res.texture, "worker": res.worker, "front": res.front,
-                            "cached": any(j.name in r.cached for r in reports)})
+                            "cached": any(j.name in r.cached for r in reports),
+                            "levels": res.outcome.get("levels", {}), "reached": res.reached,
+                            "strength": res.outcome.get("strength", {}).get("label", str(spec.strength))})
         stage_info = {"recipe": recipe.name, "scene": template.name, "mode": o.usd_mode}
         written = write_scene_usd(characters, staging, template=template, fmt=o.fmt, mode=o.usd_mode, model=model,
                                   custom_data=stage_info)
@@ -340,6 +349,8 @@ def _build_into(folder: OutputDir, recipe, template, jobs, o: BuildOptions, t0: 
                    "export_seconds": export_seconds, "body_seconds": body_seconds, "stage": stage.name,
                    "usd_mode": o.usd_mode,
                    "failures": failures, "variety": variety_notes,
+                   "not_reached": {e["name"]: {t: v for t, v in e["levels"].items() if not v["reached"]}
+                                   for e in entries if not e["reached"]},
                    "data_files": [c.to_dict() for c in data_files]}
         if o.report:
             from crowdgen.report import write_report

@@ -31,11 +31,14 @@ class JobSpec:
     seed: int
     max_iterations: int
     locked: tuple[tuple[str, float], ...] = ()  # (attribute, β) kept fixed
+    strength: str | float = "clear"
+    expression: str = "resting"
 
     def canonical(self) -> dict:
         return {"face": self.face.to_dict(), "impressions": {k: float(self.impressions[k]) for k in sorted(self.impressions)},
                 "lam": float(self.lam), "seed": int(self.seed), "max_iterations": int(self.max_iterations),
-                "locked": [[n, float(b)] for n, b in sorted(self.locked)]}
+                "locked": [[n, float(b)] for n, b in sorted(self.locked)],
+                "strength": self.strength, "expression": self.expression}
 
 
 @dataclass
@@ -54,7 +57,14 @@ class CharacterResult:
     seconds: float
     descriptor: np.ndarray | None = None  # identity descriptor, when the job gives one
     front: np.ndarray | None = None  # (H, W, 3) uint8 front render the scores were read from
+    theta_input: list[float] | None = None  # θ the synthesis started from
+    expression: dict = field(default_factory=dict)  # resting-expression channel → weight (not in vertices)
+    outcome: dict = field(default_factory=dict)  # strength, levels, reached, shortfall (see synthesize)
     worker: dict = field(default_factory=dict)  # pid, peak RSS (MB): measurement only
+
+    @property
+    def reached(self) -> bool:
+        return bool(self.outcome.get("reached", True))
 
     @classmethod
     def from_result(cls, r) -> "CharacterResult":
@@ -74,12 +84,31 @@ class CharacterResult:
             seconds=float(r.seconds),
             descriptor=None if desc is None else np.asarray(desc, dtype=np.float64).ravel().copy(),
             front=None if front is None else np.asarray(front, dtype=np.uint8).copy(),
+            theta_input=_theta_input(r),
+            expression={str(k): float(v) for k, v in sorted(dict(getattr(r, "expression", {}) or {}).items())},
+            outcome=_outcome(r),
         )
 
     def meta(self) -> dict:
         return {"scores_before": self.scores_before, "scores_after": self.scores_after,
                 "identity_distance": self.identity_distance, "cost_trace": self.cost_trace,
-                "iterations": self.iterations, "seconds": self.seconds}
+                "iterations": self.iterations, "seconds": self.seconds, "theta_input": self.theta_input,
+                "expression": self.expression, "outcome": self.outcome}
+
+
+def _theta_input(r) -> list[float] | None:
+    details = getattr(r, "details", None) or {}
+    theta = details.get("theta_input", getattr(r, "theta_input", None))
+    return None if theta is None else [float(x) for x in theta]
+
+
+#: What a character's record and USD customData carry about its target level.
+OUTCOME_KEYS = ("strength", "levels", "reached", "shortfall", "levels_before", "levels_after", "expression_mode")
+
+
+def _outcome(r) -> dict:
+    details = getattr(r, "details", None) or {}
+    return json.loads(json.dumps({k: details[k] for k in OUTCOME_KEYS if k in details}))
 
 
 @dataclass(frozen=True)
@@ -156,18 +185,19 @@ def synthesis_job(spec: JobSpec):
 
     if spec.impressions and spec.max_iterations > 0:
         return synthesize(spec.face, dict(spec.impressions), lam=spec.lam, seed=spec.seed,
-                          locked=dict(spec.locked) or None, config=SynthesisConfig(max_iterations=spec.max_iterations))
+                          locked=dict(spec.locked) or None, config=SynthesisConfig(max_iterations=spec.max_iterations),
+                          strength=spec.strength, expression=spec.expression)
     return kept_face(spec)
 
 
 @functools.lru_cache(maxsize=1)
 def _evaluator_parts():
     from crowdgen.face import load_face_model
-    from crowdgen.impression import load_default_model
+    from crowdgen.impression.ensemble import load_ensemble
     from crowdgen.render import FaceRenderer
 
     model = load_face_model()
-    return model, load_default_model(), FaceRenderer(model, 224)
+    return model, load_ensemble(), FaceRenderer(model, 224)
 
 
 def kept_face(spec: JobSpec):
@@ -178,18 +208,18 @@ def kept_face(spec: JobSpec):
     from crowdgen.synthesis.evaluator import FaceEvaluator
 
     t0 = time.perf_counter()
-    model, impression_model, renderer = _evaluator_parts()
+    model, ensemble, renderer = _evaluator_parts()
     theta = face_theta(model, spec.face)
     for name, beta in spec.locked:
         theta = theta + model.check_beta(name, beta) * model.attribute_delta_theta(name)
-    evaluator = FaceEvaluator(model, impression_model, renderer)
+    evaluator = FaceEvaluator(model, ensemble, renderer)
     evaluator.fix_framing(theta)
     vertices, texture = evaluator.decode(theta)
     ev = evaluator.evaluate_arrays(vertices, texture)
     scores = ev.scores()
     return SimpleNamespace(theta=theta, vertices=vertices, texture=texture, scores_before=scores, scores_after=scores,
                            identity_distance=0.0, cost_trace=[], iterations=0, seconds=time.perf_counter() - t0,
-                           descriptor=ev.descriptor, front=ev.image)
+                           descriptor=ev.descriptor, front=ev.image, theta_input=theta)
 
 
 def execute(fn: Callable, spec: JobSpec) -> tuple[str, CharacterResult | Failure]:
