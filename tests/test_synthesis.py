@@ -359,3 +359,24 @@ def test_resting_expression_is_exported_as_named_morph_targets(model, tmp_path):
     if validator_available():
         report = validate_glb(glb)
         assert report["numErrors"] == 0, report["messages"][:5]
+
+
+def test_guided_moves_follow_the_measured_gains(model):
+    # a guide that says only "nose-scale-vert-incr, upwards" helps: most Region-Moves take it, that way
+    region_of = np.array([s.region_index for s in model.attributes])
+    names = model.attribute_names
+    a = names.index("nose-scale-vert-incr")
+    gains = np.full((len(names), 2), -0.1)
+    gains[a] = (0.5, -0.2)
+    sampler = MoveSampler(model.delta_theta_table, region_of, np.full(8, 1 / 8), None, {"smart": 1.0},
+                          model.n_components, SynthesisConfig(guided=0.7), np.ones(len(names), dtype=bool),
+                          guide=(gains, np.zeros(0)))
+    rng = np.random.default_rng(0)
+    picked = []
+    for _ in range(300):
+        p = sampler.propose(np.zeros(model.theta_size), np.zeros(len(names)), np.zeros(0), rng)
+        picked.append(np.flatnonzero(p.betas)[0] if p.betas.any() else -1)
+        if picked[-1] == a:
+            assert p.betas[a] > 0
+    share = np.mean(np.array(picked) == a)
+    assert 0.6 < share < 0.8  # the guided share, plus the unguided chance of the same attribute

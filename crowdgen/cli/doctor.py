@@ -19,7 +19,9 @@ from crowdgen.face.model import default_model_path, load_face_model
 from crowdgen.face.signature import SIGNATURE_PATH, load_signature, mismatch
 from crowdgen.impression import DEFAULT_MODEL_PATH, load_default_model
 from crowdgen.impression import dlib_models
+from crowdgen.impression.ensemble import POPULATION_PATH, load_ensemble
 from crowdgen.synthesis.api import data_checks
+from crowdgen.validation.model import DEFAULT_PATH as VALIDATOR_PATH, load_validator
 
 
 def _guard(name: str, path, fix: str, probe) -> DataCheck:
@@ -57,6 +59,11 @@ def run_checks(progress=None) -> list[DataCheck]:
                          lambda: _writable(derived_dir())))
     checks.append(_guard("impression model", DEFAULT_MODEL_PATH, "git checkout -- crowdgen/data/impression_model.npz",
                          lambda: f"{len(load_default_model().types)} types"))
+    checks.append(_guard("impression ensemble", POPULATION_PATH, "python scripts/build_impression_ensemble.py",
+                         lambda: f"members {', '.join(load_ensemble().names)}"))
+    checks.append(_guard("impression validator", VALIDATOR_PATH,
+                         "git checkout -- crowdgen/data/impression_validator.npz",
+                         lambda: f"{len(load_validator().types)} types"))
     for name in (dlib_models.PREDICTOR_5, dlib_models.PREDICTOR_68, dlib_models.RESNET):
         checks.append(_guard(f"dlib {name.split('.')[0]}", "face_recognition_models",
                              "bash scripts/setup.sh (installs face-recognition-models)",

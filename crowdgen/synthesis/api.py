@@ -32,6 +32,7 @@ from crowdgen.similarity import SimilarityCost, identity_distance
 from crowdgen.similarity.metric import check_reference
 from crowdgen.synthesis.edits import DEFAULT_EDITS, check_edits, edit_statistics, read_edits
 from crowdgen.synthesis.evaluator import Evaluation, FaceEvaluator
+from crowdgen.synthesis.sensitivity import check_sensitivity, load_sensitivity
 from crowdgen.synthesis.optimizer import (MoveSampler, SynthesisConfig, block_norm_bounds, plausibility_penalty,
                                           sex_bound_attributes, sex_bound_directions, sex_bound_penalty, should_stop,
                                           temperature)
@@ -116,9 +117,17 @@ def _edit_stats(path: str, components: int):
 @lru_cache(maxsize=2)
 def data_checks(model: FaceModel) -> tuple[DataCheck, ...]:
     """The state of every data file synthesis reads (landmarks, CG calibration, similarity reference,
-    priors, default edits), checked once per model."""
+    priors, default edits, sensitivity), checked once per model."""
     return (check_landmarks(model), check_calibration(model), check_reference(model), check_priors(model),
-            check_edits(model))
+            check_edits(model), check_sensitivity(model))
+
+
+def _guide(model: FaceModel, weights: dict[str, float]):
+    """The target's measured gains per attribute and channel (None when the file cannot be used)."""
+    check = next(c for c in data_checks(model) if c.name == "impression sensitivity")
+    if not check.ok:
+        return None
+    return load_sensitivity().for_targets(weights, model.attribute_names, RESTING_CHANNELS)
 
 
 def _priors(model: FaceModel):
@@ -350,6 +359,7 @@ def synthesize(face, impressions, lam: float = 0.5, seed: int = 0, locked: dict[
         stats.for_targets(weights), priors, weights, model.n_components, config, movable,
         prior_base=prior_base(model, theta_input, input_face, priors, config.photo_demographics),
         proposable=proposable, expression_bounds=resting_bounds() if resting else None,
+        guide=_guide(model, weights),
     )
     expression0 = np.zeros(len(expr_deltas))
     v0, t0 = evaluator.decode(theta)

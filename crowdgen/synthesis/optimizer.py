@@ -4,7 +4,10 @@ State: θ plus the accumulated β of every attribute (so attribute ranges stay
 bounded: the total β of an attribute never leaves [−1, 1]). Moves:
 
 * **Region-Move** (probability α): a region r from the per-type edit statistics,
-  an attribute a of r uniformly, β ~ U(−1, 1): ``θ' = θ + (β_a' − β_a) Δθ_a``.
+  an attribute a of r uniformly, β ~ U(−1, 1): ``θ' = θ + (β_a' − β_a) Δθ_a``. A share
+  ``guided`` of them instead draws the attribute and the sign of its step in proportion to
+  the gain the target types measurably get from it (:mod:`crowdgen.synthesis.sensitivity`),
+  and steps β by U(0.3, 1) that way.
 * **Expression-Move** (probability ``expression_rate``, when the resting-expression channel
   is on): one channel of the resting expression (:data:`~crowdgen.face.expressions.RESTING_CHANNELS`)
   moved by U(−0.25, 0.25), kept in [0, its bound] and the channels' sum under ``expression_total``.
@@ -61,10 +64,11 @@ class SynthesisConfig:
     photo_demographics: bool = True
     expression_rate: float = 0.3  # share of Expression-Moves when the resting expression is on
     expression_total: float = 1.5  # bound on the sum of the resting-expression weights
-    views: int = 2  # renders an evaluation averages (crowdgen.synthesis.evaluator.VIEW_PATTERN)
+    views: int = 3  # renders an evaluation averages (crowdgen.synthesis.evaluator.VIEW_PATTERN)
     landmarks: str = "detected"  # or "mesh": projected vertices instead of landmarks found on the image
     agreement_spread: float = 0.5  # member SDs of disagreement taken off the ensemble's mean change
     retries: int = 2  # extra rounds (from the best state, other seeds) when the level is not reached
+    guided: float = 0.7  # share of Region- and Expression-Moves drawn from the measured sensitivity
 
     def __post_init__(self):
         if not 0.0 <= self.alpha <= 1.0:
@@ -85,6 +89,8 @@ class SynthesisConfig:
             raise ValueRangeError(f"views must be between 1 and 4, got {self.views}")
         if self.landmarks not in ("detected", "mesh"):
             raise ValueRangeError(f"landmarks must be 'detected' or 'mesh', got {self.landmarks!r}")
+        if not 0.0 <= self.guided <= 1.0:
+            raise ValueRangeError(f"guided must be in [0, 1], got {self.guided}")
         if not 0 <= self.retries <= 5:
             raise ValueRangeError(f"retries must be between 0 and 5, got {self.retries}")
         if self.sampler not in ("data-driven", "baseline"):
@@ -182,7 +188,7 @@ class MoveSampler:
     def __init__(self, delta_theta: np.ndarray, attribute_region: np.ndarray, region_probs: np.ndarray,
                  priors, target_weights: dict[str, float], components: int, config: SynthesisConfig,
                  movable: np.ndarray, prior_base: np.ndarray | None = None, proposable: np.ndarray | None = None,
-                 expression_bounds: np.ndarray | None = None):
+                 expression_bounds: np.ndarray | None = None, guide: tuple[np.ndarray, np.ndarray] | None = None):
         self.delta = delta_theta  # (A, 640)
         self.region_of = attribute_region  # (A,)
         self.region_probs = region_probs  # (8,)
@@ -209,6 +215,14 @@ class MoveSampler:
         self.prior_regions = np.array([not np.any((attribute_region == r) & ~movable) for r in range(len(region_probs))])
         # per channel of the resting expression, its largest weight (no channels: the channel is off)
         self.expression_bounds = np.zeros(0) if expression_bounds is None else np.asarray(expression_bounds, float)
+        # the measured gains of the target: (A, 2) per attribute and step sign (+, −), (C,) per channel
+        self.attribute_odds = self.channel_odds = None
+        if guide is not None:
+            gain = np.clip(np.asarray(guide[0], dtype=np.float64), 0.0, None) * self.pickable[:, None]
+            self.attribute_odds = gain.ravel() / gain.sum() if gain.sum() > 0 else None
+            if len(self.expression_bounds):
+                c = np.clip(np.asarray(guide[1], dtype=np.float64), 0.0, None)
+                self.channel_odds = c / c.sum() if c.sum() > 0 else None
 
     def propose(self, theta: np.ndarray, betas: np.ndarray, expression: np.ndarray, rng: np.random.Generator
                 ) -> Proposal:
@@ -221,9 +235,14 @@ class MoveSampler:
         return p
 
     def _expression_move(self, theta, betas, expression, rng) -> Proposal:
-        c = int(rng.integers(len(self.expression_bounds)))
         e = expression.copy()
-        e[c] = float(np.clip(e[c] + rng.uniform(-0.25, 0.25), 0.0, self.expression_bounds[c]))
+        if self.channel_odds is not None and rng.uniform() < self.config.guided:
+            c = int(rng.choice(len(self.channel_odds), p=self.channel_odds))
+            step = rng.uniform(0.05, 0.3)
+        else:
+            c = int(rng.integers(len(self.expression_bounds)))
+            step = rng.uniform(-0.25, 0.25)
+        e[c] = float(np.clip(e[c] + step, 0.0, self.expression_bounds[c]))
         total = e.sum()
         if total > self.config.expression_total:  # the face stays at rest: take the excess off this channel
             e[c] = max(0.0, e[c] - (total - self.config.expression_total))
@@ -249,6 +268,10 @@ class MoveSampler:
         return Proposal(theta2, betas2, changed, move, np.zeros(0))
 
     def _region_move(self, theta, betas, rng) -> Proposal:
+        if self.attribute_odds is not None and rng.uniform() < self.config.guided:
+            k = int(rng.choice(len(self.attribute_odds), p=self.attribute_odds))
+            a, sign = k // 2, 1.0 if k % 2 == 0 else -1.0
+            return self._apply(theta, betas, a, betas[a] + sign * rng.uniform(0.3, 1.0), "region")
         r = rng.choice(len(self.region_probs), p=self.region_probs)
         a = int(rng.choice(self.by_region[r]))
         return self._apply(theta, betas, a, betas[a] + rng.uniform(-1.0, 1.0), "region")
