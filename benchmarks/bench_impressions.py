@@ -129,7 +129,8 @@ def main() -> None:
     overrides = {}
     for item in args.set:
         name, value = item.split("=", 1)
-        overrides[name] = type(getattr(SynthesisConfig(), name))(value)
+        default = getattr(SynthesisConfig(), name)
+        overrides[name] = None if value == "none" else type(default if default is not None else 0.0)(value)
     summaries = {}
     for mode in modes:
         folder = out / mode

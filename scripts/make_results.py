@@ -1,28 +1,35 @@
-"""Regenerate docs/results.md and its figures: the paper's results grid and studies.
+"""Regenerate docs/results.md and its figures: the paper's results grid, graded independently.
 
-- 5 base faces (gender, age, ethnicity) × 8 types, achieved scores under each face;
-- multi-impression examples (smart+hostile, friendly+silly, confident+humorous);
-- the effect of λ (0.3 vs 0.5) on one face;
-- the "influence of expression": expressions applied to synthesized faces.
+- 5 base faces (gender, age, ethnicity) × 8 types at the default strength, each result with the
+  change the optimizer's scorers agreed on, the independent validator's change and rank
+  (:mod:`crowdgen.validation`, never used by the search) and a map of how far each vertex moved;
+- the same 8 types on one face with ``expression = "none"`` beside ``"resting"``;
+- multi-impression examples (smart+hostile, friendly+silly, confident+humorous).
 
-Usage: .venv/bin/python scripts/make_results.py [--budget 150]   (~10–20 minutes on 2 cores)
+Usage: .venv/bin/python scripts/make_results.py [--budget 150] [--jobs 2]   (~10–15 minutes on 2 cores)
 """
 from __future__ import annotations
 
 import argparse
+import io
 import time
 from pathlib import Path
 
-import numpy as np
-from PIL import Image, ImageDraw
+import matplotlib
 
-from crowdgen.face import Face, Macro, load_face_model
-from crowdgen.face.expressions import EXPRESSIONS, expression_delta
-from crowdgen.face.model import appearance_for
-from crowdgen.impression import IMPRESSION_TYPES, load_default_model
-from crowdgen.synthesis import SynthesisConfig, synthesize
-from crowdgen.synthesis.api import _renderer, face_theta
-from crowdgen.synthesis.evaluator import FaceEvaluator
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from joblib import Parallel, delayed  # noqa: E402
+from PIL import Image, ImageDraw  # noqa: E402
+
+from crowdgen.face import Face, Macro, load_face_model  # noqa: E402
+from crowdgen.impression import IMPRESSION_TYPES  # noqa: E402
+from crowdgen.render import frame_face  # noqa: E402
+from crowdgen.synthesis import SynthesisConfig, synthesize  # noqa: E402
+from crowdgen.validation import load_validator  # noqa: E402
+from crowdgen.validation.records import RESOLUTION, ranks  # noqa: E402
+from crowdgen.render import FaceRenderer  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 IMG = ROOT / "docs" / "img"
@@ -34,7 +41,9 @@ BASES = {
     "young man, asian/caucasian, 25": Macro(gender=1.0, age=0.5, african=0.0, asian=0.6, caucasian=0.4),
 }
 MULTI = ["smart+hostile", "friendly+silly", "confident+humorous"]
-LAMBDA_TARGETS = ("friendly", "hostile")  # starts low / starts high on the λ face
+EXPRESSION_FACE = "woman, asian, 30"
+#: colour scale of the displacement maps (millimetres)
+MAX_MM = 6.0
 
 
 def tile(image: np.ndarray, lines: list[str], width: int = 224) -> Image.Image:
@@ -57,122 +66,150 @@ def grid(rows: list[list[Image.Image]]) -> Image.Image:
     return out
 
 
+def displacement_map(model, before: np.ndarray, after: np.ndarray, framing, size: int = 224) -> np.ndarray:
+    """Front view of the face, each skin vertex a dot coloured by how far it moved (mm, 0–MAX_MM)."""
+    skin = model.part == 0
+    xy = framing.project(before[skin], size)
+    mm = np.linalg.norm(after[skin] - before[skin], axis=1) * 100.0  # decimetres → millimetres
+    order = np.argsort(before[skin][:, 2])  # far vertices first, so the front ones stay on top
+    fig = plt.figure(figsize=(size / 100, size / 100), dpi=100)
+    ax = fig.add_axes((0, 0, 1, 1))
+    ax.scatter(xy[order, 0], xy[order, 1], c=mm[order], s=0.6, cmap="magma", vmin=0.0, vmax=MAX_MM, linewidths=0)
+    ax.set_xlim(0, size)
+    ax.set_ylim(size, 0)
+    ax.set_facecolor("black")
+    ax.axis("off")
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", facecolor="black")
+    plt.close(fig)
+    return np.asarray(Image.open(buf).convert("RGB").resize((size, size)))
+
+
+def run(macro: Macro, spec: str, seed: int, budget: int, expression: str = "resting"):
+    import torch  # noqa: PLC0415 - one thread per worker process
+
+    torch.set_num_threads(1)
+    return synthesize(Face(macro), spec, seed=seed, expression=expression,
+                      config=SynthesisConfig(max_iterations=budget))
+
+
+class Grader:
+    """Renders before / after at the validator's resolution and reads both with it."""
+
+    def __init__(self, model):
+        self.model = model
+        self.validator = load_validator()
+        self.renderer = FaceRenderer(model, RESOLUTION)
+
+    def change(self, r) -> np.ndarray:
+        v0, t0 = self.model.decode(np.asarray(r.details["theta_input"]))
+        framing = frame_face(self.model, v0, texture=t0, appearance=r.appearance)
+        after = self.renderer.render(r.shown_vertices, r.texture, framing=framing).image
+        before = self.renderer.render(v0, t0, framing=framing).image
+        return self.validator.change([before], [after])[0]
+
+
+def cell_lines(r, target_types, change) -> list[str]:
+    rank = ranks(change[None])[0]
+    lv = r.details["levels"]
+    own = " ".join(f"{t[:5]} {lv[t]['change']:+.2f}/{lv[t]['needed']:.1f}" for t in target_types)
+    val = " ".join(f"{t[:5]} {change[IMPRESSION_TYPES.index(t)]:+.2f} #{rank[IMPRESSION_TYPES.index(t)]}"
+                   for t in target_types)
+    return [f"own {own}{'' if r.reached else ' x'}", f"validator {val}", f"id {r.identity_distance:.2f}"]
+
+
 def main() -> None:
     parser = argparse.ArgumentParser()
-    parser.add_argument("--budget", type=int, default=150)
+    parser.add_argument("--budget", type=int, default=SynthesisConfig().max_iterations)
+    parser.add_argument("--jobs", type=int, default=2)
     args = parser.parse_args()
     IMG.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    config = SynthesisConfig(max_iterations=args.budget)
     model = load_face_model()
+    grader = Grader(model)
+    labels = list(BASES)
+    tasks = [(labels[b], t, 100 * b + k, "resting") for b in range(len(labels)) for k, t in enumerate(IMPRESSION_TYPES)]
+    e = labels.index(EXPRESSION_FACE)
+    tasks += [(EXPRESSION_FACE, t, 100 * e + k, "none") for k, t in enumerate(IMPRESSION_TYPES)]
+    tasks += [(labels[0], spec, 500 + i, "resting") for i, spec in enumerate(MULTI)]
+    results = Parallel(n_jobs=args.jobs, verbose=5)(
+        delayed(run)(BASES[label], spec, seed, args.budget, mode) for label, spec, seed, mode in tasks)
+    by_task = {(label, spec, mode): r for (label, spec, _, mode), r in zip(tasks, results)}
     md = ["# Results", "",
-          f"Regenerated by `scripts/make_results.py --budget {args.budget}` "
-          "(probabilities are CG-relative, see docs/optimizer.md; λ = 0.5 unless stated).", ""]
+          f"Regenerated by `scripts/make_results.py --budget {args.budget}` at the default settings "
+          "(strength `clear`: +1.5 SD of the photographed population; λ = 0.5; resting expression on).", "",
+          "Under each face: **own** is the change the optimizer's scorers agreed on over the level asked for "
+          "(population SD; `x`: not reached), **validator** the change the independent validator reads from "
+          "the renders (validator SD) with the target's rank among the 8 types (#1 = the largest change), and "
+          "the identity distance. Below each face, how far each vertex moved (black 0, white "
+          f"≥ {MAX_MM:g} mm, expression included).", ""]
 
-    # 1. grid: base faces × 8 types
-    rows, table = [], []
-    for b, (label, macro) in enumerate(BASES.items()):
-        face = Face(macro)
-        row = []
-        results = {}
-        for k, impression in enumerate(IMPRESSION_TYPES):
-            r = synthesize(face, impression, seed=100 * b + k, config=config)
-            results[impression] = r
-            row.append(tile(r.renders["front"], [f"{impression}", f"p {r.scores_before[impression]:.2f} -> "
-                                                 f"{r.scores_after[impression]:.2f}  id {r.identity_distance:.2f}"]))
-        # the input as the optimizer sees it: same framing, hair, brows and light
-        probe = FaceEvaluator(model, load_default_model(), _renderer(224))
-        theta_in = face_theta(model, face)  # what synthesis starts from (macro + photographic demographics)
-        probe.fix_framing(theta_in, appearance=appearance_for(face))
-        base_img = probe.evaluate_arrays(*probe.decode(theta_in)).image
-        rows.append([tile(base_img, [label, "input"])] + row)
-        table.append((label, results))
-        print(f"grid row {b + 1}/{len(BASES)} ({time.perf_counter() - t0:.0f} s)", flush=True)
+    # 1. grid: base faces × 8 types, with displacement maps
+    rows, table, changes, firsts = [], [], [], []
+    for label in labels:
+        face = Face(BASES[label])
+        faces_row, maps_row, cells = [], [], []
+        for t in IMPRESSION_TYPES:
+            r = by_task[(label, t, "resting")]
+            ch = grader.change(r)
+            changes.append(ch[IMPRESSION_TYPES.index(t)])
+            firsts.append(ranks(ch[None])[0][IMPRESSION_TYPES.index(t)] == 1)
+            faces_row.append(tile(r.renders["front"], [t] + cell_lines(r, [t], ch)))
+            v0 = model.decode_geometry(np.asarray(r.details["theta_input"]))
+            framing = frame_face(model, v0, appearance=r.appearance)
+            maps_row.append(tile(displacement_map(model, v0, r.shown_vertices, framing), [f"{t}: displacement"]))
+            lv = r.details["levels"][t]
+            cells.append(f"{lv['change']:+.2f} / {ch[IMPRESSION_TYPES.index(t)]:+.2f} "
+                         f"#{ranks(ch[None])[0][IMPRESSION_TYPES.index(t)]}")
+        first = by_task[(label, IMPRESSION_TYPES[0], "resting")]
+        rows += [[tile(first.renders["input_front"], [label, "input"])] + faces_row,
+                 [tile(np.zeros((224, 224, 3), np.uint8), ["displacement", f"0 - {MAX_MM:g} mm"])] + maps_row]
+        table.append((label, cells))
+        del face
     grid(rows).save(IMG / "results_grid.png")
     md += ["## Base faces × 8 impression types", "", "![results grid](img/results_grid.png)", "",
-           "Probability of the target type before → after, and identity distance to the input:", "",
+           "Target change: the optimizer's agreed change (population SD) / the validator's (validator SD), "
+           "and the validator's rank of the target among the 8 types:", "",
            "| base face | " + " | ".join(IMPRESSION_TYPES) + " |", "|---|" + "---|" * len(IMPRESSION_TYPES)]
-    for label, results in table:
-        cells = [f"{r.scores_before[t]:.2f}→{r.scores_after[t]:.2f} ({r.identity_distance:.2f})"
-                 for t, r in results.items()]
-        md.append(f"| {label} | " + " | ".join(cells) + " |")
-    gains = np.array([[r.scores_after[t] - r.scores_before[t] for t, r in res.items()] for _, res in table])
-    before = np.array([[r.scores_before[t] for t, r in res.items()] for _, res in table])
-    flat = gains <= 0.01
-    md += ["", f"Mean gain of the target probability: {gains.mean():.3f}; improved in "
-               f"{int((~flat).sum())}/{gains.size} runs. Of the {int(flat.sum())} runs without a gain, "
-               f"{int((flat & (before >= 0.8)).sum())} started at p ≥ 0.8 (little to gain for the identity "
-               f"it would cost), {int((flat & (before < 0.1)).sum())} started below 0.1 and found no move "
-               "that raised p enough to pay for the identity change (the classifier's CG-relative score is "
-               "flat there, and the chain's best state stayed the input), and "
-               f"{int((flat & (before >= 0.1) & (before < 0.8)).sum())} started in between.", ""]
+    md += [f"| {label} | " + " | ".join(cells) + " |" for label, cells in table]
+    md += ["", f"Validator: the target's change ranks first of the 8 in {int(np.sum(firsts))}/{len(firsts)} runs; "
+               f"mean target change {np.mean(changes):+.2f} validator SD; the target rose in "
+               f"{int(np.sum(np.array(changes) > 0))}/{len(changes)}. These 5 faces were not used for tuning, "
+               "but they are only 40 runs: `benchmarks/bench_impressions.py` reports 48+ runs per mode "
+               "(docs/performance.md).", ""]
 
-    # 2. multi-impression
-    face = Face(BASES["man, caucasian, 35"])
+    # 2. expression none vs resting
+    tiles_r, tiles_n, lines = [], [], []
+    for t in IMPRESSION_TYPES:
+        for mode, tiles in (("resting", tiles_r), ("none", tiles_n)):
+            r = by_task[(EXPRESSION_FACE, t, mode)]
+            ch = grader.change(r)
+            tiles.append(tile(r.renders["front"], [f"{t}, {mode}"] + cell_lines(r, [t], ch)))
+        rr, rn = by_task[(EXPRESSION_FACE, t, "resting")], by_task[(EXPRESSION_FACE, t, "none")]
+        lines.append(f"| {t} | {rr.details['levels'][t]['change']:+.2f} | {rn.details['levels'][t]['change']:+.2f} | "
+                     f"{', '.join(f'{k} {v:.2f}' for k, v in rr.expression.items()) or '—'} |")
+    grid([tiles_r, tiles_n]).save(IMG / "results_expression.png")
+    md += [f"## Resting expression on and off ({EXPRESSION_FACE})", "", "![expression](img/results_expression.png)", "",
+           "Top row `expression = \"resting\"` (default), bottom row `\"none\"` (identity edits only), same seeds.", "",
+           "| target | agreed change, resting | agreed change, none | resting expression chosen |", "|---|---|---|---|",
+           *lines, ""]
+
+    # 3. multi-impression
     tiles, lines = [], []
-    for i, spec in enumerate(MULTI):
-        r = synthesize(face, spec, seed=500 + i, config=config)
+    for spec in MULTI:
+        r = by_task[(labels[0], spec, "resting")]
         types = spec.split("+")
-        desc = ", ".join(f"{t} {r.scores_before[t]:.2f}→{r.scores_after[t]:.2f}" for t in types)
-        tiles.append(tile(r.renders["front"], [spec, desc]))
-        lines.append(f"| {spec} | {desc} | {r.identity_distance:.2f} | {r.iterations} |")
+        ch = grader.change(r)
+        tiles.append(tile(r.renders["front"], [spec] + cell_lines(r, types, ch)))
+        lv = r.details["levels"]
+        lines.append(f"| {spec} | " + ", ".join(f"{t} {lv[t]['change']:+.2f}/{lv[t]['needed']:.1f}" for t in types)
+                     + " | " + ", ".join(f"{t} {ch[IMPRESSION_TYPES.index(t)]:+.2f}" for t in types)
+                     + f" | {'yes' if r.reached else 'no'} | {r.identity_distance:.2f} |")
     grid([tiles]).save(IMG / "results_multi.png")
     md += ["## Multi-impression targets (man, caucasian, 35)", "", "![multi](img/results_multi.png)", "",
-           "| targets | probabilities before → after | identity distance | iterations |", "|---|---|---|---|", *lines, ""]
-
-    # 3. effect of λ: one face, several seeds (with one seed the chains often coincide: the same
-    # proposals, and λ rarely flips an accept/reject decision when Cs is small). Two targets: one
-    # the face starts low on (a large gain to trade against identity) and one it already shows.
-    tiles, lines, trend = [], [], []
-    lams, seeds = (0.1, 0.3, 0.5, 1.0), (700, 701, 702)
-    for target in LAMBDA_TARGETS:
-        mean_ids = []
-        for lam in lams:
-            runs = [synthesize(face, target, lam=lam, seed=s, config=config) for s in seeds]
-            r = runs[0]
-            tiles.append(tile(r.renders["front"], [f"{target}, lambda {lam}",
-                                                   f"p {r.scores_after[target]:.2f} id {r.identity_distance:.2f}"]))
-            p_after = [x.scores_after[target] for x in runs]
-            ids = [x.identity_distance for x in runs]
-            mean_ids.append(float(np.mean(ids)))
-            lines.append(f"| {target} | {lam} | {r.scores_before[target]:.2f} → {np.mean(p_after):.2f} "
-                         f"({', '.join(f'{v:.2f}' for v in p_after)}) | {np.mean(ids):.3f} "
-                         f"({', '.join(f'{v:.2f}' for v in ids)}) |")
-        trend.append(f"{target} {' → '.join(f'{d:.3f}' for d in mean_ids)}")
-    grid([tiles[:len(lams)], tiles[len(lams):]]).save(IMG / "results_lambda.png")
-    md += ["## Effect of λ (man, caucasian, 35)", "", "![lambda](img/results_lambda.png)", "",
-           f"Seeds {', '.join(map(str, seeds))}; the pictures are seed {seeds[0]}.", "",
-           "| target | λ | probability, mean (per seed) | identity distance, mean (per seed) |", "|---|---|---|---|",
-           *lines, "",
-           "λ weighs the identity term against the impression. Mean identity distance from λ = "
-           f"{lams[0]} to {lams[-1]}: {'; '.join(trend)}. Where the gain on offer is small (a type the "
-           "face already shows) a larger λ keeps the face closer; where it is large, the impression term "
-           "outweighs λ·Cs at every λ tried here and the distance falls little. With the same seed two "
-           "values of λ often give the same chain, because λ only matters where it flips an "
-           "accept/reject decision.", ""]
-
-    # 4. influence of expression
-    evaluator = FaceEvaluator(model, load_default_model(), _renderer(224))
-    md += ["## Influence of expression", "",
-           "Expressions (MakeHuman expression units, `crowdgen/face/expressions.py`) applied to faces "
-           "synthesized as friendly and as hostile; change of each type's probability:", "",
-           "| face | expression | " + " | ".join(IMPRESSION_TYPES) + " |", "|---|---|" + "---|" * len(IMPRESSION_TYPES)]
-    tiles = []
-    for impression in ("friendly", "hostile"):
-        r = synthesize(face, impression, seed=900, config=config)
-        evaluator.framing = None
-        evaluator.fix_framing(r.theta, appearance=r.appearance)
-        base = evaluator.evaluate_arrays(r.vertices, r.texture)
-        tiles.append(tile(base.image, [f"{impression}: neutral"]))
-        for name in EXPRESSIONS:
-            ev = evaluator.evaluate_arrays(r.vertices + expression_delta(model, name, face.macro), r.texture)
-            delta = ev.probabilities - base.probabilities
-            md.append(f"| {impression} | {name} | " + " | ".join(f"{d:+.2f}" for d in delta) + " |")
-            if name in ("smile", "frown"):
-                tiles.append(tile(ev.image, [f"{impression}: {name}"]))
-    grid([tiles]).save(IMG / "results_expression.png")
-    md += ["", "![expression](img/results_expression.png)", "",
-           f"Total time: {time.perf_counter() - t0:.0f} s.", ""]
+           "| targets | agreed change / level (SD) | validator change | reached | identity distance |",
+           "|---|---|---|---|---|", *lines, "",
+           f"Total time: {time.perf_counter() - t0:.0f} s ({args.jobs} processes).", ""]
     (ROOT / "docs" / "results.md").write_text("\n".join(md))
     print("wrote docs/results.md")
 

@@ -339,13 +339,19 @@ def synthesize(face, impressions, lam: float = 0.5, seed: int = 0, locked: dict[
     proposable = ~np.isin(names, sex_bound_attributes(model, gender))  # Region-Move does not propose them
     theta_start = theta.copy()  # the input with the locked attributes: what a user set stays allowed
 
-    def agreed(ev: Evaluation) -> np.ndarray:
-        return agreed_change(ev.z, eval_input.z, config.agreement_spread)[type_index]
+    others = np.array([k for k in range(len(IMPRESSION_TYPES)) if k not in type_index])
 
     def total_cost(ev: Evaluation, th: np.ndarray) -> tuple[float, dict]:
-        # each type pulls until the agreed change reaches its level, then leaves the rest to identity
-        change = agreed(ev)
-        cp = np.where(need > 0, np.clip(1.0 - change / np.maximum(need, 1e-9), 0.0, 2.0), 0.0)
+        # each type pulls until the agreed change reaches its level, then leaves the rest to identity;
+        # and it should rise more than any type that was not asked for (a friendly face that reads
+        # as humorous first was not what the user asked), by config.specificity_margin
+        all_change = agreed_change(ev.z, eval_input.z, config.agreement_spread)
+        change = all_change[type_index]
+        scale = np.maximum(need, 1e-9)
+        cp = np.where(need > 0, np.clip(1.0 - change / scale, 0.0, 2.0), 0.0)
+        if len(others) and config.specificity_margin is not None:
+            lead = all_change[others].max() + config.specificity_margin - change
+            cp = cp + np.where(need > 0, np.clip(lead / scale, 0.0, 1.0), 0.0)
         cs = similarity(ev.descriptor)
         plaus = (plausibility_penalty(th, bound, block_bound, model.n_components)
                  + sex_bound_penalty(th, theta_start, sex_bound))
