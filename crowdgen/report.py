@@ -124,6 +124,13 @@ def write_report(folder: Path, model, entries: Sequence[dict], summary: dict, *,
         lines[-1:-1] = [f"- data files: all {len(data)} usable (`crowdgen doctor` lists them)"]
     if summary.get("failures"):
         lines += ["## Failed characters", ""] + [f"- **{n}**: {m}" for n, m in summary["failures"].items()] + [""]
+    if summary.get("validator"):
+        v = summary["validator"]
+        lines += ["## Independent validator", "",
+                  "Read from renders of each character before and after by a model the search never used "
+                  "(`crowdgen impressions validate`, docs/validation.md): the target's change ranks first of the 8 "
+                  f"types in {v['share_target_first']:.0%} of {v['pairs']} targets, rose in {v['share_target_rose']:.0%}, "
+                  f"mean change {v['mean_target_change']:+.2f} validator SD.", ""]
     if summary.get("not_reached"):
         lines += ["## Characters that did not reach their level", "",
                   "`reached: false` in their `characters/*.json` and USD customData.", ""]
@@ -132,14 +139,16 @@ def write_report(folder: Path, model, entries: Sequence[dict], summary: dict, *,
     if summary.get("variety"):
         lines += ["## Variety", ""] + [f"- {v}" for v in summary["variety"]] + [""]
     lines += ["## Characters", "", sheet_note or "![contact sheet](contact_sheet.png)", "",
-              "| name | role | targets | strength | change / level (population SD) | reached | identity distance "
-              "| iterations | seconds | source |",
-              "|---|---|---|---|---|---|---|---|---|---|"]
+              "| name | role | targets | strength | change / level (population SD) | reached | validator change "
+              "(rank of 8) | identity distance | iterations | seconds | source |",
+              "|---|---|---|---|---|---|---|---|---|---|---|"]
     for e in entries:
         scores = "; ".join(_level_text(e, t) for t in e["impressions"]) or "—"
         reached = "—" if not e["impressions"] else ("yes" if e.get("reached", True) else "**no**")
+        graded = "; ".join(f"{t} {v['change']:+.2f} (#{v['rank']})" for t, v in (e.get("validator") or {}).items())
         lines.append(f"| {e['name']} | {e['role']} | {_fmt_impressions(e['impressions'])} | "
                      f"{e.get('strength', '—') if e['impressions'] else '—'} | {scores} | {reached} | "
+                     f"{graded or '—'} | "
                      f"{e['identity_distance']:.3f} | {e['iterations']} | {e['seconds']:.1f} | "
                      f"{'cache' if e['cached'] else 'computed'} |")
     lines += ["", "## Cost curves", "", "![cost curves](cost_curves.png)", ""]

@@ -33,6 +33,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
+import numpy as np
+
 from crowdgen.body import load_body_model
 from crowdgen.body.crowd import body_custom_data, character_body, standing_point
 from crowdgen.datacheck import warn_unusable
@@ -43,14 +45,16 @@ from crowdgen.face import load_face_model
 from crowdgen.face.expressions import channel_deltas
 from crowdgen.face.model import appearance_for
 from crowdgen.face.sampling import seed_from
+from crowdgen.impression import IMPRESSION_TYPES
 from crowdgen.jobs.cache import ResultCache
 from crowdgen.jobs.runner import RunReport, check_n_jobs, run_jobs
 from crowdgen.jobs.spec import CharacterResult, JobSpec, synthesis_job
 from crowdgen.jobs.variety import too_close
 from crowdgen.recipe.expand import expand, input_face
-from crowdgen.recipe.parse import validate_recipe
+from crowdgen.recipe.parse import prim_safe, validate_recipe
 from crowdgen.recipe.scenes import recipe_scene
 from crowdgen.synthesis.api import data_checks
+from crowdgen.validation import summarise, validate_records
 
 MAX_VARIETY_ROUNDS = 3
 MANIFEST = "build.json"
@@ -110,6 +114,23 @@ def recipe_specs(recipe, max_iterations: int | None = None, *, allow_outside: bo
     return [_spec(j, model, max_iterations) for j in expand(recipe, recipe_scene(recipe, allow_outside=allow_outside))]
 
 
+def _grade(staging: Path, entries: list[dict]) -> dict | None:
+    """The independent validator's reading of the characters with targets (re-rendered from their
+    records): per entry ``validator`` (target → change in validator SD, rank among the 8 types), and
+    the summary that build.json and report.md carry. None when no character has a target (or none
+    records the face it started from, as the preview job's stand-ins do not)."""
+    targeted = [e for e in entries if e["impressions"] and e["gradable"]]
+    if not targeted:
+        return None
+    paths = [staging / "characters" / f"{prim_safe(e['name'])}.json" for e in targeted]
+    graded = validate_records(paths)
+    for e, g in zip(targeted, graded):
+        e["validator"] = {t: {"change": round(g["target_change"][t], 3), "rank": g["target_rank"][t]}
+                          for t in g["target_rank"]}
+    changes = np.array([[g["change"][t] for t in IMPRESSION_TYPES] for g in graded])
+    return summarise(changes, [list(g["target_rank"]) for g in graded])
+
+
 def _character_record(job, spec: JobSpec, result: CharacterResult) -> dict:
     return {"format": "crowdgen.character/1", "name": job.name, "group": job.group, "index": job.index,
             "role": job.role, "seed": spec.seed, "impressions": dict(job.impressions), "lambda": job.lam,
@@ -124,7 +145,7 @@ def _character_record(job, spec: JobSpec, result: CharacterResult) -> dict:
 
 #: code an output file depends on beyond the characters' job keys (which cover the synthesis,
 #: render, impression code, the face model and the shipped data)
-_EXPORT_CODE = ("export", "body", "recipe", "face", "jobs/build.py", "report.py")
+_EXPORT_CODE = ("export", "body", "recipe", "face", "jobs/build.py", "report.py", "validation")
 
 
 def build_key(jobs, specs: dict, template, recipe, options: "BuildOptions", job_fn: Callable) -> str:
@@ -331,6 +352,7 @@ def _build_into(folder: OutputDir, recipe, template, jobs, o: BuildOptions, t0: 
                             "texture": res.texture, "worker": res.worker, "front": res.front,
                             "cached": any(j.name in r.cached for r in reports),
                             "levels": res.outcome.get("levels", {}), "reached": res.reached,
+                            "gradable": res.theta_input is not None,
                             "strength": res.outcome.get("strength", {}).get("label", str(spec.strength))})
         stage_info = {"recipe": recipe.name, "scene": template.name, "mode": o.usd_mode}
         written = write_scene_usd(characters, staging, template=template, fmt=o.fmt, mode=o.usd_mode, model=model,
@@ -355,6 +377,7 @@ def _build_into(folder: OutputDir, recipe, template, jobs, o: BuildOptions, t0: 
         if o.report:
             from crowdgen.report import write_report
 
+            summary["validator"] = _grade(staging, entries)
             write_report(staging, model, entries, summary)
         summary["seconds"] = time.perf_counter() - t0
         manifest = {"format": "crowdgen.build/1", **summary, "build_key": key,
