@@ -236,3 +236,38 @@ def test_poses_from_the_rig_frames(model, body_model):
     assert abs(arm[1]) < 0.1 * np.linalg.norm(arm)  # horizontal within ~6°
     assert world["t-pose"]["hand_l"][0] > 0.6 and world["t-pose"]["hand_r"][0] < -0.6
     assert world["idle"]["hand_l"][1] < world["rest"]["hand_l"][1]  # relaxed arms hang lower
+
+
+def test_resting_expression_travels_as_blend_shapes_and_morph_targets(model, character, tmp_path):
+    # the expression stays apart from the identity: UsdSkel BlendShapes weighted on the animation,
+    # glTF morph targets weighted on the mesh; both validators accept the files
+    from pxr import Usd, UsdSkel
+
+    from crowdgen.export import validate_glb
+    from crowdgen.face.expressions import channel_deltas
+
+    weights = {"smile": 0.7, "brows-down": 0.4}
+    body = character["body"].with_expression(weights, channel_deltas(model, weights, character["face"].macro))
+    assert character["body"].without_head().expression == () and body.without_head().expression == ()
+    skin = body.expression_targets("skin")
+    assert skin.shape == (2, len(body.parts[0].positions), 3) and np.abs(skin).max() > 1e-4
+    garment = next(p.name for p in body.parts if p.name not in ("skin", "eyes", "teeth", "hair"))
+    assert np.abs(body.expression_targets(garment)).max() == 0.0  # clothes stay where they are
+
+    path = write_character_usd(tmp_path / "body.usda", body)
+    assert validation_errors(path) == []
+    stage = Usd.Stage.Open(str(path))
+    binding = UsdSkel.BindingAPI(stage.GetPrimAtPath("/Character/skin"))
+    assert list(binding.GetBlendShapesAttr().Get()) == ["expr_smile", "expr_brows_down"]
+    anim = next(UsdSkel.Animation(p) for p in stage.Traverse() if p.IsA(UsdSkel.Animation))
+    assert dict(zip(anim.GetBlendShapesAttr().Get(), anim.GetBlendShapeWeightsAttr().Get())) == pytest.approx(
+        {"expr_smile": 0.7, "expr_brows_down": 0.4})
+
+    glb = write_body_glb(body, tmp_path / "body.glb", name_prefix="char")
+    doc, accessor = read_glb(glb.read_bytes())
+    mesh = next(m for m in doc["meshes"] if m["name"] == "char_skin")
+    assert mesh["extras"]["targetNames"] == ["smile", "brows-down"] and mesh["weights"] == [0.7, 0.4]
+    np.testing.assert_allclose(accessor(mesh["primitives"][0]["targets"][0]["POSITION"]), skin[0], atol=1e-6)
+    if validator_available():
+        report = validate_glb(glb)
+        assert report["numErrors"] == 0, report["messages"][:5]

@@ -385,7 +385,9 @@ class Body:
         return replace(self, parts=pick(self.parts, cut),
                        sources=pick(self.sources, frozen_array(self.sources[i][used])),
                        joints=pick(self.joints, frozen_array(self.joints[i][used])),
-                       weights=pick(self.weights, frozen_array(self.weights[i][used])))
+                       weights=pick(self.weights, frozen_array(self.weights[i][used])),
+                       # the shared head mesh carries the face; the expression is not on this body
+                       expression=(), expression_offsets=None)
 
     def posed_parts(self) -> list[MeshPart]:
         """The parts deformed into the skeleton's pose (linear blend skinning)."""

@@ -133,6 +133,12 @@ def write_body_usd(stage, prim_path: str, body, material_paths: Mapping[str, str
     names = prim_names(name)
     names["skel"] = skel_name or names["skel"]
     root = UsdSkel.Root.Define(stage, prim_path)
+    # the resting expression: one BlendShape per channel on the head parts, weights on the animation
+    expression = [(expression_shape_name(n), w) for n, w in body.expression]
+    if expression:
+        shape_names, shape_weights = blend_shapes or ([], np.zeros(0))
+        blend_shapes = (list(shape_names) + [n for n, _ in expression],
+                        np.concatenate([np.asarray(shape_weights, dtype=np.float64), [w for _, w in expression]]))
     skel = write_skeleton(stage, prim_path, body, skel_name=names["skel"], anim_name=names["anim"],
                           blend_shapes=blend_shapes, time_samples=time_samples)
     for part, joints, weights in zip(body.parts, body.joints, body.weights):
@@ -158,6 +164,8 @@ def write_body_usd(stage, prim_path: str, body, material_paths: Mapping[str, str
         binding.CreateJointIndicesPrimvar(False, k).Set(Vt.IntArray.FromNumpy(joints.astype(np.int32).ravel()))
         binding.CreateJointWeightsPrimvar(False, k).Set(Vt.FloatArray.FromNumpy(weights.astype(np.float32).ravel()))
         binding.CreateGeomBindTransformAttr(Gf.Matrix4d(1.0))
+        if expression:
+            _expression_shapes(stage, mesh, binding, body.expression_targets(name), [n for n, _ in expression])
         if name in material_paths:
             material = UsdShade.Material(stage.GetPrimAtPath(material_paths[name]))
             if not material:
@@ -177,6 +185,30 @@ def posed_bounds(body) -> tuple[np.ndarray, np.ndarray]:
     parts = body.posed_parts() if body.params.pose != "rest" else body.parts
     points = np.concatenate([p.positions for p in parts])
     return points.min(axis=0), points.max(axis=0)
+
+
+def expression_shape_name(channel: str) -> str:
+    """The BlendShape prim / token name of a resting-expression channel (``expr_brows_down``)."""
+    return "expr_" + channel.replace("-", "_")
+
+
+def _expression_shapes(stage, mesh, binding, targets: np.ndarray, names: list[str]) -> None:
+    """BlendShapes under ``mesh`` for the channels that move any of its points (sparse offsets)."""
+    from pxr import UsdSkel, Vt
+
+    used, paths = [], []
+    for shape_name, offsets in zip(names, targets):
+        hit = np.flatnonzero(np.abs(offsets).max(axis=1) > 0)
+        if not len(hit):
+            continue
+        shape = UsdSkel.BlendShape.Define(stage, f"{mesh.GetPath()}/{shape_name}")
+        shape.CreateOffsetsAttr(Vt.Vec3fArray.FromNumpy(offsets[hit].astype(np.float32)))
+        shape.CreatePointIndicesAttr(Vt.IntArray.FromNumpy(hit.astype(np.int32)))
+        used.append(shape_name)
+        paths.append(shape.GetPath())
+    if used:
+        binding.CreateBlendShapesAttr(used)
+        binding.CreateBlendShapeTargetsRel().SetTargets(paths)
 
 
 def write_blend_shapes(stage, prim_path: str, body, shapes) -> list[str]:
