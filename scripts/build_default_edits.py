@@ -22,7 +22,8 @@ import numpy as np
 from crowdgen.face import Face, Macro, load_face_model
 from crowdgen.face.model import appearance_for
 from crowdgen.face.signature import require_model_id
-from crowdgen.impression import IMPRESSION_TYPES, load_default_model
+from crowdgen.impression import IMPRESSION_TYPES
+from crowdgen.impression.ensemble import load_ensemble
 from crowdgen.synthesis.api import _renderer, face_theta
 from crowdgen.synthesis.edits import DEFAULT_EDITS, EditRecord, header, write_edits
 from crowdgen.synthesis.evaluator import FaceEvaluator
@@ -41,7 +42,8 @@ TOP_K = 6
 def main() -> None:
     t0 = time.perf_counter()
     model = load_face_model()
-    evaluator = FaceEvaluator(model, load_default_model(), _renderer(224))
+    # one front view with the projected landmarks: the reading these edits were first measured with
+    evaluator = FaceEvaluator(model, load_ensemble(), _renderer(224), views=1, landmarks="mesh")
     names = model.attribute_names
     records = []
     for b, macro in enumerate(BASES):

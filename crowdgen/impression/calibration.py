@@ -10,8 +10,9 @@ of 200 random CG faces (the same seeds as the similarity reference):
     p_cg = sigmoid(1.702 · (s − median_cg) / scale_cg)
 
 0.5 means "as hostile-looking as a typical crowdgen face". The optimiser's
-``Cp`` uses ``p_cg``; results report both (``scores_*`` is CG-relative,
-``scores_photo_*`` photo-relative).
+results report both (``scores_*`` is CG-relative, ``scores_photo_*`` photo-relative). The
+optimizer's cost no longer uses ``p_cg`` (it saturated after edits no one could see): it follows
+levels in SDs of the photographed population (:mod:`crowdgen.impression.ensemble`).
 """
 from __future__ import annotations
 
@@ -58,7 +59,7 @@ def load_calibration(path: str | None = None) -> CGCalibration:
 
 
 CALIBRATION_FIX = "python scripts/build_cg_calibration.py"
-CALIBRATION_EFFECT = "CG-relative scores (the optimizer's Cp) are centred on another face model's population"
+CALIBRATION_EFFECT = "CG-relative scores (scores_* in results) are centred on another face model's population"
 
 
 def check_calibration(model, path: str | None = None) -> DataCheck:
