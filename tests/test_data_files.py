@@ -41,7 +41,7 @@ def test_every_shipped_file_is_usable(model):
 
     checks = data_checks(model)
     assert {c.name for c in checks} == {"landmarks", "CG score calibration", "similarity reference",
-                                        "impression priors", "default edits"}
+                                        "impression priors", "default edits", "impression sensitivity"}
     assert [c.message() for c in checks if not c.ok] == []
 
 
@@ -161,3 +161,14 @@ def test_unreadable_data_files_are_reported_not_raised(model, tmp_path):
     assert not check.ok and "not UTF-8 text" in check.problem and str(binary) in check.message()
     missing = check_calibration(model, str(tmp_path / "none.json"))
     assert not missing.ok and "cannot read the CG score calibration" in missing.problem
+
+
+def test_a_sensitivity_file_of_another_face_model_is_reported_not_used(model, tmp_path):
+    from crowdgen.checked_npz import save_checked_npz
+    from crowdgen.synthesis import sensitivity as sens
+
+    arrays, meta = load_checked_npz(sens.SENSITIVITY_PATH, sens.FORMAT)
+    path = save_checked_npz(tmp_path / "sensitivity.npz", arrays, dict(meta, face_model="hm08-v0-000000-deadbeef"))
+    check = sens.check_sensitivity(model, str(path))
+    assert not check.ok and "hm08-v0-000000-deadbeef" in check.problem
+    assert "build_impression_sensitivity.py" in check.fix and "Region-Move" in check.effect
