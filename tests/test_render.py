@@ -93,3 +93,37 @@ def test_repeated_renders_reuse_compiled_shaders_and_gl_storage(renderer, face_a
         renderer.render(vertices + 1e-3 * k, texture)
     assert len(cache) == size
     assert len(contextdata.storedPointers) + len(contextdata.storedWeakPointers) == storages
+
+
+_RENDER_HASH = """
+import hashlib, json
+import numpy as np
+from crowdgen.face import Face, load_face_model
+from crowdgen.face.expressions import expression_delta
+from crowdgen.face.model import appearance_for
+from crowdgen.render import FaceRenderer, frame_face
+model = load_face_model()
+d = json.load(open(%r))
+face = Face.from_dict(d["face"])
+v0, t0 = model.decode(np.array(d["theta_input"]))
+v, t = model.decode(np.array(d["theta"]))
+framing = frame_face(model, v0, texture=t0, appearance=appearance_for(face))
+image = FaceRenderer(model, 256).render(v + expression_delta(model, d["expression"], face.macro), t, framing=framing)
+print(hashlib.sha256(image.image.tobytes()).hexdigest())
+"""
+
+
+def test_renders_are_identical_from_process_to_process():
+    # pyrender draws its meshes in the order of a set (object addresses): on this face (an office
+    # build's silly man, eyelids closed onto the eyeballs) one pixel came out differently in about a
+    # third of the processes, moving a detected landmark and so a score. The opaque parts are now one
+    # mesh drawn in list order. (A probabilistic check: with the old order 4 processes agree by
+    # chance about 1 time in 5.)
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    code = _RENDER_HASH % str(Path(__file__).parent / "data" / "depth_tie_face.json")
+    procs = [subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True) for _ in range(4)]
+    digests = {p.communicate(timeout=300)[0].strip() for p in procs}
+    assert all(p.returncode == 0 for p in procs) and len(digests) == 1, digests

@@ -207,7 +207,12 @@ class FaceRenderer:
             if meshes is None:
                 irradiance = shade(normals, sh)
                 if prepared is not None:
-                    meshes = [pyrender.Mesh([p]) for p in self._realistic_primitives(prepared, normals, irradiance, sh)]
+                    # the opaque parts in one mesh, drawn in list order: pyrender draws its meshes in the
+                    # order of a set (object addresses), so where two surfaces tie in depth (an eyelid
+                    # closed onto the eyeball) the pixel would differ from process to process
+                    prims = self._realistic_primitives(prepared, normals, irradiance, sh)
+                    meshes = [pyrender.Mesh([p for p in prims if not p.is_transparent])]
+                    meshes += [pyrender.Mesh([p]) for p in prims if p.is_transparent]
                 else:
                     skin_mat = pyrender.MetallicRoughnessMaterial(baseColorTexture=albedo_tex,
                                                                   baseColorFactor=(1.0, 1.0, 1.0, 1.0))
