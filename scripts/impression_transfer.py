@@ -44,6 +44,7 @@ if str(ROOT) not in sys.path and not any("crowdgen" in p for p in sys.path[:1]):
 from crowdgen.face import Face, Macro, load_face_model  # noqa: E402
 from crowdgen.impression import IMPRESSION_TYPES, extract_features, load_default_model  # noqa: E402
 from crowdgen.impression.calibration import load_calibration  # noqa: E402
+from crowdgen.impression.ensemble import load_ensemble  # noqa: E402
 from crowdgen.render import FaceRenderer, frame_face  # noqa: E402
 from crowdgen.synthesis.evaluator import jittered_light  # noqa: E402
 
@@ -60,6 +61,18 @@ MIXES = {"African mix": (0.7, 0.15, 0.15), "Asian mix": (0.15, 0.7, 0.15), "Euro
 BASE_AGE = 0.6  # 38 years
 AGE_SWEEP = (0.4, 0.5, 0.6, 0.7, 0.8, 0.9)  # 20, 25, 38, 51, 64, 77 years
 JITTER = 4  # renders per jitter-averaged evaluation
+#: The jitter pattern this acceptance was measured with: (dx, dy) camera shifts in pixels, the key
+#: light turned (degrees about the vertical and horizontal axes) and its intensity factor.
+JITTER_PATTERN = (
+    (0.0, 0.0, 0.0, 0.0, 1.00),
+    (1.0, -0.5, 4.0, 0.0, 0.97),
+    (-0.5, 1.5, -4.0, 3.0, 1.03),
+    (-1.5, -1.0, 0.0, -3.0, 1.00),
+    (0.5, 2.0, 3.0, -2.0, 0.98),
+    (2.0, 0.5, -3.0, 2.0, 1.02),
+    (-2.0, 0.0, 2.0, 4.0, 0.99),
+    (0.0, -2.0, -2.0, -4.0, 1.01),
+)
 NUISANCE_DRAWS = 5
 
 #: Edits with the impressions a person would expect them to raise (+) or lower (−).
@@ -122,10 +135,6 @@ class Probe:
         self.cal = load_calibration()
         self.renderer = FaceRenderer(self.model, resolution)
         self.res = resolution
-        try:
-            from crowdgen.synthesis.evaluator import JITTER_PATTERN  # noqa: PLC0415
-        except ImportError:
-            JITTER_PATTERN = ((0.0, 0.0, 0.0, 0.0, 1.0),)
         self.pattern = JITTER_PATTERN
         self.renders = 0
         self.render_s = 0.0
@@ -508,7 +517,7 @@ def timing() -> dict:
     from crowdgen.face.model import appearance_for  # noqa: PLC0415
     from crowdgen.synthesis.evaluator import FaceEvaluator  # noqa: PLC0415
 
-    model, imp = load_face_model(), load_default_model()
+    model = load_face_model()
     face = Face(Macro(gender=0.0, age=BASE_AGE), hair="long")
     v, t = model.geometry(face), model.texture(face)
     out = {}
@@ -526,7 +535,8 @@ def timing() -> dict:
     out["features_ms"] = 100 * (time.perf_counter() - t0)
     with FaceRenderer(model, 224) as r:
         for k, key in ((1, "eval_single_ms"), (JITTER, "eval_jitter_ms")):
-            ev = FaceEvaluator(model, imp, r, frame_face(model, v, appearance=appearance_for(face)), jitter=k)
+            ev = FaceEvaluator(model, load_ensemble(), r, frame_face(model, v, appearance=appearance_for(face)),
+                               views=k)
             ev.evaluate_arrays(v, t)
             t0 = time.perf_counter()
             for _ in range(5):
