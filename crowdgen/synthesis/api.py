@@ -1,11 +1,13 @@
-"""``synthesize``: edit a face until it gives the chosen impressions.
+"""``synthesize``: edit a face until it gives the chosen impressions, at the strength asked for.
 
-``C(θ) = Σ_k w_k · Cp(I_θ, P_k) + λ · Cs(I_θ, I_input) + μ · plausibility(θ)``
+``C(θ, e) = Σ_k w_k · Cp_k + λ · Cs(I, I_input) + μ · plausibility(θ)``
 
-with normalised weights (Σ w_k = 1), ``Cp = 1 − p_k`` from the impression
-classifier on the rendered frontal image, ``Cs`` the normalised identity
-distance to the input face's render, and a penalty that keeps θ inside the
-sampled population (μ = ``config.plausibility_weight``; 0 gives the paper's cost).
+with normalised weights (Σ w_k = 1) and ``Cp_k = clip(1 − Δ_k / L_k, 0, 2)`` plus a hinge while a
+type not asked for rose nearly as much: Δ_k the change of type k that the scoring ensemble agrees
+on (several views, landmarks detected on the renders; population SD units), L_k the level the
+strength asks of it. ``Cs`` is the normalised identity distance to the input face's render and the
+penalty keeps θ inside the sampled population (μ = ``config.plausibility_weight``). ``e`` is the
+resting expression, kept apart from θ. See docs/optimizer.md.
 """
 from __future__ import annotations
 
