@@ -156,9 +156,9 @@ def cmd_face_synth(args) -> int:
                         strength=strength, expression=args.expression, progress=progress)
     for path in write_synthesis_outputs(result, args.out, force=args.force):
         print(path)
-    before = {t: round(result.scores_before[t], 3) for t in weights}
-    after = {t: round(result.scores_after[t], 3) for t in weights}
-    print(f"[synth] {result.iterations} iterations, {result.seconds:.1f} s; scores {before} → {after}; "
+    before, after = result.details["levels_before"], result.details["levels_after"]
+    levels = ", ".join(f"{t} {before[t]:+.2f} → {after[t]:+.2f}" for t in weights)
+    print(f"[synth] {result.iterations} iterations, {result.seconds:.1f} s; level (population SD) {levels}; "
           f"identity distance {result.identity_distance:.3f}", file=sys.stderr)
     print(f"[synth] {reached_line(result.details)}", file=sys.stderr)
     if not result.reached:
@@ -166,7 +166,7 @@ def cmd_face_synth(args) -> int:
               "--max-iterations, a smaller --lambda or a lower --strength", file=sys.stderr)
     if result.details.get("unchanged"):
         print("crowdgen: warning: no edit lowered the cost: the result is the input face, unchanged "
-              f"(its {'+'.join(weights)} score stays {', '.join(str(v) for v in after.values())}); "
+              f"(its {'+'.join(weights)} level stays {', '.join(f'{after[t]:+.2f}' for t in weights)} SD); "
               "try another --seed, a larger --max-iterations or a smaller --lambda", file=sys.stderr)
     moves = result.details["moves"]
     print(f"[synth] priors: {result.details['priors']}; proposals: {moves['region']} Region-Move, "
