@@ -93,8 +93,11 @@ def _shape(dlib, points: np.ndarray, rect=None):
     return dlib.full_object_detection(rect if rect is not None else _rect(dlib, points), parts)
 
 
-def _rect_from_five(dlib, five: np.ndarray):
-    """Approximate HOG-detector box from 5 points (template measured on OMI faces)."""
+def detector_box(five: np.ndarray):
+    """The box dlib's HOG detector draws around a face with these 5 points (dlib order): the
+    template measured on OMI photos, so the 68-point predictor starts where it was trained to."""
+    import dlib  # noqa: PLC0415
+
     eye_r, eye_l = five[2:4].mean(0), five[0:2].mean(0)
     mid, iod = 0.5 * (eye_r + eye_l), max(float(np.linalg.norm(eye_l - eye_r)), 1.0)
     return dlib.rectangle(int(mid[0] - 1.25 * iod), int(mid[1] - 0.72 * iod),
@@ -103,6 +106,19 @@ def _rect_from_five(dlib, five: np.ndarray):
 
 def _parts(shape) -> np.ndarray:
     return np.array([[p.x, p.y] for p in shape.parts()], dtype=np.float64)
+
+
+def landmarks_from_five(image: np.ndarray, five: np.ndarray) -> np.ndarray:
+    """(68, 2) landmarks the 68-point predictor finds on ``image`` from the :func:`detector_box` of ``five``."""
+    return _parts(dlib_models.shape_predictor_68()(np.ascontiguousarray(image), detector_box(five)))
+
+
+def face_chip(image: np.ndarray, five: np.ndarray) -> np.ndarray:
+    """dlib's aligned 150 px face chip (padding 0.25) of the face with these 5 points: the descriptor's input."""
+    import dlib  # noqa: PLC0415
+
+    shape = _shape(dlib, np.asarray(five, dtype=np.float64))
+    return dlib.get_face_chip(np.ascontiguousarray(image), shape, size=150, padding=0.25)
 
 
 def _detect(dlib, img: np.ndarray, path: str | None):
@@ -115,10 +131,7 @@ def _detect(dlib, img: np.ndarray, path: str | None):
 
 def descriptor_from_five(img: np.ndarray, five: np.ndarray) -> np.ndarray:
     """128-D descriptor of the face whose 5 points (dlib order) are given."""
-    import dlib  # noqa: PLC0415
-
-    shape = _shape(dlib, np.asarray(five, dtype=np.float64))
-    chip = dlib.get_face_chip(img, shape, size=150, padding=0.25)
+    chip = face_chip(img, five)
     # the torch port of dlib's network: same weights, same output to < 1e-6, ~13× faster;
     # imported here, so that importing this module does not load torch (~1 s)
     from crowdgen.impression.dlib_torch import descriptors  # noqa: PLC0415
@@ -149,7 +162,7 @@ def extract_features(image_rgb_uint8: np.ndarray, landmarks68: np.ndarray | None
             five = np.asarray(landmarks5, dtype=np.float64)
             if five.shape != (5, 2) or not np.isfinite(five).all():
                 raise ImageError(f"landmarks5 must be finite with shape (5, 2), got {five.shape}", where=path)
-            rect = _rect_from_five(dlib, five)
+            rect = detector_box(five)
         else:
             rect = _detect(dlib, img, path)
         lm68 = _parts(dlib_models.shape_predictor_68()(img, rect))

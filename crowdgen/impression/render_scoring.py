@@ -21,7 +21,7 @@ import numpy as np
 
 from crowdgen.errors import AssetError, ImageError, ValueRangeError
 from crowdgen.face.landmarks import FIVE_FROM_68
-from crowdgen.impression.features import FaceFeatures, extract_features
+from crowdgen.impression.features import FaceFeatures, extract_features, face_chip
 from crowdgen.impression.geometry import geometry_features
 
 LANDMARK_SOURCES = ("mesh", "calibrated", "detector")
@@ -122,22 +122,15 @@ class RenderScorer:
         """Features of renders from their projected landmarks: chips aligned one by one,
         then one batched descriptor pass (the torch port of dlib's network) and vectorised
         geometry.  Same numbers as :func:`extract_features` with ``landmarks68``."""
-        import dlib  # noqa: PLC0415
-
         from crowdgen.impression.dlib_torch import descriptors  # noqa: PLC0415
 
         if not renders:
             return []
-        chips, rects = [], []
         lms = np.stack([np.asarray(r.landmarks if landmarks is None else landmarks[i], dtype=np.float64)
                         for i, r in enumerate(renders)])
-        for res, lm in zip(renders, lms):
-            pts = dlib.points([dlib.point(int(round(x)), int(round(y))) for x, y in lm[list(FIVE_FROM_68)]])
-            lo, hi = np.floor(lm.min(0)), np.ceil(lm.max(0))
-            rect = dlib.rectangle(int(lo[0]), int(lo[1]), int(hi[0]), int(hi[1]))
-            shape = dlib.full_object_detection(rect, pts)
-            chips.append(dlib.get_face_chip(np.ascontiguousarray(res.image), shape, size=150, padding=0.25))
-            rects.append((rect.left(), rect.top(), rect.right(), rect.bottom()))
+        chips = [face_chip(res.image, lm[list(FIVE_FROM_68)]) for res, lm in zip(renders, lms)]
+        lo, hi = np.floor(lms.min(axis=1)).astype(int), np.ceil(lms.max(axis=1)).astype(int)
+        rects = [(int(a[0]), int(a[1]), int(b[0]), int(b[1])) for a, b in zip(lo, hi)]
         desc = descriptors(np.stack(chips))
         geo = geometry_features(lms)
         return [FaceFeatures(desc[i], lms[i], geo[i], rects[i]) for i in range(len(renders))]

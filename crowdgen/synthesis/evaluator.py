@@ -23,16 +23,15 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 
-import dlib
 import numpy as np
 
 from crowdgen.face.landmarks import FIVE_FROM_68
 from crowdgen.face.model import FaceModel
-from crowdgen.impression import IMPRESSION_TYPES, dlib_models
+from crowdgen.impression import IMPRESSION_TYPES
 from crowdgen.impression.calibration import load_calibration
 from crowdgen.impression.dlib_torch import descriptors
 from crowdgen.impression.ensemble import ScoreEnsemble
-from crowdgen.impression.features import FaceFeatures
+from crowdgen.impression.features import FaceFeatures, face_chip, landmarks_from_five
 from crowdgen.impression.geometry import geometry_features
 from crowdgen.render import FaceRenderer, Framing, frame_face
 
@@ -60,28 +59,6 @@ def jittered_light(sh: np.ndarray, yaw_deg: float, pitch_deg: float, gain: float
         y, z = y * np.cos(b) + z * np.sin(b), -y * np.sin(b) + z * np.cos(b)
         out[c, 1:4] = (y, z, x)
     return out * gain
-
-
-def detector_box(five: np.ndarray) -> dlib.rectangle:
-    """The box dlib's HOG detector draws around a face with these 5 points (dlib order): the
-    template measured on OMI photos, so the 68-point predictor starts where it was trained to."""
-    eye_r, eye_l = five[2:4].mean(0), five[0:2].mean(0)
-    mid, iod = 0.5 * (eye_r + eye_l), max(float(np.linalg.norm(eye_l - eye_r)), 1.0)
-    return dlib.rectangle(int(mid[0] - 1.25 * iod), int(mid[1] - 0.72 * iod),
-                          int(mid[0] + 1.25 * iod), int(mid[1] + 1.80 * iod))
-
-
-def detected_landmarks(image: np.ndarray, landmarks5: np.ndarray) -> np.ndarray:
-    """(68, 2) landmarks the 68-point predictor finds on ``image`` from the box of ``landmarks5``."""
-    shape = dlib_models.shape_predictor_68()(np.ascontiguousarray(image), detector_box(landmarks5))
-    return np.array([[p.x, p.y] for p in shape.parts()], dtype=np.float64)
-
-
-def _chip(image: np.ndarray, five: np.ndarray) -> np.ndarray:
-    pts = dlib.points([dlib.point(int(round(x)), int(round(y))) for x, y in five])
-    lo, hi = np.floor(five.min(0)), np.ceil(five.max(0))
-    shape = dlib.full_object_detection(dlib.rectangle(int(lo[0]), int(lo[1]), int(hi[0]), int(hi[1])), pts)
-    return dlib.get_face_chip(np.ascontiguousarray(image), shape, size=150, padding=0.25)
 
 
 @dataclass
@@ -158,24 +135,24 @@ class FaceEvaluator:
         return self.renderer.render_many(vertices, texture, shots, framing=self.framing)
 
     def features(self, vertices: np.ndarray, texture: np.ndarray) -> tuple[FaceFeatures, object, np.ndarray]:
-        """(features averaged over the views, the front render, its 68 landmarks as read)."""
+        """(features averaged over the views, with the front view's 68 landmarks as read; the front
+        render; the front view's descriptor, which identity is measured on)."""
         t0 = time.perf_counter()
         results = self.renders(vertices, texture)
         t1 = time.perf_counter()
         self.timings.render += t1 - t0
         if self.landmarks == "detected":
-            lms = [detected_landmarks(r.image, r.landmarks5) for r in results]
+            lms = [landmarks_from_five(r.image, r.landmarks5) for r in results]
         else:
             lms = [np.asarray(r.landmarks, dtype=np.float64) for r in results]
-        chips = [_chip(r.image, lm[list(FIVE_FROM_68)]) for r, lm in zip(results, lms)]
+        chips = [face_chip(r.image, lm[list(FIVE_FROM_68)]) for r, lm in zip(results, lms)]
         desc = descriptors(np.stack(chips))
         geometry = geometry_features(np.stack(lms)).mean(axis=0)
         front = lms[0]
         lo, hi = np.floor(front.min(0)), np.ceil(front.max(0))
         feats = FaceFeatures(desc.mean(axis=0), front, geometry, (int(lo[0]), int(lo[1]), int(hi[0]), int(hi[1])))
-        self._front_descriptor = desc[0]
         self.timings.descriptor += time.perf_counter() - t1
-        return feats, results[0], front
+        return feats, results[0], desc[0]
 
     def decode(self, theta: np.ndarray, changed_regions=None) -> tuple[np.ndarray, np.ndarray]:
         """Vertices and texture of θ, reusing the last texture when only some regions changed."""
@@ -195,7 +172,7 @@ class FaceEvaluator:
     def evaluate_arrays(self, vertices: np.ndarray, texture: np.ndarray) -> Evaluation:
         if self.framing is None:
             self.framing = frame_face(self.model, vertices, texture=texture)
-        feats, res, landmarks = self.features(vertices, texture)
+        feats, res, front_descriptor = self.features(vertices, texture)
         t1 = time.perf_counter()
         main = self.ensemble.models[0]
         z = self.ensemble.z(feats)
@@ -205,5 +182,5 @@ class FaceEvaluator:
         predicted = main.predict_attributes(feats)
         self.timings.features += time.perf_counter() - t1
         self.timings.evaluations += 1
-        return Evaluation(z, probs, photo, self._front_descriptor, {k: float(v) for k, v in predicted.items()},
-                          res.image, landmarks)
+        return Evaluation(z, probs, photo, front_descriptor, {k: float(v) for k, v in predicted.items()},
+                          res.image, feats.landmarks68)
