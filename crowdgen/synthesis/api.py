@@ -253,14 +253,20 @@ class _State:
 VERIFY_SHIFTS = ((0.0, 0.0), (0.5, -0.5), (-0.5, 0.5))
 
 
-def _verified_change(evaluator: FaceEvaluator, before, after, type_index: np.ndarray, spread: float) -> np.ndarray:
-    """The agreed change of the target types, averaged over renders with :data:`VERIFY_SHIFTS`."""
+def _verified_change(evaluator: FaceEvaluator, before: Evaluation, after: Evaluation, arrays_before, arrays_after,
+                     type_index: np.ndarray, spread: float) -> np.ndarray:
+    """The agreed change of the target types, averaged over renders with :data:`VERIFY_SHIFTS`;
+    ``before`` and ``after`` are the evaluations of the unshifted renders, ``arrays_*`` their
+    (vertices, texture) for the shifted ones."""
     framing = evaluator.framing
     changes = []
     try:
         for dx, dy in VERIFY_SHIFTS:
-            evaluator.framing = framing.shifted(dx, dy, evaluator.renderer.resolution) if (dx or dy) else framing
-            z0, z1 = evaluator.evaluate_arrays(*before).z, evaluator.evaluate_arrays(*after).z
+            if dx or dy:
+                evaluator.framing = framing.shifted(dx, dy, evaluator.renderer.resolution)
+                z0, z1 = evaluator.evaluate_arrays(*arrays_before).z, evaluator.evaluate_arrays(*arrays_after).z
+            else:
+                z0, z1 = before.z, after.z
             changes.append(agreed_change(z1, z0, spread)[type_index])
     finally:
         evaluator.framing = framing
@@ -370,8 +376,11 @@ def synthesize(face, impressions, lam: float = 0.5, seed: int = 0, locked: dict[
         guide=_guide(model, weights),
     )
     expression0 = np.zeros(len(expr_deltas))
-    v0, t0 = evaluator.decode(theta)
-    first = evaluator.evaluate_arrays(with_expression(v0, expression0), t0)
+    if locked:
+        v0, t0 = evaluator.decode(theta)
+        first = evaluator.evaluate_arrays(with_expression(v0, expression0), t0)
+    else:  # the chain starts at the input itself
+        t0, first = t_in, eval_input
     cost0, parts0 = total_cost(first, theta)
     best = _State(cost0, theta, betas, expression0, first, t0, parts0)
     trace: list[float] = []
@@ -386,6 +395,7 @@ def synthesize(face, impressions, lam: float = 0.5, seed: int = 0, locked: dict[
         budget = config.max_iterations if round_index == 0 else max(1, config.max_iterations // 2)
         state = best
         evaluator.accept(state.texture)
+        round_config = replace(config, max_iterations=budget)
         n = 0
         for n in range(budget):
             ts = time.perf_counter()
@@ -405,7 +415,7 @@ def synthesize(face, impressions, lam: float = 0.5, seed: int = 0, locked: dict[
             trace.append(state.cost)
             if progress:
                 progress(iterations + n, state.cost)
-            if should_stop(trace[len(trace) - n - 1:], n, replace(config, max_iterations=budget)):
+            if should_stop(trace[len(trace) - n - 1:], n, round_config):
                 break
         iterations += n + 1
         rounds.append({"iterations": n + 1, "best_cost": round(best.cost, 6)})
@@ -415,7 +425,8 @@ def synthesize(face, impressions, lam: float = 0.5, seed: int = 0, locked: dict[
     renders = {"front": best.evaluation.image, "input_front": eval_input.image}
     renders["three_quarter"] = evaluator.renderer.render(shown, best.texture, view="three_quarter",
                                                          framing=evaluator.framing).image
-    change = _verified_change(evaluator, (v_in, t_in), (shown, best.texture), type_index, config.agreement_spread)
+    change = _verified_change(evaluator, eval_input, best.evaluation, (v_in, t_in), (shown, best.texture), type_index,
+                              config.agreement_spread)
     levels = {t: {"needed": round(float(need[k]), 4), "change": round(float(change[k]), 4),
                   "change_in_search": round(float(best.parts["change"][k]), 4),
                   "reached": bool(change[k] >= need[k] - REACHED_TOLERANCE)} for k, t in enumerate(weights)}
