@@ -28,7 +28,7 @@ from crowdgen.impression import IMPRESSION_TYPES  # noqa: E402
 from crowdgen.render import frame_face  # noqa: E402
 from crowdgen.synthesis import SynthesisConfig, synthesize  # noqa: E402
 from crowdgen.validation import load_validator  # noqa: E402
-from crowdgen.validation.records import RESOLUTION, ranks  # noqa: E402
+from crowdgen.validation.records import RESOLUTION, Record, ranks, render_pair  # noqa: E402
 from crowdgen.render import FaceRenderer  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -94,7 +94,7 @@ def run(macro: Macro, spec: str, seed: int, budget: int, expression: str = "rest
 
 
 class Grader:
-    """Renders before / after at the validator's resolution and reads both with it."""
+    """Renders before / after as `crowdgen impressions validate` does and reads both with the validator."""
 
     def __init__(self, model):
         self.model = model
@@ -102,10 +102,9 @@ class Grader:
         self.renderer = FaceRenderer(model, RESOLUTION)
 
     def change(self, r) -> np.ndarray:
-        v0, t0 = self.model.decode(np.asarray(r.details["theta_input"]))
-        framing = frame_face(self.model, v0, texture=t0, appearance=r.appearance)
-        after = self.renderer.render(r.shown_vertices, r.texture, framing=framing).image
-        before = self.renderer.render(v0, t0, framing=framing).image
+        record = Record(Path("-"), "-", np.asarray(r.details["theta_input"]), r.theta, r.expression, r.input_face,
+                        r.impressions, {})
+        before, after = render_pair(record, self.model, self.renderer)
         return self.validator.change([before], [after])[0]
 
 

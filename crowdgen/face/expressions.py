@@ -96,7 +96,7 @@ def resting_bounds() -> np.ndarray:
 
 def resting_deltas(model, macro: Macro) -> np.ndarray:
     """(C, n, 3) vertex offsets of the resting-expression channels at weight 1 for this identity."""
-    return np.stack([expression_delta(model, units, macro) for units, _ in RESTING_CHANNELS.values()])
+    return channel_deltas(model, RESTING_CHANNELS, macro)
 
 
 def resting_units(weights: dict[str, float]) -> dict[str, float]:

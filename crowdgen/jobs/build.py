@@ -33,8 +33,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
-import numpy as np
-
 from crowdgen.body import load_body_model
 from crowdgen.body.crowd import body_custom_data, character_body, standing_point
 from crowdgen.datacheck import warn_unusable
@@ -45,7 +43,6 @@ from crowdgen.face import load_face_model
 from crowdgen.face.expressions import channel_deltas
 from crowdgen.face.model import appearance_for
 from crowdgen.face.sampling import seed_from
-from crowdgen.impression import IMPRESSION_TYPES
 from crowdgen.jobs.cache import ResultCache
 from crowdgen.jobs.runner import RunReport, check_n_jobs, run_jobs
 from crowdgen.jobs.spec import CharacterResult, JobSpec, synthesis_job
@@ -54,7 +51,8 @@ from crowdgen.recipe.expand import expand, input_face
 from crowdgen.recipe.parse import prim_safe, validate_recipe
 from crowdgen.recipe.scenes import recipe_scene
 from crowdgen.synthesis.api import data_checks
-from crowdgen.validation import summarise, validate_records
+from crowdgen.validation import validate_records
+from crowdgen.validation.records import report as validation_report
 
 MAX_VARIETY_ROUNDS = 3
 MANIFEST = "build.json"
@@ -127,8 +125,7 @@ def _grade(staging: Path, entries: list[dict]) -> dict | None:
     for e, g in zip(targeted, graded):
         e["validator"] = {t: {"change": round(g["target_change"][t], 3), "rank": g["target_rank"][t]}
                           for t in g["target_rank"]}
-    changes = np.array([[g["change"][t] for t in IMPRESSION_TYPES] for g in graded])
-    return summarise(changes, [list(g["target_rank"]) for g in graded])
+    return validation_report(graded)["summary"]
 
 
 def _character_record(job, spec: JobSpec, result: CharacterResult) -> dict:
