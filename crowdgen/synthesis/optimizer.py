@@ -70,7 +70,7 @@ class SynthesisConfig:
     retries: int = 2  # extra rounds (from the best state, other seeds) when the level is not reached
     guided: float = 0.7  # share of Region- and Expression-Moves drawn from the measured sensitivity
     # a target type should also rise this much (SD) more than every type not asked for; None: off
-    specificity_margin: float | None = 0.25
+    specificity_margin: float | None = 0.75
 
     def __post_init__(self):
         if not 0.0 <= self.alpha <= 1.0:
