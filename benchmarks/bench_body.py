@@ -24,9 +24,9 @@ import numpy as np
 
 def main(n: int = 20) -> None:
     from crowdgen.body import ROLES, body_preset, build_body, load_body_model
-    from crowdgen.body.gltf import body_gltf, glb_bytes
     from crowdgen.body.model import default_model_path, load_model_file
-    from crowdgen.body.usd import write_body_usd
+    from crowdgen.export.gltf_skin import body_gltf, glb_bytes
+    from crowdgen.export.usd_skel import write_body_usd
     from crowdgen.face import Face, Macro, load_face_model
     from crowdgen.face.model import appearance_for
 

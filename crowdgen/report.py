@@ -1,5 +1,4 @@
-"""Build report and glTF output of a crowd: ``report.md``, a contact sheet, cost curves,
-one ``.glb`` per character and one for the whole scene."""
+"""Build report of a crowd: ``report.md``, a contact sheet of the faces, cost curves."""
 from __future__ import annotations
 
 import io
@@ -8,7 +7,8 @@ from typing import Sequence
 
 import numpy as np
 
-from crowdgen.export.parts import write_atomic
+from crowdgen.fileio import write_atomic
+from crowdgen.render import FaceRenderer
 
 MAX_SHEET_COLUMNS = 6
 
@@ -83,7 +83,6 @@ def render_fronts(model, entries: Sequence[dict], resolution: int = 224) -> list
     missing = [e for e in entries if e.get("front") is None]
     fresh = {}
     if missing:
-        from crowdgen.render import FaceRenderer
 
         with FaceRenderer(model, resolution) as renderer:
             fresh = {id(e): renderer.render(e["vertices"], e["texture"]).image for e in missing}
@@ -160,39 +159,3 @@ def write_report(folder: Path, model, entries: Sequence[dict], summary: dict, *,
 
 
 # ------------------------------------------------------------------ glTF
-def _box_trimesh(box):
-    import trimesh
-    from trimesh.visual.material import PBRMaterial
-
-    from crowdgen.export.parts import srgb_to_linear
-    from crowdgen.export.usd import box_mesh
-
-    corners, tris = box_mesh(box.size)
-    vertices = corners[tris].reshape(-1, 3)  # flat shading: own vertices per triangle
-    faces = np.arange(len(vertices)).reshape(-1, 3)
-    material = PBRMaterial(name=f"{box.name}_mat", baseColorFactor=np.append(srgb_to_linear(box.colour), 1.0),
-                           metallicFactor=0.0, roughnessFactor=0.8)
-    normals = np.repeat(np.cross(vertices[1::3] - vertices[0::3], vertices[2::3] - vertices[0::3]), 3, axis=0)
-    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
-    return trimesh.Trimesh(vertices=vertices, faces=faces, vertex_normals=normals,
-                           visual=trimesh.visual.TextureVisuals(material=material), process=False, validate=False)
-
-
-def scene_glb(characters, template=None) -> bytes:
-    """One GLB of the environment boxes and every character at its place."""
-    import trimesh
-
-    from crowdgen.export.gltf import _set_buffer_view_targets, part_mesh
-    from crowdgen.export.parts import part_name
-    from crowdgen.export.usd import box_matrix, character_matrix
-
-    scene = trimesh.Scene()
-    for box in getattr(template, "boxes", ()):
-        scene.add_geometry(_box_trimesh(box), node_name=box.name, geom_name=box.name,
-                           transform=box_matrix(box.center, box.yaw))
-    for ch in characters:
-        m = character_matrix(ch.position, ch.yaw)
-        for part in ch.parts:
-            name = part_name(part, ch.name)
-            scene.add_geometry(part_mesh(part, name), node_name=name, geom_name=name, transform=m)
-    return scene.export(file_type="glb", include_normals=True, tree_postprocessor=_set_buffer_view_targets)

@@ -24,9 +24,9 @@ import numpy as np
 from crowdgen.face import REGIONS, Face, Macro, load_face_model
 from crowdgen.face.landmarks import FIVE_FROM_68, LANDMARK_FILE
 from crowdgen.face.signature import topology_digest
+from crowdgen.face.topology import vertex_normals
 from crowdgen.impression import dlib_models
 from crowdgen.render import FaceRenderer, frame_face
-from crowdgen.render.renderer import vertex_normals
 
 RESOLUTION = 512
 

@@ -3,13 +3,14 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from gltf_reading import read_glb
 
 from crowdgen.body import ROLES, BodyParams, body_preset, build_body, load_body_model, role_from_text
-from crowdgen.body.gltf import body_gltf, write_body_glb
-from crowdgen.body.usd import validation_errors, write_character_usd
+from crowdgen.export.gltf_skin import body_gltf, write_body_glb
+from crowdgen.export.usd_check import validate_usd
+from crowdgen.export.usd_skel import write_character_usd
 from crowdgen.export.validate import validator_available
 from crowdgen.face import Face, Macro
-from gltf_reading import read_glb
 
 
 @pytest.fixture(scope="module")
@@ -87,8 +88,8 @@ def test_parts_weights_and_skeleton(character):
 
 def test_gltf_skin_round_trip(character):
     """The .glb's nodes and inverse bind matrices skin the rest mesh into the body's pose."""
-    from crowdgen.body.gltf import glb_bytes
     from crowdgen.body.skeleton import axis_angle, rigid, skin_points
+    from crowdgen.export.gltf_skin import glb_bytes
 
     body = character["body"]
     doc, accessor = read_glb(glb_bytes(*body_gltf(body, "char_007")))
@@ -129,7 +130,7 @@ def test_usd_skeleton_binds_and_validates(character, tmp_path):
 
     body = character["body"]
     path = write_character_usd(tmp_path / "body.usda", body)
-    assert validation_errors(path) == []
+    assert validate_usd(path) == []
     stage = Usd.Stage.Open(str(path))
     root = UsdSkel.Root(stage.GetDefaultPrim())
     cache = UsdSkel.Cache()
@@ -186,7 +187,7 @@ def test_face_blend_shapes_on_the_body(model, character, tmp_path):
     """A blend shape on the shared body's head bakes to the head model's offsets."""
     from pxr import Usd, UsdGeom, UsdSkel, Vt
 
-    from crowdgen.body.usd import write_blend_shapes, write_body_usd
+    from crowdgen.export.usd_skel import write_blend_shapes, write_body_usd
 
     body = character["body"]
     delta, _ = model.attribute_delta("mouth-angles-up")
@@ -201,7 +202,7 @@ def test_face_blend_shapes_on_the_body(model, character, tmp_path):
     anim.CreateBlendShapeWeightsAttr(Vt.FloatArray([0.5]))
     path = tmp_path / "shapes.usda"
     stage.GetRootLayer().Export(str(path))
-    assert validation_errors(path) == []
+    assert validate_usd(path) == []
     baked = Usd.Stage.Open(str(path))
     assert UsdSkel.BakeSkinning(baked.Traverse())
     skin = body.part_index("skin")
@@ -255,7 +256,7 @@ def test_resting_expression_travels_as_blend_shapes_and_morph_targets(model, cha
     assert np.abs(body.expression_targets(garment)).max() == 0.0  # clothes stay where they are
 
     path = write_character_usd(tmp_path / "body.usda", body)
-    assert validation_errors(path) == []
+    assert validate_usd(path) == []
     stage = Usd.Stage.Open(str(path))
     binding = UsdSkel.BindingAPI(stage.GetPrimAtPath("/Character/skin"))
     assert list(binding.GetBlendShapesAttr().Get()) == ["expr_smile", "expr_brows_down"]

@@ -9,12 +9,12 @@ import json
 
 import numpy as np
 import pytest
+from gltf_reading import read_glb
 
 from crowdgen.export.validate import validator_available
 from crowdgen.jobs import BuildOptions, build
 from crowdgen.jobs.preview import make_preview_job
 from crowdgen.recipe import parse_text
-from gltf_reading import read_glb
 
 PHRASE = "office: 1 silly man, 1 smart woman, 1 confident boss"
 NAMES = ("silly_man_0", "smart_woman_0", "confident_boss_0")
@@ -142,7 +142,9 @@ def test_usd_skeleton_binds_and_skins_to_the_pose(builds, bodies):
 
 
 def test_built_stages_validate(builds, bodies, model, tmp_path):
-    from crowdgen.export.usd import StageCharacter, validate_usd, write_scene_usd
+    from crowdgen.export.character import StageCharacter
+    from crowdgen.export.usd import write_scene_usd
+    from crowdgen.export.usd_check import validate_usd
     from crowdgen.recipe import load_scene
 
     assert validate_usd(builds[0] / "scene.usda") == []
@@ -158,7 +160,7 @@ def test_built_stages_validate(builds, bodies, model, tmp_path):
 def test_blendshape_bodies_instance_and_bake_to_the_mesh_head(builds, bodies):
     from pxr import Usd
 
-    from crowdgen.export.usd import baked_points
+    from crowdgen.export.usd_check import baked_points
 
     mesh_dir, bs_dir = builds
     assert (bs_dir / "body.usdc").is_file() and not (bs_dir / "head.usdc").exists()
@@ -187,7 +189,7 @@ def test_blendshape_bodies_instance_and_bake_to_the_mesh_head(builds, bodies):
         body_skin = shaped[f"/World/Characters/{name}/{name}_skin"]
         assert len(body_skin) < len(mesh[f"/World/Characters/{name}/{name}_skin"])
     # every weight in [0, 1] (Blender's slider range), and θ's coefficients come back from them
-    from crowdgen.export.usd import geometry_coefficients
+    from crowdgen.export.usd_check import geometry_coefficients
 
     for name, (record, _, _) in bodies.items():
         anim = stage.GetPrimAtPath(f"/World/Characters/{name}/{name}_pose")
@@ -206,11 +208,11 @@ def test_characters_wear_their_hair_on_their_heads(builds, bodies, model):
     from pxr import Usd, UsdShade, UsdSkel
 
     from crowdgen.body.crowd import seeded_body
-    from crowdgen.export.parts import face_parts, hair_part
-    from crowdgen.export.usd import baked_points
+    from crowdgen.export.usd_check import baked_points
     from crowdgen.face import Face
     from crowdgen.face.hair import STYLE_SPECS
     from crowdgen.face.model import appearance_for
+    from crowdgen.mesh.face import face_parts, hair_part
     from crowdgen.render.realism import texel_geometry
 
     stage = Usd.Stage.Open(str(builds[0] / "scene.usda"))
@@ -292,7 +294,7 @@ _SOURCES: dict = {}
 def _head_sources(part):
     """Head-model row of each vertex of the shared asset's head meshes."""
     if not _SOURCES:
-        from crowdgen.export.usd import HeadAsset
+        from crowdgen.export.usd_assets import HeadAsset
         from crowdgen.face import load_face_model
 
         _SOURCES.update(HeadAsset(load_face_model()).sources)

@@ -59,7 +59,7 @@ def assert_posed_like_usdskel(stage_path: Path, got: dict, tolerance: float = 2e
     Returns how many meshes were compared."""
     from pxr import Usd, UsdGeom
 
-    from crowdgen.export.usd import baked_points
+    from crowdgen.export.usd_check import baked_points
 
     baked = baked_points(stage_path)
     stage = Usd.Stage.Open(str(stage_path))

@@ -131,8 +131,8 @@ def test_variety_flags_identical_faces(tmp_path, model):
 
 def test_full_build_writes_glb_and_report(tmp_path):
     from crowdgen.export import validate_glb
+    from crowdgen.export.usd_check import validate_usd
     from crowdgen.export.validate import validator_available
-    from crowdgen.export.usd import validate_usd
 
     recipe = parse_text("street: 1 hostile man, 1 unconfident woman")
     summary = build(recipe, tmp_path / "out", BuildOptions(job_fn=make_preview_job(), cache_dir=tmp_path / "c",

@@ -10,7 +10,9 @@ from crowdgen.impression.render_scoring import RenderScorer
 
 @pytest.fixture(scope="module")
 def scorer(model, renderer):
-    return RenderScorer(model, renderer=renderer)
+    from crowdgen.similarity.metric import load_reference
+
+    return RenderScorer(model, renderer=renderer, landmark_offset=load_reference().offset_for(model))
 
 
 @pytest.fixture(scope="module")

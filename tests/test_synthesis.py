@@ -5,14 +5,14 @@ import pytest
 
 from crowdgen.errors import CrowdgenError, UnknownNameError, ValueRangeError
 from crowdgen.face import REGIONS, Face, Macro
-from crowdgen.synthesis import SynthesisConfig, parse_impressions, synthesize
-from crowdgen.synthesis.edits import EditRecord, edit_statistics, header, read_edits, write_edits
 from crowdgen.face.expressions import RESTING_CHANNELS
 from crowdgen.impression.ensemble import agreed_change
 from crowdgen.impression.strength import Strength, parse_strength
+from crowdgen.synthesis import SynthesisConfig, parse_impressions, synthesize
+from crowdgen.synthesis.edits import EditRecord, edit_statistics, header, read_edits, write_edits
+from crowdgen.synthesis.optimizer import (FACIAL_HAIR_ATTRIBUTES, MoveSampler, plausibility_penalty,
+                                          sex_bound_directions, sex_bound_penalty, should_stop, temperature)
 from crowdgen.synthesis.targets import type_needs
-from crowdgen.synthesis.optimizer import (FACIAL_HAIR_ATTRIBUTES, MoveSampler, plausibility_penalty, sex_bound_directions,
-                                          sex_bound_penalty, should_stop, temperature)
 
 FACE = Face(Macro(gender=1.0, age=0.6, african=0.0, asian=0.0, caucasian=1.0))
 
@@ -352,7 +352,7 @@ def test_resting_expression_is_exported_as_named_morph_targets(model, tmp_path):
     shown = accessor(prim["attributes"]["POSITION"]) + sum(
         w * accessor(t["POSITION"]) for w, t in zip(skin["weights"], prim["targets"]))
     r.expression = weights
-    from crowdgen.export.parts import part_sources
+    from crowdgen.mesh.face import part_sources
     expected = r.shown_vertices[part_sources(model)["skin"]] * 0.1
     np.testing.assert_allclose(shown, expected, atol=1e-5)
     assert np.abs(accessor(prim["targets"][0]["POSITION"])).max() > 1e-4  # the smile moves the skin

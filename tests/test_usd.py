@@ -6,8 +6,9 @@ import hashlib
 import numpy as np
 import pytest
 
-from crowdgen.export.usd import (CUSTOM_DATA_KEYS, StageCharacter, baked_points, validate_usd, write_face_usd,
-                                 write_scene_usd)
+from crowdgen.export.character import StageCharacter
+from crowdgen.export.usd import CUSTOM_DATA_KEYS, write_face_usd, write_scene_usd
+from crowdgen.export.usd_check import baked_points, validate_usd
 
 FORMATS = ("usda", "usdc", "usdz")
 
@@ -101,7 +102,7 @@ def test_blendshape_mode_bakes_to_the_mesh_points(crowd, model, tmp_path):
 
     from pxr import Usd
 
-    from crowdgen.export.usd import BLEND_SHAPE_SCALE
+    from crowdgen.export.usd_assets import BLEND_SHAPE_SCALE
 
     template, chars = crowd
     theta = chars[0].theta.copy()
@@ -143,7 +144,7 @@ def assert_weights_in_unit_range(path, chars, model):
     is a ``_pos``/``_neg`` pair of which one weight is 0, and the weights give θ back."""
     from pxr import Usd, UsdSkel
 
-    from crowdgen.export.usd import geometry_coefficients
+    from crowdgen.export.usd_check import geometry_coefficients
 
     stage = Usd.Stage.Open(str(path))
     anims = [UsdSkel.Animation(p) for p in stage.Traverse()
@@ -163,10 +164,9 @@ def assert_weights_in_unit_range(path, chars, model):
 
 
 def test_blend_shape_weights_are_in_unit_range_and_refused_outside(model):
-    from crowdgen.body.usd import check_blend_shape_weights
     from crowdgen.errors import CrowdgenError
-    from crowdgen.export.usd import (blend_shape_scales, decode_blend_shape_weights,
-                                     encode_blend_shape_weights)
+    from crowdgen.export.usd_assets import blend_shape_scales, decode_blend_shape_weights, encode_blend_shape_weights
+    from crowdgen.export.usd_skel import check_blend_shape_weights
 
     rng = np.random.default_rng(0)
     thetas = [rng.normal(0, 2, model.theta_size) for _ in range(20)]

@@ -15,13 +15,18 @@ shoulders, as the skin it lies against does, so posing does not push the skin th
 in ``sit``, 5.3 mm in ``t-pose``; weight 1 on ``head`` gives 3.8, 4.8 and 7.0 mm).
 
 Painted styles (``bald``, ``buzz``) have no geometry: their hair is the scalp overlay of
-the skin texture (``crowdgen.export.parts.realistic_albedo``).
+the skin texture (``crowdgen.mesh.realistic_albedo``).
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import numpy as np
+
+from crowdgen.body.assets import top_influences
+from crowdgen.body.skeleton import skin_points
+from crowdgen.mesh.face import hair_sheets, welded_normals
+from crowdgen.mesh.part import METRES_PER_UNIT, frozen_array
 
 #: Rig influences kept per hair vertex (as for every body part).
 INFLUENCES = 4
@@ -52,8 +57,6 @@ def blended_influences(anchor_rows: np.ndarray, anchor_weight: np.ndarray, joint
     over the rig weights ``W`` (``joints``/``weights`` (V, m) per mesh vertex), the ``keep``
     largest per point, renormalised (:func:`crowdgen.body.assets.top_influences`: largest
     first, unused slots joint 0 with weight 0). Returns joints (n, keep) and float32 weights."""
-    from crowdgen.body.assets import top_influences
-
     n = len(anchor_rows)
     j = joints[anchor_rows].reshape(n, -1)  # (n, k·m)
     w = (anchor_weight[:, :, None] * weights[anchor_rows].astype(np.float64)).reshape(n, -1)
@@ -95,8 +98,6 @@ def drape_on_body(body):
     stored hair gives the draped hair exactly; hair that clears the body is unchanged."""
     from dataclasses import replace
 
-    from crowdgen.body.skeleton import skin_points
-    from crowdgen.export.parts import METRES_PER_UNIT, frozen_array, welded_normals
 
     names = [p.name for p in body.parts]
     if "hair" not in names:
@@ -133,8 +134,6 @@ def drape_on_body(body):
 def hair_piece(face_model, body_model, head_vertices: np.ndarray, appearance) -> HairPiece | None:
     """The hair of ``appearance`` on the synthesized head ``head_vertices`` (decimetres, head
     model rows) with its skin weights on ``body_model``'s rig; None for painted styles."""
-    from crowdgen.export.parts import hair_sheets
-
     sheets = hair_sheets(face_model, head_vertices, appearance)
     if sheets is None:
         return None

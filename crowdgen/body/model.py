@@ -29,20 +29,31 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
-from crowdgen.body import assets as body_assets, clothing as clothing_mod, skeleton as skel_mod
+from crowdgen.body import assets as body_assets
+from crowdgen.body import clothing as clothing_mod
+from crowdgen.body import skeleton as skel_mod
+from crowdgen.body.hair import drape_on_body, hair_piece
 from crowdgen.checked_npz import load_sidecar_npz, save_sidecar_npz
-from crowdgen.errors import AssetError, CrowdgenError, ValueRangeError
-from crowdgen.export.parts import METRES_PER_UNIT, MeshPart, frozen_array
-from crowdgen.face import assets as face_assets, macro as macro_mod, topology as topo_mod
+from crowdgen.errors import AssetError, CrowdgenError, ValueRangeError, unknown_name
+from crowdgen.face import assets as face_assets
+from crowdgen.face import macro as macro_mod
 from crowdgen.face import texture as tex
+from crowdgen.face import topology as topo_mod
 from crowdgen.face.build import cache_dir
 from crowdgen.face.macro import Macro
+from crowdgen.face.model import load_face_model
+from crowdgen.face.topology import vertex_normals
+from crowdgen.mesh.face import realistic_albedo
+from crowdgen.mesh.part import METRES_PER_UNIT, MeshPart, frozen_array
+from crowdgen.render import realism
 from crowdgen.render.renderer import TEETH_COLOUR
 
 MODEL_FORMAT_VERSION = 1
 RIG = "game_engine"
 #: Below the neck seam the head/body residual fades out over this height (decimetres).
 NECK_FADE_DM = 1.0
+#: The normal of a vertex that no triangle gives a direction (readers reject zero normals).
+NO_NORMAL = (0.0, 0.0, 1.0)
 _BUILD_MODULES = (body_assets, clothing_mod, face_assets, macro_mod, topo_mod)
 
 
@@ -67,8 +78,6 @@ class BodyParams:
             if value is not None and not (isinstance(value, (int, float)) and 0.0 <= float(value) <= 1.0):
                 raise ValueRangeError(f"body {name} must be a number in [0, 1], got {value!r}")
         if self.pose not in skel_mod.POSES:
-            from crowdgen.errors import unknown_name
-
             raise unknown_name("pose", self.pose, skel_mod.POSES)
 
 
@@ -90,20 +99,6 @@ def target_names() -> list[str]:
             + body_assets.height_target_names() + body_assets.proportion_target_names())
 
 
-def vertex_normals(vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:
-    """Area-weighted unit vertex normals (bincount, no Python loop over triangles)."""
-    a, b, c = (vertices[triangles[:, i]] for i in range(3))
-    fn = np.cross(b - a, c - a)
-    n = len(vertices)
-    idx = triangles.ravel()
-    out = np.stack([np.bincount(idx, np.repeat(fn[:, k], 3), minlength=n) for k in range(3)], axis=1)
-    length = np.linalg.norm(out, axis=1, keepdims=True)
-    flat = length[:, 0] < 1e-12
-    out[flat] = (0.0, 0.0, 1.0)
-    length[flat] = 1.0
-    return out / length
-
-
 def _triangles(quads: np.ndarray) -> np.ndarray:
     return np.concatenate([quads[:, [0, 1, 2]], quads[:, [0, 2, 3]]])
 
@@ -111,7 +106,7 @@ def _triangles(quads: np.ndarray) -> np.ndarray:
 def _outward(tri: np.ndarray, v: np.ndarray, skin_tree, skin_normals: np.ndarray) -> np.ndarray:
     """Flip a helper's winding if its normals point into the body."""
     used = np.unique(tri)
-    n = vertex_normals(v, tri)[used]
+    n = vertex_normals(v, tri, fallback=NO_NORMAL)[used]
     _, nn = skin_tree.query(v[used])
     return tri[:, ::-1] if np.median(np.einsum("ij,ij->i", n, skin_normals[nn])) < 0 else tri
 
@@ -155,7 +150,7 @@ def build_arrays(progress=None) -> tuple[dict[str, np.ndarray], dict]:
     skin_src, skin_uv, skin_render_tri = topo_mod.split_by_uv(body_tri, body_tri_uv)
     n_body = int(mesh.quads[body_quads].max()) + 1
     skin_tree = cKDTree(v0[:n_body])
-    skin_normals = vertex_normals(v0, body_tri)[:n_body]
+    skin_normals = vertex_normals(v0, body_tri, fallback=NO_NORMAL)[:n_body]
 
     helpers = {}
     groups_w = dense @ np.eye(len(clothing_mod.GROUPS))[[clothing_mod.GROUPS.index(clothing_mod.joint_group(j))
@@ -347,8 +342,6 @@ class Body:
     def part_index(self, name: str) -> int:
         names = [p.name for p in self.parts]
         if name not in names:
-            from crowdgen.errors import unknown_name
-
             raise unknown_name("body part", name, names)
         return names.index(name)
 
@@ -429,53 +422,16 @@ def body_colour(macro: Macro, albedo: np.ndarray | None, face_model, skin_tone: 
     return np.median(np.asarray(albedo)[_face_pieces(face_model)["neck_texels"]], axis=0).astype(np.float64)
 
 
-def build_body(macro: Macro, body_params: BodyParams, head_vertices: np.ndarray, seed: int = 0, *,
-               albedo: np.ndarray | None = None, skin_tone: float = 0.5, face_model=None,
-               model: BodyModel | None = None, appearance=None) -> Body:
-    """One rigged, clothed character around a synthesized head.
-
-    ``head_vertices`` (n, 3) are the head model's vertices (decimetres, from
-    ``FaceModel.geometry``/``decode_geometry``), ``albedo`` (P, 3) its texture
-    (then the skin part carries the face texture on a body-coloured atlas);
-    ``seed`` draws what ``body_params`` leaves open (clothing colours).
-    ``appearance`` (``crowdgen.face.model.appearance_for(face)``) dresses the head as
-    the face renders and exports do: the skin texture gets the skin detail, lash lines,
-    scalp hair and hairline and the brows baked in (``export.parts.realistic_albedo``),
-    the eyes its iris colour (``render.realism.eye_texture``), and a ``hair`` part
-    carries the hair mesh of its style, skinned to the head and draped on the pose
-    (``crowdgen.body.hair``); without it the head is bald and unpainted.
-    """
-    from crowdgen.face.model import load_face_model
-
-    model = model or load_body_model()
-    face_model = face_model or load_face_model()
+def _pieces(model: BodyModel, face_model, verts: np.ndarray, head_vertices: np.ndarray, clothing, albedo,
+            colour: np.ndarray, appearance) -> list[tuple]:
+    """The body's parts before placement: ``(name, source rows, positions dm, normals, uv, triangles,
+    texture, colour)`` of the skin (without what garments cover), the eyes and teeth, and each garment."""
     a = model.arrays
-    head_vertices = np.asarray(head_vertices, dtype=np.float64)
-    if head_vertices.shape != (len(model.head_index), 3):
-        raise CrowdgenError(f"head_vertices must have shape ({len(model.head_index)}, 3), got {head_vertices.shape}")
-    if not np.array_equal(face_model.arrays["base_index"], model.head_index):
-        raise CrowdgenError("the face model's head cut does not match the body model's",
-                            hint="rebuild both caches with the same crowdgen version")
-    if appearance is not None:
-        from crowdgen.render import realism
-
-        if albedo is not None:
-            from crowdgen.export.parts import realistic_albedo
-
-            albedo = realistic_albedo(face_model, albedo, appearance)
-    rng = np.random.default_rng(seed)
-    body_macro = replace(macro, **{k: getattr(body_params, k) for k in ("muscle", "weight")
-                                   if getattr(body_params, k) is not None})
-    shaped = model.shape(body_macro, body_params.height, body_params.proportions)
-    verts = model.fit_head(shaped, head_vertices)
-    clothing = body_params.clothing or clothing_mod.default_clothing(macro.gender, rng)
-    colour = body_colour(macro, albedo, face_model, skin_tone)
-
     # garments: helper vertices are fixed blends of mesh vertices; the outward offset uses
     # normals of the whole helper, so garments sharing a border stay shut
     garments = [(g, clothing_mod.garment_triangles(a, g)) for g in clothing.garments]
     helper_pos = {h: blend @ verts for h, blend in model.helpers.items()}
-    helper_normals = {h: vertex_normals(p, a[f"{h}_tri"]) for h, p in helper_pos.items()}
+    helper_normals = {h: vertex_normals(p, a[f"{h}_tri"], fallback=NO_NORMAL) for h, p in helper_pos.items()}
     hidden = clothing_mod.hidden_skin(a, [t for g, t in garments if g.helper == "tights"], model.n_vertices)
     hidden[model.head_index] = False
 
@@ -484,7 +440,7 @@ def build_body(macro: Macro, body_params: BodyParams, head_vertices: np.ndarray,
     used, skin_tri = np.unique(skin_tri[keep], return_inverse=True)
     skin_tri = skin_tri.reshape(-1, 3)
     skin_src = a["skin_src"][used]
-    normals = vertex_normals(verts, a["body_tri"])
+    normals = vertex_normals(verts, a["body_tri"], fallback=NO_NORMAL)
 
     pieces = []  # (name, src, positions_dm, normals, uv, triangles, texture, colour)
     image = None if albedo is None else tex.texture_image(np.asarray(albedo, np.float32), face_model.texel_map,
@@ -492,7 +448,7 @@ def build_body(macro: Macro, body_params: BodyParams, head_vertices: np.ndarray,
     pieces.append(("skin", skin_src, verts[skin_src], normals[skin_src], a["skin_uv"][used], skin_tri, image,
                    (1.0, 1.0, 1.0) if image is not None else tuple(colour)))
     face = _face_pieces(face_model)
-    head_normals = vertex_normals(head_vertices, face_model.triangles)
+    head_normals = vertex_normals(head_vertices, face_model.triangles, fallback=NO_NORMAL)
     box = np.asarray(face_model.arrays["eye_uv_box"], dtype=np.float64)
     for name in ("eyes", "teeth"):
         src, uv, t = face[name]
@@ -514,16 +470,11 @@ def build_body(macro: Macro, body_params: BodyParams, head_vertices: np.ndarray,
         pieces.append((g.name, (h, src), helper_pos[h][src] + offset * n, n, np.zeros((len(src), 2)),
                        t.reshape(-1, 3), None, g.colour))
 
-    ground = min(p[2][:, 1].min() for p in pieces)
-    offset_dm = np.array([0.0, -ground, 0.0])
-    hair = None
-    if appearance is not None:
-        from crowdgen.body.hair import hair_piece
+    return pieces
 
-        hair = hair_piece(face_model, model, head_vertices, appearance)
-    if hair is not None:  # last, so the other parts keep their indices
-        pieces.append(("hair", hair, hair.positions_dm, hair.normals, hair.uv, hair.triangles, hair.texture,
-                       (1.0, 1.0, 1.0)))
+
+def _skinned_parts(a: dict, pieces: list[tuple], offset_dm: np.ndarray) -> tuple[list, list, list, list]:
+    """(parts, source rows, joints, weights) of the pieces, stood on the ground by ``offset_dm``."""
     parts, sources, joints, weights = [], [], [], []
     for name, src, pos, nrm, uv, t, texture, col in pieces:
         parts.append(MeshPart(name=name, positions=frozen_array((pos + offset_dm) * METRES_PER_UNIT),
@@ -541,6 +492,14 @@ def build_body(macro: Macro, body_params: BodyParams, head_vertices: np.ndarray,
         joints.append(frozen_array(j))
         weights.append(frozen_array(w, np.float32))
 
+    return parts, sources, joints, weights
+
+
+def _posed_skeleton(model: BodyModel, verts: np.ndarray, offset_dm: np.ndarray, parts, joints, weights,
+                    body_params: BodyParams):
+    """The skeleton fitted to the body, in its pose with the soles back on the ground, with the posed
+    heights of every part's points and how far the pose had dropped the soles (None, 0 at rest)."""
+    posed_y, low = None, 0.0
     skeleton = skel_mod.fit_skeleton(model.rig, (verts + offset_dm) * METRES_PER_UNIT)
     if body_params.pose != "rest":
         local = skel_mod.pose_locals(skeleton, body_params.pose)
@@ -551,6 +510,56 @@ def build_body(macro: Macro, body_params: BodyParams, head_vertices: np.ndarray,
         low = min(y.min() for y in posed_y)
         local[0, 1, 3] -= low  # the root joint carries the whole body: soles back on the ground
         skeleton = replace(skeleton, local=local)
+    return skeleton, posed_y, low
+
+
+def build_body(macro: Macro, body_params: BodyParams, head_vertices: np.ndarray, seed: int = 0, *,
+               albedo: np.ndarray | None = None, skin_tone: float = 0.5, face_model=None,
+               model: BodyModel | None = None, appearance=None) -> Body:
+    """One rigged, clothed character around a synthesized head.
+
+    ``head_vertices`` (n, 3) are the head model's vertices (decimetres, from
+    ``FaceModel.geometry``/``decode_geometry``), ``albedo`` (P, 3) its texture
+    (then the skin part carries the face texture on a body-coloured atlas);
+    ``seed`` draws what ``body_params`` leaves open (clothing colours).
+    ``appearance`` (``crowdgen.face.model.appearance_for(face)``) dresses the head as
+    the face renders and exports do: the skin texture gets the skin detail, lash lines,
+    scalp hair and hairline and the brows baked in (``crowdgen.mesh.realistic_albedo``),
+    the eyes its iris colour (``render.realism.eye_texture``), and a ``hair`` part
+    carries the hair mesh of its style, skinned to the head and draped on the pose
+    (``crowdgen.body.hair``); without it the head is bald and unpainted.
+    """
+
+    model = model or load_body_model()
+    face_model = face_model or load_face_model()
+    a = model.arrays
+    head_vertices = np.asarray(head_vertices, dtype=np.float64)
+    if head_vertices.shape != (len(model.head_index), 3):
+        raise CrowdgenError(f"head_vertices must have shape ({len(model.head_index)}, 3), got {head_vertices.shape}")
+    if not np.array_equal(face_model.arrays["base_index"], model.head_index):
+        raise CrowdgenError("the face model's head cut does not match the body model's",
+                            hint="rebuild both caches with the same crowdgen version")
+    if appearance is not None and albedo is not None:
+        albedo = realistic_albedo(face_model, albedo, appearance)
+    rng = np.random.default_rng(seed)
+    body_macro = replace(macro, **{k: getattr(body_params, k) for k in ("muscle", "weight")
+                                   if getattr(body_params, k) is not None})
+    shaped = model.shape(body_macro, body_params.height, body_params.proportions)
+    verts = model.fit_head(shaped, head_vertices)
+    clothing = body_params.clothing or clothing_mod.default_clothing(macro.gender, rng)
+    colour = body_colour(macro, albedo, face_model, skin_tone)
+
+    pieces = _pieces(model, face_model, verts, head_vertices, clothing, albedo, colour, appearance)
+    ground = min(p[2][:, 1].min() for p in pieces)
+    offset_dm = np.array([0.0, -ground, 0.0])
+    hair = None
+    if appearance is not None:
+        hair = hair_piece(face_model, model, head_vertices, appearance)
+    if hair is not None:  # last, so the other parts keep their indices
+        pieces.append(("hair", hair, hair.positions_dm, hair.normals, hair.uv, hair.triangles, hair.texture,
+                       (1.0, 1.0, 1.0)))
+    parts, sources, joints, weights = _skinned_parts(a, pieces, offset_dm)
+    skeleton, posed_y, low = _posed_skeleton(model, verts, offset_dm, parts, joints, weights, body_params)
     # standing height: the top of the head, not of the hair
     metrics = {"height_m": float(max(p.positions[:, 1].max() for p in parts if p.name != "hair"))}
     if appearance is not None:
@@ -564,7 +573,12 @@ def build_body(macro: Macro, body_params: BodyParams, head_vertices: np.ndarray,
                 offset_dm=frozen_array(offset_dm), macro=macro, params=body_params, clothing=clothing,
                 skin_colour=tuple(float(c) for c in colour), metrics=metrics)
     if hair is not None:  # long hair lies on the shoulders of the pose instead of through them
-        from crowdgen.body.hair import drape_on_body
-
         body = drape_on_body(body)
     return body
+
+
+def posed_bounds(body) -> tuple[np.ndarray, np.ndarray]:
+    """(lo, hi) corners of the body in its pose (the skinned parts; the rest mesh for ``rest``)."""
+    parts = body.posed_parts() if body.params.pose != "rest" else body.parts
+    points = np.concatenate([p.positions for p in parts])
+    return points.min(axis=0), points.max(axis=0)

@@ -11,7 +11,11 @@ from PIL import Image
 from trimesh.visual.material import PBRMaterial
 from trimesh.visual.texture import TextureVisuals
 
-from crowdgen.export.parts import MeshPart, part_name, srgb_to_linear, write_atomic
+from crowdgen.export.character import box_matrix, box_mesh
+from crowdgen.export.gltf_skin import GltfBuilder, body_gltf
+from crowdgen.export.gltf_skin import glb_bytes as pack
+from crowdgen.fileio import write_atomic
+from crowdgen.mesh.part import MeshPart, part_name, srgb_to_linear
 
 ROUGHNESS = 0.6
 _ARRAY_BUFFER, _ELEMENT_ARRAY_BUFFER = 34962, 34963
@@ -70,8 +74,6 @@ def expression_glb_bytes(parts: Sequence[MeshPart], name_prefix: str | None, tar
     offsets (metres) of the named shapes ``names``, set at ``weights`` (the resting expression,
     kept apart from the identity so that an animator can zero it). trimesh writes no morph
     targets, so these files go through the body exporter's glTF builder."""
-    from crowdgen.body.gltf import GltfBuilder, glb_bytes as pack
-
     builder = GltfBuilder()
     for part in parts:
         builder.add_mesh(part_name(part, name_prefix), part.positions, part.normals, part.triangles, part.base_colour,
@@ -88,8 +90,6 @@ def export_glb(parts: Sequence[MeshPart], path: str | os.PathLike, *, name_prefi
 # ------------------------------------------------------------------ crowd scenes
 def box_part(size) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """A flat-shaded box centred at 0: (24, 3) positions, (24, 3) face normals, (12, 3) triangles."""
-    from crowdgen.export.usd import box_mesh
-
     corners, tris = box_mesh(size)
     positions = corners[tris.ravel()]
     a, b, c = positions[0::3], positions[1::3], positions[2::3]
@@ -103,8 +103,6 @@ def box_part(size) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 def character_glb_bytes(ch) -> bytes:
     """``glb/<name>.glb`` of a stage character: its skinned body (or its head parts)."""
-    from crowdgen.body.gltf import body_gltf, glb_bytes as pack
-
     if ch.body is None:
         return glb_bytes(ch.parts, ch.name)
     return pack(*body_gltf(ch.body, ch.name))
@@ -113,9 +111,6 @@ def character_glb_bytes(ch) -> bytes:
 def scene_glb_bytes(characters, template=None) -> bytes:
     """``scene.glb``: the template's boxes (flat-shaded, one PBR colour each) and every
     character at its place (the stage's transforms), bodies with their skins."""
-    from crowdgen.body.gltf import GltfBuilder, glb_bytes as pack
-    from crowdgen.export.usd import box_matrix
-
     builder = GltfBuilder()
     for box in getattr(template, "boxes", ()):
         positions, normals, tris = box_part(box.size)

@@ -8,10 +8,10 @@ from pathlib import Path
 from typing import Sequence
 
 import numpy as np
-from PIL import Image
 
 from crowdgen.errors import CrowdgenError
-from crowdgen.export.parts import MeshPart, part_name, write_atomic
+from crowdgen.fileio import png_bytes, write_atomic
+from crowdgen.mesh.part import MeshPart, part_name
 
 #: Roughness written as the MTL PBR extension (``Pr``); matches the glTF export.
 ROUGHNESS = 0.6
@@ -24,13 +24,6 @@ def check_stem(stem: str) -> str:
         raise CrowdgenError(f"invalid export name {stem!r}",
                             hint="use letters, digits, '.', '_' or '-' only, with no directory part")
     return stem
-
-
-def png_bytes(image: np.ndarray) -> bytes:
-    """Encode an (H, W, 3) uint8 image as PNG."""
-    buffer = io.BytesIO()
-    Image.fromarray(np.ascontiguousarray(image, dtype=np.uint8)).save(buffer, format="PNG")
-    return buffer.getvalue()
 
 
 def _rows(buffer: io.StringIO, fmt: str, array: np.ndarray) -> None:

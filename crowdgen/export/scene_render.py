@@ -23,7 +23,10 @@ from pathlib import Path
 import numpy as np
 
 from crowdgen.errors import CrowdgenError
+from crowdgen.export.character import look_at
 from crowdgen.face.topology import vertex_normals
+from crowdgen.fileio import png_bytes, write_atomic
+from crowdgen.render import gl_fixes
 
 STAGE_NAMES = ("scene.usda", "scene.usdc", "scene.usdz")
 CAMERAS = ("characters", "stage")
@@ -176,7 +179,6 @@ def stage_meshes(path: str | os.PathLike) -> list[SceneMesh]:
 
 
 def _look_at(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
-    from crowdgen.export.usd import look_at
 
     return look_at(np.asarray(eye, dtype=np.float64), np.asarray(target, dtype=np.float64))
 
@@ -289,8 +291,6 @@ def render_scene(stage_path: str | os.PathLike, out: str | os.PathLike, *, size:
     With ``closeups`` a strip below the view shows every character alone, full length,
     from a little to the side of its front (on a patch of floor), in stage order.
     """
-    import crowdgen.render.renderer  # noqa: F401 - sets PYOPENGL_PLATFORM and pyrender's numpy 2 alias
-
     check_png_target(out)
     if camera not in CAMERAS:
         from crowdgen.errors import unknown_name
@@ -303,12 +303,9 @@ def render_scene(stage_path: str | os.PathLike, out: str | os.PathLike, *, size:
     meshes = stage_meshes(stage_path)
     if not meshes:
         raise CrowdgenError("the stage has no meshes to render", where=str(stage_path))
+    gl_fixes.prepare_opengl()
     import pyrender
     from pxr import Usd, UsdGeom
-
-    from crowdgen.render import gl_fixes
-
-    gl_fixes.install()
     aspect = w / h
     if camera == "stage":
         stage = Usd.Stage.Open(str(stage_path))
@@ -348,8 +345,6 @@ def render_scene(stage_path: str | os.PathLike, out: str | os.PathLike, *, size:
             image = np.concatenate([image, np.concatenate([strip, pad], axis=1)], axis=0)
     finally:
         renderer.delete()
-    from crowdgen.export.parts import write_atomic
-    from crowdgen.export.usd import png_bytes
 
     return write_atomic(Path(out), png_bytes(image))
 

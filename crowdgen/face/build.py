@@ -16,7 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from crowdgen.face import assets, catalogue, macro as macro_mod, regions, texture, topology
+from crowdgen.face import assets, catalogue, regions, texture, topology
+from crowdgen.face import macro as macro_mod
 
 MODEL_FORMAT_VERSION = 1
 _BUILD_MODULES = (assets, catalogue, macro_mod, regions, texture, topology)
@@ -176,85 +177,17 @@ def build_arrays(config: BuildConfig = BuildConfig(), progress=None) -> tuple[di
     )
 
     log("regions")
-    # A vertex goes to the region whose targets move it most; targets that act on
-    # a small area (lip middle, chin cleft) outrank broad ones (chin height, jaw
-    # jut), else broad targets would swallow the small features they also move.
-    influence = np.zeros((n, len(regions.REGIONS) - 1))
-    claimed = np.zeros((n, len(regions.REGIONS) - 1), dtype=bool)
-    supports = {i: max(int((_relative(d) >= regions.CLAIM_THRESHOLD).sum()), 1) for i, d in enumerate(raw)}
-    typical = float(np.median(list(supports.values())))
-    for r, name in enumerate(regions.REGIONS[:-1]):
-        for i, (s, delta) in enumerate(zip(geo_specs, raw)):
-            if s.region == name:
-                rel = _relative(delta)
-                claimed[:, r] |= rel >= regions.CLAIM_THRESHOLD
-                influence[:, r] = np.maximum(influence[:, r], rel * np.sqrt(typical / supports[i]))
-    influence[topo.part != 0] = 0.0
-    influence[~claimed] = 0.0
-    fixed = {
-        regions.REGIONS.index("eyes"): np.flatnonzero(topo.part == 1),
-        regions.REGIONS.index("mouth"): np.flatnonzero(topo.part == 2),
-    }
-    label = regions.assign_regions(influence, topo.neighbours, fixed)
-    boundary = _boundary_vertices(topo.triangles[topo.triangle_part == 0], n)
-    # the neck cut counts as outside every region: edits never move the seam to the body
-    fade_labels = np.where(boundary, -1, label)
-    weights = regions.falloff_weights(fade_labels, topo.neighbours, isolated=np.flatnonzero(topo.part != 0))
-    attr_region = np.array([regions.REGIONS.index(s.region) for s in geo_specs])
-    attr_geom = (raw * weights[:, attr_region].T[:, :, None]).astype(np.float32)
+    label, weights, attr_geom = _regions(topo, raw, geo_specs)
 
     log("texture layers")
-    skin_tri_mask = topo.triangle_part == 0
-    skin_tris = topo.triangles[skin_tri_mask]
-    tri_uv = topo.uvs[topo.triangle_uv[skin_tri_mask]]
-    tmap = texture.build_texel_map(tri_uv, skin_tris, label, config.texture_size)
-    corners = skin_tris[tmap.triangle]  # (P, 3)
-    texel_pos = np.einsum("pk,pkd->pd", tmap.bary, v0[corners])
-    normals = topology.vertex_normals(v0, skin_tris)
-    texel_nz = np.einsum("pk,pk->p", tmap.bary, normals[corners, 2])
-    texel_w = np.einsum("pk,pk->p", tmap.bary, weights[corners, tmap.region[:, None]].reshape(-1, 3))
-    lip_names = ("mouth-upperlip-volume-incr", "mouth-lowerlip-volume-incr")
-    lip_vertex = np.max([_relative(raw[[s.name for s in geo_specs].index(nm)]) for nm in lip_names], axis=0)
-    lip_vertex = np.clip((lip_vertex - 0.35) / 0.3, 0, 1)
-    lip_texel = np.einsum("pk,pk->p", tmap.bary, lip_vertex[corners])
-    lips = lip_vertex > 0.5
-    lip_idx = np.flatnonzero(lips)
-    eyes = [np.flatnonzero((topo.part == 1) & (np.sign(v0[:, 0]) == sgn)) for sgn in (1, -1)]
-    nose_vertices = np.flatnonzero(label == regions.REGIONS.index("nose"))
-    chin_vertices = np.flatnonzero((label == regions.REGIONS.index("chin")) & (normals[:, 2] > 0.5))
-    anchors = texture.FaceAnchors(
-        eye_centre=np.stack([v0[e].mean(axis=0) for e in eyes]),
-        eye_radius=float(np.ptp(v0[eyes[0], 1]) / 2),
-        mouth_centre=v0[lips].mean(axis=0),
-        mouth_half_width=float(np.abs(v0[lips, 0]).max()),
-        nose_tip=v0[nose_vertices[np.argmax(v0[nose_vertices, 2])]],
-        chin_bottom=v0[chin_vertices[np.argmin(v0[chin_vertices, 1])]],
-    )
-    rows, cols = np.divmod(tmap.flat_index, config.texture_size)
-    fields = texture.layer_fields(
-        texel_pos, texel_nz, tmap.region, texel_w, np.stack([rows, cols], 1), anchors, lip_texel, config.texture_size
-    )
-    detail = (0.015 * texture.smooth_noise(config.texture_size, 0.6, 5)[rows, cols]
-              + 0.006 * texture.smooth_noise(config.texture_size, 4.0, 6)[rows, cols]).astype(np.float32)
-
-    eye_tris = topo.triangle_part == 1
-    eye_tri_v = topo.triangles[eye_tris]
-    eye_centre_of = np.where(v0[eye_tri_v[:, 0], 0] > 0, 0, 1)
-    eye_image, eye_box = texture.eye_texture(
-        topo.uvs[topo.triangle_uv[eye_tris]], v0[eye_tri_v], anchors.eye_centre[eye_centre_of]
-    )
+    layers = _texture_layers(topo, v0, label, weights, raw, geo_specs, config.texture_size)
+    tmap, fields, detail, anchors = layers["tmap"], layers["fields"], layers["detail"], layers["anchors"]
+    skin_tri_mask, eyes, lip_idx = layers["skin_tri_mask"], layers["eyes"], layers["lip_idx"]
+    eye_image, eye_box = layers["eye_image"], layers["eye_box"]
 
     log("population")
-    rng = np.random.default_rng(config.seed)
-    total = config.population + config.held_out
-    macros, betas, tones, layer_offsets = sample_population(rng, total, geo_specs, config)
-    mw = np.stack([macro_mod.macro_weights(m) for m in macros])  # (N, K)
-    eth = np.stack([m.ethnicity for m in macros])
-    skin = np.stack([texture.skin_colour(e, t) for e, t in zip(eth, tones)])  # (N, 3)
-    strengths = np.stack([texture.baseline_strengths(m.gender, m.age_years) for m in macros]) + layer_offsets
+    z_geom, z_tex = _population(config, geo_specs)
     colours = np.array([texture.LAYER_COLOURS[name] for name in texture.LAYER_NAMES])
-    z_geom = np.concatenate([mw, betas], axis=1)
-    z_tex = np.concatenate([skin, strengths], axis=1)
 
     def geometry_generator(vidx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         g = np.concatenate([macro_deltas[:, vidx], attr_geom[:, vidx]]).reshape(len(z_geom[0]), -1)
@@ -269,36 +202,7 @@ def build_arrays(config: BuildConfig = BuildConfig(), progress=None) -> tuple[di
         return np.concatenate([skin_rows, layer_rows]).reshape(3 + len(colours), -1), np.zeros(p * 3)
 
     log("region PCA")
-    m = config.n_components
-    arrays: dict[str, np.ndarray] = {}
-    report = {}
-    train = slice(0, config.population)
-    test = slice(config.population, total)
-    for r, name in enumerate(regions.REGIONS):
-        vidx = np.flatnonzero(label == r)
-        tidx = np.flatnonzero(tmap.region == r)
-        for kind, (gen, offset), z, idx in (
-            ("geom", geometry_generator(vidx), z_geom, vidx),
-            ("tex", texture_generator(tidx), z_tex, tidx),
-        ):
-            mean, basis, sdev = _pca(z[train], gen, offset, m)
-            x_test = z[test] @ gen + offset
-            rec = ((x_test - mean) @ basis) @ basis.T + mean
-            err = rec - x_test
-            cov_z = np.cov(z[train].astype(np.float64), rowvar=False)
-            total_var = float(np.einsum("ij,ji->", cov_z, gen.astype(np.float64) @ gen.T.astype(np.float64)))
-            if kind == "geom":
-                per_vertex = np.linalg.norm(err.reshape(len(err), -1, 3), axis=2) * 100.0  # dm → mm
-                stats = {"rms_mm": float(np.sqrt((per_vertex**2).mean())), "max_mm": float(per_vertex.max())}
-            else:
-                stats = {"rms_8bit": float(np.sqrt((err**2).mean()) * 255), "max_8bit": float(np.abs(err).max() * 255)}
-            var = float((sdev.astype(np.float64) ** 2).sum())
-            stats["explained"] = var / total_var if total_var > 0 else 1.0
-            report[f"{name}/{kind}"] = stats
-            arrays[f"pca_{kind}_index_{r}"] = idx
-            arrays[f"pca_{kind}_mean_{r}"] = mean
-            arrays[f"pca_{kind}_basis_{r}"] = basis
-            arrays[f"pca_{kind}_sdev_{r}"] = sdev
+    arrays, report = _region_pca(config, label, tmap.region, z_geom, z_tex, geometry_generator, texture_generator)
 
     arrays.update(
         base_index=topo.base_index, part=topo.part, triangles=topo.triangles, triangle_uv=topo.triangle_uv,
@@ -326,3 +230,135 @@ def build_arrays(config: BuildConfig = BuildConfig(), progress=None) -> tuple[di
         "source": "MakeHuman hm08 (CC0) assets shipped in the anny package",
     }
     return arrays, meta
+
+
+def _regions(topo, raw: np.ndarray, geo_specs) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(region label per vertex, falloff weights (n, regions), attribute offsets faded at the region
+    borders (attributes, n, 3)) from the attribute targets ``raw``."""
+    n = topo.n_vertices
+    # A vertex goes to the region whose targets move it most; targets that act on
+    # a small area (lip middle, chin cleft) outrank broad ones (chin height, jaw
+    # jut), else broad targets would swallow the small features they also move.
+    influence = np.zeros((n, len(regions.REGIONS) - 1))
+    claimed = np.zeros((n, len(regions.REGIONS) - 1), dtype=bool)
+    supports = {i: max(int((_relative(d) >= regions.CLAIM_THRESHOLD).sum()), 1) for i, d in enumerate(raw)}
+    typical = float(np.median(list(supports.values())))
+    for r, name in enumerate(regions.REGIONS[:-1]):
+        for i, (s, delta) in enumerate(zip(geo_specs, raw)):
+            if s.region == name:
+                rel = _relative(delta)
+                claimed[:, r] |= rel >= regions.CLAIM_THRESHOLD
+                influence[:, r] = np.maximum(influence[:, r], rel * np.sqrt(typical / supports[i]))
+    influence[topo.part != 0] = 0.0
+    influence[~claimed] = 0.0
+    fixed = {
+        regions.REGIONS.index("eyes"): np.flatnonzero(topo.part == 1),
+        regions.REGIONS.index("mouth"): np.flatnonzero(topo.part == 2),
+    }
+    label = regions.assign_regions(influence, topo.neighbours, fixed)
+    boundary = _boundary_vertices(topo.triangles[topo.triangle_part == 0], n)
+    # the neck cut counts as outside every region: edits never move the seam to the body
+    fade_labels = np.where(boundary, -1, label)
+    weights = regions.falloff_weights(fade_labels, topo.neighbours, isolated=np.flatnonzero(topo.part != 0))
+    attr_region = np.array([regions.REGIONS.index(s.region) for s in geo_specs])
+    attr_geom = (raw * weights[:, attr_region].T[:, :, None]).astype(np.float32)
+    return label, weights, attr_geom
+
+
+def _texture_layers(topo, v0: np.ndarray, label: np.ndarray, weights: np.ndarray, raw: np.ndarray, geo_specs,
+                    texture_size: int) -> dict:
+    """The skin texels (texel map), their layer fields and detail, the face anchors and the eye texture."""
+    skin_tri_mask = topo.triangle_part == 0
+    skin_tris = topo.triangles[skin_tri_mask]
+    tri_uv = topo.uvs[topo.triangle_uv[skin_tri_mask]]
+    tmap = texture.build_texel_map(tri_uv, skin_tris, label, texture_size)
+    corners = skin_tris[tmap.triangle]  # (P, 3)
+    texel_pos = np.einsum("pk,pkd->pd", tmap.bary, v0[corners])
+    normals = topology.vertex_normals(v0, skin_tris)
+    texel_nz = np.einsum("pk,pk->p", tmap.bary, normals[corners, 2])
+    texel_w = np.einsum("pk,pk->p", tmap.bary, weights[corners, tmap.region[:, None]].reshape(-1, 3))
+    lip_names = ("mouth-upperlip-volume-incr", "mouth-lowerlip-volume-incr")
+    lip_vertex = np.max([_relative(raw[[s.name for s in geo_specs].index(nm)]) for nm in lip_names], axis=0)
+    lip_vertex = np.clip((lip_vertex - 0.35) / 0.3, 0, 1)
+    lip_texel = np.einsum("pk,pk->p", tmap.bary, lip_vertex[corners])
+    lips = lip_vertex > 0.5
+    lip_idx = np.flatnonzero(lips)
+    eyes = [np.flatnonzero((topo.part == 1) & (np.sign(v0[:, 0]) == sgn)) for sgn in (1, -1)]
+    nose_vertices = np.flatnonzero(label == regions.REGIONS.index("nose"))
+    chin_vertices = np.flatnonzero((label == regions.REGIONS.index("chin")) & (normals[:, 2] > 0.5))
+    anchors = texture.FaceAnchors(
+        eye_centre=np.stack([v0[e].mean(axis=0) for e in eyes]),
+        eye_radius=float(np.ptp(v0[eyes[0], 1]) / 2),
+        mouth_centre=v0[lips].mean(axis=0),
+        mouth_half_width=float(np.abs(v0[lips, 0]).max()),
+        nose_tip=v0[nose_vertices[np.argmax(v0[nose_vertices, 2])]],
+        chin_bottom=v0[chin_vertices[np.argmin(v0[chin_vertices, 1])]],
+    )
+    rows, cols = np.divmod(tmap.flat_index, texture_size)
+    fields = texture.layer_fields(
+        texel_pos, texel_nz, tmap.region, texel_w, np.stack([rows, cols], 1), anchors, lip_texel, texture_size
+    )
+    detail = (0.015 * texture.smooth_noise(texture_size, 0.6, 5)[rows, cols]
+              + 0.006 * texture.smooth_noise(texture_size, 4.0, 6)[rows, cols]).astype(np.float32)
+
+    eye_tris = topo.triangle_part == 1
+    eye_tri_v = topo.triangles[eye_tris]
+    eye_centre_of = np.where(v0[eye_tri_v[:, 0], 0] > 0, 0, 1)
+    eye_image, eye_box = texture.eye_texture(
+        topo.uvs[topo.triangle_uv[eye_tris]], v0[eye_tri_v], anchors.eye_centre[eye_centre_of]
+    )
+    return {"tmap": tmap, "fields": fields, "detail": detail, "anchors": anchors, "skin_tri_mask": skin_tri_mask,
+            "eyes": eyes, "lip_idx": lip_idx, "eye_image": eye_image, "eye_box": eye_box}
+
+
+def _region_pca(config: BuildConfig, label: np.ndarray, texel_region: np.ndarray, z_geom: np.ndarray,
+                z_tex: np.ndarray, geometry_generator, texture_generator) -> tuple[dict[str, np.ndarray], dict]:
+    """Per region, the PCA of geometry and texture over the sampled population, and the held-out
+    reconstruction error of each (``(arrays, report)``)."""
+    total = config.population + config.held_out
+    m = config.n_components
+    arrays: dict[str, np.ndarray] = {}
+    report = {}
+    train = slice(0, config.population)
+    test = slice(config.population, total)
+    for r, name in enumerate(regions.REGIONS):
+        vidx = np.flatnonzero(label == r)
+        tidx = np.flatnonzero(texel_region == r)
+        for kind, (gen, offset), z, idx in (
+            ("geom", geometry_generator(vidx), z_geom, vidx),
+            ("tex", texture_generator(tidx), z_tex, tidx),
+        ):
+            mean, basis, sdev = _pca(z[train], gen, offset, m)
+            x_test = z[test] @ gen + offset
+            rec = ((x_test - mean) @ basis) @ basis.T + mean
+            err = rec - x_test
+            cov_z = np.cov(z[train].astype(np.float64), rowvar=False)
+            total_var = float(np.einsum("ij,ji->", cov_z, gen.astype(np.float64) @ gen.T.astype(np.float64)))
+            if kind == "geom":
+                per_vertex = np.linalg.norm(err.reshape(len(err), -1, 3), axis=2) * 100.0  # dm → mm
+                stats = {"rms_mm": float(np.sqrt((per_vertex**2).mean())), "max_mm": float(per_vertex.max())}
+            else:
+                stats = {"rms_8bit": float(np.sqrt((err**2).mean()) * 255), "max_8bit": float(np.abs(err).max() * 255)}
+            var = float((sdev.astype(np.float64) ** 2).sum())
+            stats["explained"] = var / total_var if total_var > 0 else 1.0
+            report[f"{name}/{kind}"] = stats
+            arrays[f"pca_{kind}_index_{r}"] = idx
+            arrays[f"pca_{kind}_mean_{r}"] = mean
+            arrays[f"pca_{kind}_basis_{r}"] = basis
+            arrays[f"pca_{kind}_sdev_{r}"] = sdev
+    return arrays, report
+
+
+def _population(config: BuildConfig, geo_specs) -> tuple[np.ndarray, np.ndarray]:
+    """The sampled population's generating coefficients: geometry (macro weights, attribute βs) and
+    texture (skin colour, layer strengths), training faces then held-out ones."""
+    rng = np.random.default_rng(config.seed)
+    total = config.population + config.held_out
+    macros, betas, tones, layer_offsets = sample_population(rng, total, geo_specs, config)
+    mw = np.stack([macro_mod.macro_weights(m) for m in macros])  # (N, K)
+    eth = np.stack([m.ethnicity for m in macros])
+    skin = np.stack([texture.skin_colour(e, t) for e, t in zip(eth, tones)])  # (N, 3)
+    strengths = np.stack([texture.baseline_strengths(m.gender, m.age_years) for m in macros]) + layer_offsets
+    z_geom = np.concatenate([mw, betas], axis=1)
+    z_tex = np.concatenate([skin, strengths], axis=1)
+    return z_geom, z_tex

@@ -43,3 +43,20 @@ def load_landmarks() -> LandmarkSet | None:
     if ibug.shape != (68,) or five.shape != (5,):
         raise AssetError("landmark file must list 68 and 5 vertices", where=str(path))
     return LandmarkSet(ibug, five, data.get("meta", {}))
+
+
+def eye_frame(lm: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """(eye mid-point, unit eye-line vector, inter-ocular distance) of (68, 2) landmarks."""
+    right, left = lm[36:42].mean(0), lm[42:48].mean(0)
+    d = left - right
+    iod = float(np.linalg.norm(d))
+    return 0.5 * (left + right), d / max(iod, 1e-9), iod
+
+
+def to_eye_frame(vec: np.ndarray, axis: np.ndarray, iod: float) -> np.ndarray:
+    """Image vectors (N, 2) → eye frame (along the eye line, perpendicular), in IOD units."""
+    return np.stack([vec @ axis, vec @ np.array([-axis[1], axis[0]])], axis=1) / iod
+
+
+def from_eye_frame(vec: np.ndarray, axis: np.ndarray, iod: float) -> np.ndarray:
+    return iod * (vec[:, :1] * axis + vec[:, 1:] * np.array([-axis[1], axis[0]]))

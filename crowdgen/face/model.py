@@ -28,6 +28,7 @@ from crowdgen.face import texture as tex
 from crowdgen.face.catalogue import BETA_RANGE, AttributeSpec, texture_attributes
 from crowdgen.face.macro import Macro, macro_weights
 from crowdgen.face.regions import REGIONS
+from crowdgen.face.topology import split_by_uv
 
 
 @dataclass(frozen=True)
@@ -243,6 +244,25 @@ class FaceModel:
 
     def encode_face(self, face: Face) -> np.ndarray:
         return self.encode(self.geometry(face), self.texture(face))
+
+    def part_mesh(self, part: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(source vertex (k,), uv (k, 2) float64, triangles (t, 3))`` of triangle part ``part``
+        (0 skin, 1 eyes, 2 teeth) split along its UV seams, so that a position, its normal and its
+        UV share one index (as OBJ ``v/vt/vn`` triples and glTF primitives need). The eyes' UVs are
+        stretched from their box in the head atlas to the whole eye texture."""
+        sel = self.triangle_part == part
+        src, uv_index, triangles = split_by_uv(self.triangles[sel], self.triangle_uv[sel])
+        uv = self.uvs[uv_index].astype(np.float64)
+        if part == 1:
+            box = np.asarray(self.arrays["eye_uv_box"], dtype=np.float64)
+            uv = (uv - box[:2]) / (box[2:] - box[:2])
+        return src, uv, triangles
+
+    def live_components(self) -> np.ndarray:
+        """(2 × regions,) how many PCA components of each θ block carry variance (geometry blocks,
+        then texture blocks): a region with fewer samples than components has dead ones."""
+        return np.array([int((np.abs(basis).sum(axis=0) > 0).sum())
+                         for _, _, basis, _ in (*self._geo_blocks, *self._tex_blocks)])
 
     def split_theta(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """θ → (v (8, m), t (8, m))."""

@@ -118,14 +118,17 @@ def split_by_uv(triangles: np.ndarray, triangle_uv: np.ndarray) -> tuple[np.ndar
 
 
 def vertex_normals(vertices: np.ndarray, triangles: np.ndarray, fallback=None) -> np.ndarray:
-    """Area-weighted unit vertex normals (vectorised).
+    """Area-weighted unit vertex normals (vectorised; the one implementation every package uses).
 
-    Vertices with no (or degenerate) faces get ``fallback`` when one is given."""
+    Each vertex sums the cross products of its triangles in triangle order (``bincount``), so the
+    result is the same to the bit on every call. Vertices with no (or only degenerate) triangles
+    get ``fallback`` when one is given, else a zero vector."""
+    vertices = np.asarray(vertices)
+    triangles = np.asarray(triangles)
     a, b, c = (vertices[triangles[:, i]] for i in range(3))
-    face_n = np.cross(b - a, c - a)
-    normals = np.zeros_like(vertices)
-    for i in range(3):
-        np.add.at(normals, triangles[:, i], face_n)
+    face_n = np.repeat(np.cross(b - a, c - a), 3, axis=0)
+    corners = triangles.ravel()
+    normals = np.stack([np.bincount(corners, face_n[:, k], minlength=len(vertices)) for k in range(3)], axis=1)
     length = np.linalg.norm(normals, axis=1, keepdims=True)
     unit = normals / np.maximum(length, 1e-12)
     return unit if fallback is None else np.where(length > 1e-12, unit, fallback)

@@ -8,7 +8,7 @@ no non-commercial 68-point predictor, and the descriptor chip is aligned on the
 68-point predictor on the render instead (falls back to the mesh landmarks when
 it misses); :meth:`RenderScorer.compare_landmarks` reports how the two agree.
 ``landmarks="calibrated"`` shifts the mesh landmarks by the mean offset of dlib's
-detections from them, measured on the similarity reference renders: still
+detections from them, measured on the similarity reference renders (``landmark_offset``): still
 deterministic and smooth in θ, but placed where the photo-trained models expect
 dlib's points (less than half the disagreement with the detector, see
 docs/impressions.md).
@@ -19,8 +19,9 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
+from crowdgen.blas import single_thread_blas
 from crowdgen.errors import AssetError, ImageError, ValueRangeError
-from crowdgen.face.landmarks import FIVE_FROM_68
+from crowdgen.face.landmarks import FIVE_FROM_68, eye_frame, from_eye_frame
 from crowdgen.impression.features import FaceFeatures, extract_features, face_chip
 from crowdgen.impression.geometry import geometry_features
 
@@ -31,7 +32,7 @@ class RenderScorer:
     """Render faces and score them with an impression model (default: the shipped one)."""
 
     def __init__(self, model, impression_model=None, renderer=None, *, resolution: int = 224,
-                 landmarks: str = "mesh"):
+                 landmarks: str = "mesh", landmark_offset: np.ndarray | None = None):
         from crowdgen.impression import load_default_model  # noqa: PLC0415
         from crowdgen.render import FaceRenderer  # noqa: PLC0415
 
@@ -42,6 +43,9 @@ class RenderScorer:
         self._owns_renderer = renderer is None
         self.renderer = renderer if renderer is not None else FaceRenderer(model, resolution)
         self.landmarks = landmarks
+        # dlib's mean offset from the mesh landmarks (eye frame, IOD units) for "calibrated":
+        # crowdgen.similarity.load_reference().offset_for(model); without it "calibrated" reads mesh
+        self.landmark_offset = None if landmark_offset is None else np.asarray(landmark_offset, dtype=np.float64)
 
     # ------------------------------------------------------------ plumbing
     def close(self) -> None:
@@ -67,8 +71,6 @@ class RenderScorer:
         if theta.shape != (self.model.theta_size,):
             raise ValueRangeError(f"expected θ of shape ({self.model.theta_size},), a (vertices, texture) "
                                   f"pair or a Face; got {type(face).__name__} {getattr(theta, 'shape', '')}")
-        from crowdgen.reconstruct.fit import single_thread_blas  # noqa: PLC0415
-
         with single_thread_blas():  # matrix-vector products: threads only add hand-off latency
             return self.model.decode(theta)
 
@@ -87,27 +89,15 @@ class RenderScorer:
 
     def calibrated_landmarks(self, landmarks68: np.ndarray) -> np.ndarray:
         """Mesh landmarks moved by the reference set's mean dlib offset (unchanged if none)."""
-        off = self._landmark_offset()
+        off = self.landmark_offset
         if off is None:
             return np.asarray(landmarks68, dtype=np.float64)
-        from crowdgen.reconstruct.fit import eye_frame, from_eye_frame  # noqa: PLC0415
-
         _, axis, iod = eye_frame(landmarks68)
         return landmarks68 + from_eye_frame(off, axis, iod)
 
-    def _landmark_offset(self) -> np.ndarray | None:
-        if not hasattr(self, "_offset"):
-            try:
-                from crowdgen.similarity.metric import load_reference  # noqa: PLC0415
-
-                self._offset = load_reference().offset_for(self.model)
-            except AssetError:
-                self._offset = None
-        return self._offset
-
     def _features_of(self, res, source: str) -> tuple[FaceFeatures, str]:
         if source == "calibrated":
-            src = "calibrated" if self._landmark_offset() is not None else "mesh (no calibration)"
+            src = "calibrated" if self.landmark_offset is not None else "mesh (no calibration)"
             return extract_features(res.image, landmarks68=self.calibrated_landmarks(res.landmarks)), src
         if source == "detector":
             try:
@@ -191,7 +181,7 @@ class RenderScorer:
             lms = None
             if source == "calibrated":
                 lms = [self.calibrated_landmarks(r.landmarks) for r in renders]
-                source = "calibrated" if self._landmark_offset() is not None else "mesh (no calibration)"
+                source = "calibrated" if self.landmark_offset is not None else "mesh (no calibration)"
             return self._results(self.mesh_features_batch(renders, lms), [source] * len(renders))
         feats, sources = [], []
         for face, fr in zip(faces, framings):
@@ -220,7 +210,7 @@ class RenderScorer:
             return {"detected": False}
         out = {"detected": True}
         variants = {"": res.landmarks}
-        if self._landmark_offset() is not None:
+        if self.landmark_offset is not None:
             variants["cal_"] = self.calibrated_landmarks(res.landmarks)
         for prefix, lm in variants.items():
             mesh = extract_features(res.image, landmarks68=lm)

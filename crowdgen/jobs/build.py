@@ -35,21 +35,28 @@ from typing import Callable
 
 from crowdgen.body import load_body_model
 from crowdgen.body.crowd import body_custom_data, character_body, standing_point
+from crowdgen.body.model import default_model_path as body_model_path
 from crowdgen.datacheck import warn_unusable
-from crowdgen.errors import CrowdgenError
+from crowdgen.errors import CrowdgenError, unknown_name
+from crowdgen.export.character import StageCharacter
+from crowdgen.export.gltf import scene_glb_bytes, write_character_glb
 from crowdgen.export.outdir import OutputDir, claim_output_dir, seal_manifest
-from crowdgen.export.usd import StageCharacter, write_scene_usd
+from crowdgen.export.usd import write_scene_usd
+from crowdgen.export.usd_stage import MODES, check_format
 from crowdgen.face import load_face_model
 from crowdgen.face.expressions import channel_deltas
 from crowdgen.face.model import appearance_for
 from crowdgen.face.sampling import seed_from
+from crowdgen.fileio import prim_name
 from crowdgen.jobs.cache import ResultCache
 from crowdgen.jobs.runner import RunReport, check_n_jobs, run_jobs
-from crowdgen.jobs.spec import CharacterResult, JobSpec, synthesis_job
+from crowdgen.jobs.spec import CharacterResult, JobSpec, job_key, model_versions, synthesis_job
 from crowdgen.jobs.variety import too_close
 from crowdgen.recipe.expand import expand, input_face
-from crowdgen.recipe.parse import prim_safe, validate_recipe
+from crowdgen.recipe.parse import validate_recipe
 from crowdgen.recipe.scenes import recipe_scene
+from crowdgen.recipe.schema import MAX_ITERATIONS
+from crowdgen.report import write_report
 from crowdgen.synthesis.api import data_checks
 from crowdgen.validation import validate_records
 from crowdgen.validation.records import report as validation_report
@@ -120,7 +127,7 @@ def _grade(staging: Path, entries: list[dict]) -> dict | None:
     targeted = [e for e in entries if e["impressions"] and e["gradable"]]
     if not targeted:
         return None
-    paths = [staging / "characters" / f"{prim_safe(e['name'])}.json" for e in targeted]
+    paths = [staging / "characters" / f"{prim_name(e['name'])}.json" for e in targeted]
     graded = validate_records(paths)
     for e, g in zip(targeted, graded):
         e["validator"] = {t: {"change": round(g["target_change"][t], 3), "rank": g["target_rank"][t]}
@@ -150,8 +157,6 @@ def build_key(jobs, specs: dict, template, recipe, options: "BuildOptions", job_
     import dataclasses
 
     import crowdgen
-    from crowdgen.body.model import default_model_path as body_model_path
-    from crowdgen.jobs.spec import job_key, model_versions
 
     root = Path(crowdgen.__file__).parent
     code = hashlib.sha256()
@@ -241,13 +246,9 @@ def _publish(staging: Path, folder: OutputDir) -> list[str]:
 
 def check_options(o: BuildOptions) -> None:
     """Refuse options out of range (format, USD mode, budget, worker count) before any work."""
-    from crowdgen.export.usd import MODES, check_format
-    from crowdgen.recipe.schema import MAX_ITERATIONS
 
     check_format(o.fmt)
     if o.usd_mode not in MODES:
-        from crowdgen.errors import unknown_name
-
         raise unknown_name("USD mode", o.usd_mode, MODES)
     check_n_jobs(o.n_jobs)
     if o.max_iterations is not None and not 0 <= o.max_iterations <= MAX_ITERATIONS:
@@ -285,6 +286,70 @@ def _build_into(folder: OutputDir, recipe, template, jobs, o: BuildOptions, t0: 
                             seconds=time.perf_counter() - t0, run_seconds=0.0, up_to_date=True)
     run_kw = dict(n_jobs=o.n_jobs, scheduler=o.scheduler, cache=cache, progress=o.progress,
                   max_retries=o.max_retries, log=log)
+    results, failures, variety_notes, reports = _run_with_variety(jobs, specs, model, recipe, o, run_kw)
+    run_seconds = time.perf_counter() - t0
+
+    built = [j for j in jobs if j.name in results]
+    body_seconds = time.perf_counter()
+    body_model = load_body_model() if built else None  # built into the cache on first use (~10 s)
+    body_seconds = time.perf_counter() - body_seconds
+    _remove_stale_staging(out)
+    try:
+        staging = Path(tempfile.mkdtemp(prefix=f"{STAGING_PREFIX}{os.getpid()}-", dir=out))
+    except OSError as exc:
+        raise CrowdgenError(f"cannot write into the output directory: {exc.strerror or exc}", where=str(out)) from exc
+    try:
+        characters, entries, seconds = _assemble(staging, built, specs, results, reports, model, body_model, template)
+        body_seconds += seconds
+        stage_info = {"recipe": recipe.name, "scene": template.name, "mode": o.usd_mode}
+        written = write_scene_usd(characters, staging, template=template, fmt=o.fmt, mode=o.usd_mode, model=model,
+                                  custom_data=stage_info)
+        stage = next(p for p in written if p.name.startswith("scene."))
+        if o.glb:
+            for ch in characters:
+                write_character_glb(ch, staging / "glb" / f"{ch.name}.glb")
+            (staging / "scene.glb").write_bytes(scene_glb_bytes(characters, template))
+        export_seconds = time.perf_counter() - t0 - run_seconds
+        report = reports[0]
+        summary = {"recipe": recipe.name, "scene": template.name, "n_characters": len(jobs), "n_ok": len(built),
+                   "n_computed": sum(len(r.computed) for r in reports), "n_cached": len(report.cached),
+                   "backend": report.backend, "seconds": time.perf_counter() - t0, "run_seconds": run_seconds,
+                   "export_seconds": export_seconds, "body_seconds": body_seconds, "stage": stage.name,
+                   "usd_mode": o.usd_mode,
+                   "failures": failures, "variety": variety_notes,
+                   "not_reached": {e["name"]: {t: v for t, v in e["levels"].items() if not v["reached"]}
+                                   for e in entries if not e["reached"]},
+                   "data_files": [c.to_dict() for c in data_files]}
+        if o.report:
+            summary["validator"] = _grade(staging, entries)
+            write_report(staging, model, entries, summary)
+        summary["seconds"] = time.perf_counter() - t0
+        manifest = {"format": "crowdgen.build/1", **summary, "build_key": key,
+                    "computed": sorted(set().union(*[r.computed for r in reports])),
+                    "cached": report.cached, "corrupt_cache_entries": report.corrupt,
+                    "worker_peak_rss_mb": max([e["worker"].get("peak_rss_mb", 0) for e in entries if e["worker"]],
+                                              default=None)}
+        files = sorted(str(p.relative_to(staging)) for p in staging.rglob("*") if p.is_file())
+        (staging / MANIFEST).write_text(json.dumps(seal_manifest(manifest, staging, files), indent=1) + "\n")
+        _publish(staging, folder)
+    except OSError as exc:  # disk full, read-only or unwritable output: nothing of this build is left
+        raise CrowdgenError(f"cannot write the build: {exc.strerror or exc}"
+                            + (f" ({exc.filename})" if exc.filename else ""), where=str(out),
+                            hint="the previous build in this folder, if any, is unchanged; finished characters "
+                                 "are cached, so rerunning after freeing space redoes only the export") from exc
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+    return BuildSummary(out=out, stage=out / stage.name, names=[j.name for j in jobs],
+                        computed=manifest["computed"], cached=report.cached, corrupt=report.corrupt,
+                        failures=failures, variety=variety_notes, seconds=time.perf_counter() - t0,
+                        run_seconds=run_seconds, reports=reports)
+
+
+def _run_with_variety(jobs, specs: dict, model, recipe, o: BuildOptions, run_kw: dict):
+    """Run the jobs; resample (derived seeds) characters that came out too close to an earlier one.
+
+    Returns ``(results, failures, variety notes, reports)``; ``specs`` is updated to the specs
+    of the kept results."""
     report = run_jobs(list(specs.values()), o.job_fn, **run_kw)
     reports = [report]
     results, failures = dict(report.results), {n: f.message for n, f in report.failures.items()}
@@ -308,91 +373,43 @@ def _build_into(folder: OutputDir, recipe, template, jobs, o: BuildOptions, t0: 
         for spec in redo:
             if spec.name in again.results:  # a failed resample keeps the first result
                 specs[spec.name], results[spec.name] = spec, again.results[spec.name]
-        variety_notes += [f"resampling {n} failed ({f.message}); kept its first face" for n, f in again.failures.items()]
-    run_seconds = time.perf_counter() - t0
+        variety_notes += [f"resampling {n} failed ({f.message}); kept its first face"
+                          for n, f in again.failures.items()]
+    return results, failures, variety_notes, reports
 
-    built = [j for j in jobs if j.name in results]
+
+def _assemble(staging: Path, built, specs: dict, results: dict, reports, model, body_model, template):
+    """Each finished character: its record (``characters/<name>.json`` in ``staging``), its body and
+    stage character, and the report's entry. Returns ``(characters, entries, seconds spent on bodies)``."""
     characters, entries = [], []
-    body_seconds = time.perf_counter()
-    body_model = load_body_model() if built else None  # built into the cache on first use (~10 s)
-    body_seconds = time.perf_counter() - body_seconds
-    _remove_stale_staging(out)
-    try:
-        staging = Path(tempfile.mkdtemp(prefix=f"{STAGING_PREFIX}{os.getpid()}-", dir=out))
-    except OSError as exc:
-        raise CrowdgenError(f"cannot write into the output directory: {exc.strerror or exc}", where=str(out)) from exc
-    try:
-        (staging / "characters").mkdir()
-        for j in built:
-            spec, res = specs[j.name], results[j.name]
-            record = _character_record(j, spec, res)
-            (staging / "characters" / f"{j.prim_name}.json").write_text(json.dumps(record, indent=1) + "\n")
-            custom = {"impressions": dict(j.impressions), "seed": spec.seed, "scores": res.scores_after,
-                      "identityDistance": round(res.identity_distance, 6), "lambda": j.lam,
-                      "theta": f"characters/{j.prim_name}.json", "group": j.group, "role": j.role,
-                      "iterations": res.iterations, "reached": res.reached,
-                      "strength": res.outcome.get("strength", {}).get("label", str(spec.strength)),
-                      "levels": res.outcome.get("levels", {}), "expression": res.expression}
-            t_body = time.perf_counter()
-            body = character_body(j.role, j.seed, spec.face.macro, res.vertices, res.texture, face_model=model,
-                                  model=body_model, appearance=appearance_for(spec.face))
-            if res.expression:
-                body = body.with_expression(res.expression, channel_deltas(model, res.expression, spec.face.macro))
-            body_seconds += time.perf_counter() - t_body
-            custom["body"] = body_custom_data(body)
-            characters.append(StageCharacter(j.prim_name, list(body.parts), standing_point(template, j.position),
-                                             j.yaw, custom, res.theta, body=body))
-            entries.append({"name": j.name, "group": j.group, "role": j.role, "impressions": dict(j.impressions),
-                            "scores_before": res.scores_before, "scores_after": res.scores_after,
-                            "identity_distance": res.identity_distance, "iterations": res.iterations,
-                            "seconds": res.seconds, "cost_trace": res.cost_trace, "vertices": res.vertices,
-                            "texture": res.texture, "worker": res.worker, "front": res.front,
-                            "cached": any(j.name in r.cached for r in reports),
-                            "levels": res.outcome.get("levels", {}), "reached": res.reached,
-                            "gradable": res.theta_input is not None,
-                            "strength": res.outcome.get("strength", {}).get("label", str(spec.strength))})
-        stage_info = {"recipe": recipe.name, "scene": template.name, "mode": o.usd_mode}
-        written = write_scene_usd(characters, staging, template=template, fmt=o.fmt, mode=o.usd_mode, model=model,
-                                  custom_data=stage_info)
-        stage = next(p for p in written if p.name.startswith("scene."))
-        if o.glb:
-            from crowdgen.export.gltf import scene_glb_bytes, write_character_glb
-
-            for ch in characters:
-                write_character_glb(ch, staging / "glb" / f"{ch.name}.glb")
-            (staging / "scene.glb").write_bytes(scene_glb_bytes(characters, template))
-        export_seconds = time.perf_counter() - t0 - run_seconds
-        summary = {"recipe": recipe.name, "scene": template.name, "n_characters": len(jobs), "n_ok": len(built),
-                   "n_computed": sum(len(r.computed) for r in reports), "n_cached": len(report.cached),
-                   "backend": report.backend, "seconds": time.perf_counter() - t0, "run_seconds": run_seconds,
-                   "export_seconds": export_seconds, "body_seconds": body_seconds, "stage": stage.name,
-                   "usd_mode": o.usd_mode,
-                   "failures": failures, "variety": variety_notes,
-                   "not_reached": {e["name"]: {t: v for t, v in e["levels"].items() if not v["reached"]}
-                                   for e in entries if not e["reached"]},
-                   "data_files": [c.to_dict() for c in data_files]}
-        if o.report:
-            from crowdgen.report import write_report
-
-            summary["validator"] = _grade(staging, entries)
-            write_report(staging, model, entries, summary)
-        summary["seconds"] = time.perf_counter() - t0
-        manifest = {"format": "crowdgen.build/1", **summary, "build_key": key,
-                    "computed": sorted(set().union(*[r.computed for r in reports])),
-                    "cached": report.cached, "corrupt_cache_entries": report.corrupt,
-                    "worker_peak_rss_mb": max([e["worker"].get("peak_rss_mb", 0) for e in entries if e["worker"]],
-                                              default=None)}
-        files = sorted(str(p.relative_to(staging)) for p in staging.rglob("*") if p.is_file())
-        (staging / MANIFEST).write_text(json.dumps(seal_manifest(manifest, staging, files), indent=1) + "\n")
-        _publish(staging, folder)
-    except OSError as exc:  # disk full, read-only or unwritable output: nothing of this build is left
-        raise CrowdgenError(f"cannot write the build: {exc.strerror or exc}"
-                            + (f" ({exc.filename})" if exc.filename else ""), where=str(out),
-                            hint="the previous build in this folder, if any, is unchanged; finished characters "
-                                 "are cached, so rerunning after freeing space redoes only the export") from exc
-    finally:
-        shutil.rmtree(staging, ignore_errors=True)
-    return BuildSummary(out=out, stage=out / stage.name, names=[j.name for j in jobs],
-                        computed=manifest["computed"], cached=report.cached, corrupt=report.corrupt,
-                        failures=failures, variety=variety_notes, seconds=time.perf_counter() - t0,
-                        run_seconds=run_seconds, reports=reports)
+    body_seconds = 0.0
+    (staging / "characters").mkdir()
+    for j in built:
+        spec, res = specs[j.name], results[j.name]
+        record = _character_record(j, spec, res)
+        (staging / "characters" / f"{j.prim_name}.json").write_text(json.dumps(record, indent=1) + "\n")
+        custom = {"impressions": dict(j.impressions), "seed": spec.seed, "scores": res.scores_after,
+                  "identityDistance": round(res.identity_distance, 6), "lambda": j.lam,
+                  "theta": f"characters/{j.prim_name}.json", "group": j.group, "role": j.role,
+                  "iterations": res.iterations, "reached": res.reached,
+                  "strength": res.outcome.get("strength", {}).get("label", str(spec.strength)),
+                  "levels": res.outcome.get("levels", {}), "expression": res.expression}
+        t_body = time.perf_counter()
+        body = character_body(j.role, j.seed, spec.face.macro, res.vertices, res.texture, face_model=model,
+                              model=body_model, appearance=appearance_for(spec.face))
+        if res.expression:
+            body = body.with_expression(res.expression, channel_deltas(model, res.expression, spec.face.macro))
+        body_seconds += time.perf_counter() - t_body
+        custom["body"] = body_custom_data(body)
+        characters.append(StageCharacter(j.prim_name, list(body.parts), standing_point(template, j.position),
+                                         j.yaw, custom, res.theta, body=body))
+        entries.append({"name": j.name, "group": j.group, "role": j.role, "impressions": dict(j.impressions),
+                        "scores_before": res.scores_before, "scores_after": res.scores_after,
+                        "identity_distance": res.identity_distance, "iterations": res.iterations,
+                        "seconds": res.seconds, "cost_trace": res.cost_trace, "vertices": res.vertices,
+                        "texture": res.texture, "worker": res.worker, "front": res.front,
+                        "cached": any(j.name in r.cached for r in reports),
+                        "levels": res.outcome.get("levels", {}), "reached": res.reached,
+                        "gradable": res.theta_input is not None,
+                        "strength": res.outcome.get("strength", {}).get("label", str(spec.strength))})
+    return characters, entries, body_seconds

@@ -15,7 +15,7 @@ import numpy as np
 
 from crowdgen.errors import UnknownNameError
 from crowdgen.face.sampling import seed_from
-from crowdgen.recipe.parse import prim_safe
+from crowdgen.fileio import prim_name
 from crowdgen.recipe.schema import Group, Recipe, RecipeError
 
 
@@ -41,7 +41,7 @@ class CharacterJob:
 
     @property
     def prim_name(self) -> str:
-        return prim_safe(self.name)
+        return prim_name(self.name)
 
 
 def character_seed(recipe: Recipe, group: str, index: int) -> int:

@@ -23,14 +23,13 @@ from pathlib import Path
 
 from crowdgen.errors import CrowdgenError, UnknownNameError, closest_names
 from crowdgen.face.expressions import EXPRESSION_MODES
+from crowdgen.fileio import prim_name
 from crowdgen.impression.labels import IMPRESSION_TYPES, IMPRESSION_WORDS, lookup_impression, opposites_in
 from crowdgen.impression.strength import parse_strength
 from crowdgen.recipe import roles as roles_mod
-from crowdgen.recipe.schema import (
-    DEFAULT_ITERATIONS, DEFAULT_LAMBDA, DEFAULT_VARIETY, LAMBDA_RANGE, MAX_CHARACTERS, MAX_GROUP_COUNT,
-    MAX_GROUPS, MAX_ITERATIONS, MAX_PHRASE_CHARS, MAX_RECIPE_BYTES, NAME_RE, WEIGHT_RANGE, Group, Placement,
-    Recipe, RecipeError,
-)
+from crowdgen.recipe.schema import (DEFAULT_ITERATIONS, DEFAULT_LAMBDA, DEFAULT_VARIETY, LAMBDA_RANGE, MAX_CHARACTERS,
+                                    MAX_GROUP_COUNT, MAX_GROUPS, MAX_ITERATIONS, MAX_PHRASE_CHARS, MAX_RECIPE_BYTES,
+                                    NAME_RE, WEIGHT_RANGE, Group, Placement, Recipe, RecipeError)
 
 PROJECT_ROOT = Path(__file__).resolve().parents[2]
 REGION_LIMIT = 1e4  # metres from the scene origin
@@ -442,7 +441,7 @@ def _finish(loc: Locator, recipe: Recipe, offset: int) -> Recipe:
                         "group", hint="split the crowd into several recipes")
     seen: dict[str, int] = {}
     for k, g in enumerate(recipe.groups):
-        key = prim_safe(g.name)
+        key = prim_name(g.name)
         if key in seen:
             where = k - offset if k >= offset else None
             raise loc.error(f"group name {g.name!r} is used twice (or differs only by '-'/'_')", "name",
@@ -519,11 +518,6 @@ def _group_data(loc: Locator, g, k: int) -> dict:
     if p.facing is not None:
         data["facing"] = p.facing
     return data
-
-
-def prim_safe(name: str) -> str:
-    """A USD prim and file name for a character or group name."""
-    return re.sub(r"[^A-Za-z0-9_]", "_", name)
 
 
 # ------------------------------------------------------------------ entry

@@ -24,7 +24,9 @@ import numpy as np
 from scipy import ndimage
 from scipy.optimize import least_squares
 
+from crowdgen.blas import single_thread_blas
 from crowdgen.errors import ImageError, ValueRangeError
+from crowdgen.face.landmarks import eye_frame, from_eye_frame, to_eye_frame
 from crowdgen.face.macro import Macro, macro_weights
 from crowdgen.face.model import Face, FaceModel
 from crowdgen.face.regions import REGIONS
@@ -52,50 +54,6 @@ DEFAULT_ATTRIBUTES: tuple[str, ...] = (
 CONTOUR = slice(0, 17)
 #: Landmark noise assumed by the residual scale: σ = 2 % of the inter-ocular distance.
 LANDMARK_SIGMA = 0.02
-
-
-def _openblas_handles() -> list:
-    """(get, set) thread-count functions of every OpenBLAS loaded in this process."""
-    import ctypes  # noqa: PLC0415
-
-    handles = []
-    try:
-        with open("/proc/self/maps") as fh:
-            paths = sorted({line.split()[-1] for line in fh if "openblas" in line.lower() and ".so" in line})
-    except OSError:
-        return handles
-    for path in paths:
-        try:
-            lib = ctypes.CDLL(path)
-        except OSError:
-            continue
-        for get_name, set_name in (("scipy_openblas_get_num_threads64_", "scipy_openblas_set_num_threads64_"),
-                                   ("scipy_openblas_get_num_threads", "scipy_openblas_set_num_threads"),
-                                   ("openblas_get_num_threads", "openblas_set_num_threads")):
-            if hasattr(lib, get_name) and hasattr(lib, set_name):
-                handles.append((getattr(lib, get_name), getattr(lib, set_name)))
-                break
-    return handles
-
-
-class single_thread_blas:
-    """Context manager: OpenBLAS on one thread.  The fit's many tiny SVDs run ~50× slower
-    with 2 threads on a busy 2-core machine (thread hand-off dominates)."""
-
-    _handles: list | None = None
-
-    def __enter__(self):
-        if single_thread_blas._handles is None:
-            single_thread_blas._handles = _openblas_handles()
-        self._saved = []
-        for get, set_ in self._handles:
-            self._saved.append((set_, int(get())))
-            set_(1)
-        return self
-
-    def __exit__(self, *exc):
-        for set_, n in self._saved:
-            set_(n)
 
 
 @dataclass(frozen=True)
@@ -161,23 +119,6 @@ def detect_landmarks(image: np.ndarray, path: str | None = None) -> np.ndarray:
     rect = max(rects, key=lambda r: r.width() * r.height())
     shape = dlib_models.shape_predictor_68()(image, rect)
     return np.array([[p.x, p.y] for p in shape.parts()], dtype=np.float64)
-
-
-def eye_frame(lm: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
-    """(eye mid-point, unit eye-line vector, inter-ocular distance) of (68, 2) landmarks."""
-    right, left = lm[36:42].mean(0), lm[42:48].mean(0)
-    d = left - right
-    iod = float(np.linalg.norm(d))
-    return 0.5 * (left + right), d / max(iod, 1e-9), iod
-
-
-def to_eye_frame(vec: np.ndarray, axis: np.ndarray, iod: float) -> np.ndarray:
-    """Image vectors (N, 2) → eye frame (along the eye line, perpendicular), in IOD units."""
-    return np.stack([vec @ axis, vec @ np.array([-axis[1], axis[0]])], axis=1) / iod
-
-
-def from_eye_frame(vec: np.ndarray, axis: np.ndarray, iod: float) -> np.ndarray:
-    return iod * (vec[:, :1] * axis + vec[:, 1:] * np.array([-axis[1], axis[0]]))
 
 
 def detection_offset(image: np.ndarray, landmarks: np.ndarray) -> np.ndarray | None:
@@ -422,10 +363,9 @@ class Reconstructor:
     # ---------------------------------------------------------------- texture
     def sample_texture(self, image: np.ndarray, vertices: np.ndarray, pose: Pose):
         """(photo albedo (P, 3), blend weight (P,)) of the head texels."""
+        from crowdgen.face.topology import vertex_normals  # noqa: PLC0415
         from crowdgen.render.renderer import GAMMA  # noqa: PLC0415
         from crowdgen.render.sh import DEFAULT_SH, shade  # noqa: PLC0415
-
-        from crowdgen.face.topology import vertex_normals  # noqa: PLC0415
 
         h, w = image.shape[:2]
         corners, bary = self._texel_corners, self._texel_bary

@@ -13,13 +13,16 @@ compare by identity, so every dictionary keyed by them misses:
   30 to 41 ms over 300 renders and kept slowing down.
 
 :func:`install` makes ``getContext`` return the context's address (an int), so
-both caches key by a stable value. It is idempotent; the renderers call it
-before they create a GL context. ``benchmarks/bench_face_model.py`` prints the
+both caches key by a stable value. It is idempotent; the renderers call it (through
+:func:`prepare_opengl`) before they create a GL context. ``benchmarks/bench_face_model.py`` prints the
 memory per render and ``tests/test_render.py`` checks both caches stay flat.
 """
 from __future__ import annotations
 
 import ctypes
+import os
+
+import numpy as np
 
 
 def as_key(context):
@@ -45,3 +48,15 @@ def install() -> None:
 
     stable_get_context._crowdgen_fixed = True
     contextdata.getContext = stable_get_context
+
+
+def prepare_opengl() -> None:
+    """Choose the OpenGL platform and patch what pyrender needs; call before the first ``import pyrender``.
+
+    pyrender runs on OSMesa (CPU) unless ``PYOPENGL_PLATFORM`` says otherwise (``egl`` on a GPU
+    machine); PyOpenGL reads the variable once, when it is first imported. pyrender 0.1.45 still
+    uses ``np.infty``, which numpy 2 removed. Idempotent."""
+    os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
+    if not hasattr(np, "infty"):
+        np.infty = np.inf
+    install()

@@ -35,6 +35,8 @@ from crowdgen.face.derived import cached_arrays
 from crowdgen.face.model import Appearance
 from crowdgen.face.regions import REGIONS
 from crowdgen.face.texture import rasterize_uv, smooth_noise
+from crowdgen.face.topology import vertex_normals
+from crowdgen.render import gl_fixes
 
 EYE_TEXTURE_SIZE = 512
 AO_DIRECTIONS = 48
@@ -63,7 +65,6 @@ class TexelGeometry:
 
 @lru_cache(maxsize=4)
 def _texel_geometry(key: int, model) -> TexelGeometry:
-    from crowdgen.face.topology import vertex_normals  # noqa: PLC0415
 
     tm = model.texel_map
     skin_tris = model.triangles[model.triangle_part == 0]
@@ -271,7 +272,6 @@ def skin_overlay(model, app: Appearance) -> SkinOverlay:
 @lru_cache(maxsize=4)
 def _eye_directions(key: int, model) -> tuple[np.ndarray, np.ndarray]:
     """Texels of the eye texture and the direction of each from its eyeball's centre."""
-
     def compute() -> dict[str, np.ndarray]:
         sel = model.triangle_part == 1
         tri_v = model.triangles[sel]
@@ -344,11 +344,8 @@ def ambient_occlusion(points: np.ndarray, normals: np.ndarray, triangles: np.nda
                       n_directions: int = AO_DIRECTIONS, resolution: int = AO_RESOLUTION) -> np.ndarray:
     """Cosine-weighted visibility of each point over the sphere of directions, from depth
     maps of the mesh (orthographic, one per direction), in [0, 1]."""
-    import pyrender  # noqa: PLC0415
-
-    from crowdgen.render import gl_fixes  # noqa: PLC0415
-
-    gl_fixes.install()
+    gl_fixes.prepare_opengl()
+    import pyrender  # noqa: PLC0415 - heavy, and only after the OpenGL platform is chosen
     dirs = _sphere_directions(n_directions)
     centre = 0.5 * (points.min(axis=0) + points.max(axis=0))
     radius = float(np.linalg.norm(points - centre, axis=1).max()) * 1.02
@@ -396,7 +393,6 @@ def _ao_cached(key: int, model, style: str) -> tuple[np.ndarray, np.ndarray | No
     v = model.v0
 
     def compute() -> dict[str, np.ndarray]:
-        from crowdgen.render.renderer import vertex_normals  # noqa: PLC0415
 
         tris = [model.triangles]
         pts = [v]

@@ -17,31 +17,26 @@ in the :class:`~crowdgen.render.camera.Framing` (fixed per face, like the camera
 and light), or estimated from the head. ``realism=False`` renders the bare head.
 
 pyrender runs on OSMesa (CPU) by default and on EGL when ``PYOPENGL_PLATFORM=egl``
-(a GPU machine); the platform must be chosen before OpenGL is imported, so this
-module sets ``PYOPENGL_PLATFORM`` when it is unset.
+(a GPU machine), chosen by :func:`crowdgen.render.gl_fixes.prepare_opengl` before the first
+renderer imports pyrender.
 """
 from __future__ import annotations
 
 import atexit
-import os
 import sys
 import weakref
 from dataclasses import dataclass
 
 import numpy as np
 
-os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
-if not hasattr(np, "infty"):  # pyrender 0.1.45 still uses the alias removed in numpy 2
-    np.infty = np.inf
-
-from crowdgen.errors import ValueRangeError  # noqa: E402
-from crowdgen.face import brows as brows_mod  # noqa: E402
-from crowdgen.face import hair as hair_mod  # noqa: E402
-from crowdgen.face.model import Appearance, FaceModel  # noqa: E402
-from crowdgen.face.topology import split_by_uv  # noqa: E402
-from crowdgen.render import camera as cam  # noqa: E402
-from crowdgen.render import realism  # noqa: E402
-from crowdgen.render.sh import DEFAULT_SH, as_rgb_coefficients, shade  # noqa: E402
+from crowdgen.errors import ValueRangeError
+from crowdgen.face import brows as brows_mod
+from crowdgen.face import hair as hair_mod
+from crowdgen.face.model import Appearance, FaceModel
+from crowdgen.face.topology import split_by_uv, vertex_normals
+from crowdgen.render import camera as cam
+from crowdgen.render import gl_fixes, realism
+from crowdgen.render.sh import DEFAULT_SH, as_rgb_coefficients, shade
 
 GAMMA = 2.2
 BACKGROUND = (0.5, 0.5, 0.5)
@@ -62,17 +57,6 @@ class RenderResult:
     mask: np.ndarray  # (H, W) bool: pixels covered by the head
 
 
-def vertex_normals(vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:
-    """Area-weighted unit normals, accumulated with bincount (fast, vectorised)."""
-    a, b, c = vertices[triangles[:, 0]], vertices[triangles[:, 1]], vertices[triangles[:, 2]]
-    face_n = np.cross(b - a, c - a)
-    idx = triangles.ravel()
-    n = len(vertices)
-    rep = np.repeat(face_n, 3, axis=0)
-    normals = np.stack([np.bincount(idx, rep[:, k], minlength=n) for k in range(3)], axis=1)
-    return normals / np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-12)
-
-
 def _close_if_alive(ref) -> None:
     renderer = ref()
     if renderer is not None:
@@ -86,11 +70,8 @@ class FaceRenderer:
                  realism: bool = True):
         if not isinstance(resolution, int) or not 16 <= resolution <= MAX_RESOLUTION:
             raise ValueRangeError(f"render resolution must be an integer in [16, {MAX_RESOLUTION}], got {resolution!r}")
+        gl_fixes.prepare_opengl()  # the platform; else every render compiles new shader programs
         import pyrender
-
-        from crowdgen.render import gl_fixes
-
-        gl_fixes.install()  # else every render compiles new shader programs and slows PyOpenGL's storage
         self._pyrender = pyrender
         self.model = model
         self.resolution = resolution
@@ -317,7 +298,3 @@ class FaceRenderer:
                                             texcoord_0=brows.uv, color_0=colour.astype(np.float32),
                                             indices=brows.triangles.astype(np.uint32), material=mat))
         return prims
-
-    def render_theta(self, theta: np.ndarray, **kwargs) -> RenderResult:
-        vertices, texture = self.model.decode(theta)
-        return self.render(vertices, texture, **kwargs)

@@ -34,10 +34,10 @@ from crowdgen.similarity import SimilarityCost, identity_distance
 from crowdgen.similarity.metric import check_reference
 from crowdgen.synthesis.edits import DEFAULT_EDITS, check_edits, edit_statistics, read_edits
 from crowdgen.synthesis.evaluator import Evaluation, FaceEvaluator
-from crowdgen.synthesis.sensitivity import check_sensitivity, load_sensitivity
 from crowdgen.synthesis.optimizer import (MoveSampler, SynthesisConfig, block_norm_bounds, plausibility_penalty,
                                           sex_bound_attributes, sex_bound_directions, sex_bound_penalty, should_stop,
                                           temperature)
+from crowdgen.synthesis.sensitivity import check_sensitivity, load_sensitivity
 from crowdgen.synthesis.targets import parse_impressions, parse_strength, type_needs
 
 #: Slack (population SD) within which a level counts as reached: the detected landmarks move by a
@@ -284,6 +284,19 @@ def synthesize(face, impressions, lam: float = 0.5, seed: int = 0, locked: dict[
     apart from the identity) or ``"none"``."""
     t_start = time.perf_counter()
     config = config or SynthesisConfig()
+    lam, seed = _check_arguments(lam, seed, locked, config, expression)
+    strength = parse_strength(strength)
+    model = load_face_model()
+    weights = parse_impressions(impressions)
+    unusable = warn_unusable(data_checks(model))  # loud: on stderr through the CLI, and in the result
+    theta_input, input_face = resolve_input(model, face, config.photo_demographics)
+    search = _Search(model, theta_input, input_face, weights, strength, expression, dict(locked or {}), lam, config)
+    best, trace, stats = search.anneal(seed, progress)
+    return search.result(best, trace, stats, seed, unusable, time.perf_counter() - t_start)
+
+
+def _check_arguments(lam, seed, locked, config, expression) -> tuple[float, int]:
+    """λ and the seed as numbers, after checking every argument of :func:`synthesize` that is not parsed elsewhere."""
     try:
         lam = float(lam)
     except (TypeError, ValueError):
@@ -298,177 +311,204 @@ def synthesize(face, impressions, lam: float = 0.5, seed: int = 0, locked: dict[
     if expression not in EXPRESSION_MODES:
         raise CrowdgenError(f"expression must be one of {', '.join(EXPRESSION_MODES)}, got {expression!r}",
                             where="expression")
-    strength = parse_strength(strength)
-    model = load_face_model()
-    weights = parse_impressions(impressions)
-    unusable = warn_unusable(data_checks(model))  # loud: on stderr through the CLI, and in the result
-    locked = dict(locked or {})
-    theta_input, input_face = resolve_input(model, face, config.photo_demographics)
+    return lam, seed
 
-    names = model.attribute_names
-    index = {n: i for i, n in enumerate(names)}
-    betas = np.zeros(len(names))
-    theta = theta_input.copy()
-    for name, beta in locked.items():
-        value = model.check_beta(name, beta)
-        theta = theta + value * model.attribute_delta_theta(name)
-        betas[index[name]] = value
-    movable = np.ones(len(names), dtype=bool)
-    movable[[index[n] for n in locked]] = False
 
-    evaluator = FaceEvaluator(model, load_ensemble(), _renderer(config.render_resolution), views=config.views,
-                              landmarks=config.landmarks)
-    # hair, brows and identity cues of the character stay fixed for the whole run
-    appearance = appearance_for(input_face) if input_face is not None else None
-    evaluator.fix_framing(theta_input, appearance=appearance)
-    v_in, t_in = evaluator.decode(theta_input)
-    eval_input = evaluator.evaluate_arrays(v_in, t_in)
-    similarity = _similarity(eval_input.descriptor)
-    type_index = np.array([IMPRESSION_TYPES.index(t) for t in weights])
-    w = np.array(list(weights.values()))
-    levels_in = eval_input.levels()
-    needs = type_needs(strength, weights, levels_in)
-    need = np.array([needs[t] for t in weights])
+class _Search:
+    """One synthesis run: what stays fixed while the chain moves (the input's evaluation, the levels
+    asked for, the bounds, the move sampler) and the cost of a state."""
 
-    macro = input_face.macro if input_face is not None else Macro()
-    resting = expression == "resting"
-    expr_deltas = resting_deltas(model, macro) if resting else np.zeros((0, len(v_in), 3))
+    def __init__(self, model: FaceModel, theta_input: np.ndarray, input_face: Face | None, weights: dict[str, float],
+                 strength, expression: str, locked: dict[str, float], lam: float, config: SynthesisConfig):
+        self.model, self.theta_input, self.input_face = model, theta_input, input_face
+        self.weights, self.strength, self.expression_mode = weights, strength, expression
+        self.locked, self.lam, self.config = locked, lam, config
+        names = model.attribute_names
+        index = {n: i for i, n in enumerate(names)}
+        self.betas = np.zeros(len(names))
+        self.theta = theta_input.copy()  # the input with the locked attributes applied
+        for name, beta in locked.items():
+            value = model.check_beta(name, beta)
+            self.theta = self.theta + value * model.attribute_delta_theta(name)
+            self.betas[index[name]] = value
+        movable = np.ones(len(names), dtype=bool)
+        movable[[index[n] for n in locked]] = False
 
-    def with_expression(vertices: np.ndarray, e: np.ndarray) -> np.ndarray:
-        return vertices + np.tensordot(e, expr_deltas, axes=1) if len(e) else vertices
+        self.evaluator = FaceEvaluator(model, load_ensemble(), _renderer(config.render_resolution),
+                                       views=config.views, landmarks=config.landmarks)
+        # hair, brows and identity cues of the character stay fixed for the whole run
+        appearance = appearance_for(input_face) if input_face is not None else None
+        self.evaluator.fix_framing(theta_input, appearance=appearance)
+        self.v_in, self.t_in = self.evaluator.decode(theta_input)
+        self.eval_input = self.evaluator.evaluate_arrays(self.v_in, self.t_in)
+        self.similarity = _similarity(self.eval_input.descriptor)
+        self.type_index = np.array([IMPRESSION_TYPES.index(t) for t in weights])
+        self.w = np.array(list(weights.values()))
+        self.levels_in = self.eval_input.levels()
+        needs = type_needs(strength, weights, self.levels_in)
+        self.need = np.array([needs[t] for t in weights])
 
-    # faces that start outside the bound are not punished for where they start
-    bound = np.maximum(config.plausibility_bound, np.abs(theta_input))
-    block_bound = block_norm_bounds(model, theta_input, config.plausibility_quantile)
-    # a woman does not grow facial hair to read as an impression (what she starts with stays)
-    gender = (input_face.macro.gender if input_face is not None
-              else model.estimate_identity(model.decode_geometry(theta_input))[0])
-    sex_bound = sex_bound_directions(model, gender)
-    proposable = ~np.isin(names, sex_bound_attributes(model, gender))  # Region-Move does not propose them
-    theta_start = theta.copy()  # the input with the locked attributes: what a user set stays allowed
+        macro = input_face.macro if input_face is not None else Macro()
+        self.resting = expression == "resting"
+        self.expr_deltas = resting_deltas(model, macro) if self.resting else np.zeros((0, len(self.v_in), 3))
+        # faces that start outside the bound are not punished for where they start
+        self.bound = np.maximum(config.plausibility_bound, np.abs(theta_input))
+        self.block_bound = block_norm_bounds(model, theta_input, config.plausibility_quantile)
+        # a woman does not grow facial hair to read as an impression (what she starts with stays)
+        gender = (input_face.macro.gender if input_face is not None
+                  else model.estimate_identity(model.decode_geometry(theta_input))[0])
+        self.sex_bound = sex_bound_directions(model, gender)
+        proposable = ~np.isin(names, sex_bound_attributes(model, gender))  # Region-Move does not propose them
+        self.theta_start = self.theta.copy()  # what a user set stays allowed
+        self.others = np.array([k for k in range(len(IMPRESSION_TYPES)) if k not in self.type_index])
 
-    others = np.array([k for k in range(len(IMPRESSION_TYPES)) if k not in type_index])
+        self.stats = _edit_stats(str(DEFAULT_EDITS), model.n_components)
+        priors, self.priors_status = _priors(model)
+        self.sampler = MoveSampler(
+            model.delta_theta_table, np.array([s.region_index for s in model.attributes]),
+            self.stats.for_targets(weights), priors, weights, model.n_components, config, movable,
+            prior_base=prior_base(model, theta_input, input_face, priors, config.photo_demographics),
+            proposable=proposable, expression_bounds=resting_bounds() if self.resting else None,
+            guide=_guide(model, weights),
+        )
 
-    def total_cost(ev: Evaluation, th: np.ndarray) -> tuple[float, dict]:
-        # each type pulls until the agreed change reaches its level, then leaves the rest to identity;
-        # and it should rise more than any type that was not asked for (a friendly face that reads
-        # as humorous first was not what the user asked), by config.specificity_margin
-        all_change = agreed_change(ev.z, eval_input.z, config.agreement_spread)
-        change = all_change[type_index]
+    def shown(self, vertices: np.ndarray, e: np.ndarray) -> np.ndarray:
+        """The vertices with the resting expression ``e`` applied (the identity itself stays neutral)."""
+        return vertices + np.tensordot(e, self.expr_deltas, axes=1) if len(e) else vertices
+
+    def cost(self, ev: Evaluation, th: np.ndarray) -> tuple[float, dict]:
+        """The cost of a state and its parts: each type pulls until the agreed change reaches its level,
+        then leaves the rest to identity; and it should rise more than any type that was not asked for
+        (a friendly face that reads as humorous first was not what the user asked), by
+        ``config.specificity_margin``."""
+        config = self.config
+        all_change = agreed_change(ev.z, self.eval_input.z, config.agreement_spread)
+        change = all_change[self.type_index]
+        need = self.need
         scale = np.maximum(need, 1e-9)
         cp = np.where(need > 0, np.clip(1.0 - change / scale, 0.0, 2.0), 0.0)
-        if len(others) and config.specificity_margin is not None:
-            lead = all_change[others].max() + config.specificity_margin - change
+        if len(self.others) and config.specificity_margin is not None:
+            lead = all_change[self.others].max() + config.specificity_margin - change
             cp = cp + np.where(need > 0, np.clip(lead / scale, 0.0, 1.0), 0.0)
-        cs = similarity(ev.descriptor)
-        plaus = (plausibility_penalty(th, bound, block_bound, model.n_components)
-                 + sex_bound_penalty(th, theta_start, sex_bound))
-        c = float(w @ cp + lam * cs + config.plausibility_weight * plaus)
+        cs = self.similarity(ev.descriptor)
+        plaus = (plausibility_penalty(th, self.bound, self.block_bound, self.model.n_components)
+                 + sex_bound_penalty(th, self.theta_start, self.sex_bound))
+        c = float(self.w @ cp + self.lam * cs + config.plausibility_weight * plaus)
         return c, {"cp": cp, "cs": cs, "plausibility": plaus, "change": change}
 
-    stats = _edit_stats(str(DEFAULT_EDITS), model.n_components)
-    priors, priors_status = _priors(model)
-    sampler = MoveSampler(
-        model.delta_theta_table, np.array([s.region_index for s in model.attributes]),
-        stats.for_targets(weights), priors, weights, model.n_components, config, movable,
-        prior_base=prior_base(model, theta_input, input_face, priors, config.photo_demographics),
-        proposable=proposable, expression_bounds=resting_bounds() if resting else None,
-        guide=_guide(model, weights),
-    )
-    expression0 = np.zeros(len(expr_deltas))
-    if locked:
-        v0, t0 = evaluator.decode(theta)
-        first = evaluator.evaluate_arrays(with_expression(v0, expression0), t0)
-    else:  # the chain starts at the input itself
-        t0, first = t_in, eval_input
-    cost0, parts0 = total_cost(first, theta)
-    best = _State(cost0, theta, betas, expression0, first, t0, parts0)
-    trace: list[float] = []
-    moves = {"region": 0, "prior": 0, "baseline": 0, "expression": 0}
-    accepted = iterations = 0
-    rounds = []
-    for round_index in range(1 + config.retries):
-        if round_index and bool(np.all(best.parts["change"] >= need - REACHED_TOLERANCE)):
-            break
-        # a retry starts from the best state with its own seed and half the budget
-        rng = np.random.default_rng(seed if round_index == 0 else [seed, 1, round_index])
-        budget = config.max_iterations if round_index == 0 else max(1, config.max_iterations // 2)
-        state = best
-        evaluator.accept(state.texture)
-        round_config = replace(config, max_iterations=budget)
-        n = 0
-        for n in range(budget):
-            ts = time.perf_counter()
-            proposal = sampler.propose(state.theta, state.betas, state.expression, rng)
-            evaluator.timings.sampler += time.perf_counter() - ts
-            vp, tp = evaluator.decode(proposal.theta, proposal.changed_regions)
-            candidate = evaluator.evaluate_arrays(with_expression(vp, proposal.expression), tp)
-            c_new, parts_new = total_cost(candidate, proposal.theta)
-            t = temperature(n, config)
-            moves[proposal.move] += 1
-            if c_new <= state.cost or rng.uniform() < np.exp(-(c_new - state.cost) / t):
-                state = _State(c_new, proposal.theta, proposal.betas, proposal.expression, candidate, tp, parts_new)
-                evaluator.accept(tp)
-                accepted += 1
-                if state.cost < best.cost:
-                    best = state
-            trace.append(state.cost)
-            if progress:
-                progress(iterations + n, state.cost)
-            if should_stop(trace[len(trace) - n - 1:], n, round_config):
-                break
-        iterations += n + 1
-        rounds.append({"iterations": n + 1, "best_cost": round(best.cost, 6)})
+    def first_state(self) -> _State:
+        """Where the chain starts: the input itself, or the input with the locked attributes."""
+        expression0 = np.zeros(len(self.expr_deltas))
+        if self.locked:
+            v0, t0 = self.evaluator.decode(self.theta)
+            first = self.evaluator.evaluate_arrays(self.shown(v0, expression0), t0)
+        else:
+            t0, first = self.t_in, self.eval_input
+        cost0, parts0 = self.cost(first, self.theta)
+        return _State(cost0, self.theta, self.betas, expression0, first, t0, parts0)
 
-    vertices = model.decode_geometry(best.theta)  # the identity; the resting expression is kept apart
-    shown = with_expression(vertices, best.expression)
-    renders = {"front": best.evaluation.image, "input_front": eval_input.image}
-    renders["three_quarter"] = evaluator.renderer.render(shown, best.texture, view="three_quarter",
-                                                         framing=evaluator.framing).image
-    change = _verified_change(evaluator, eval_input, best.evaluation, (v_in, t_in), (shown, best.texture), type_index,
-                              config.agreement_spread)
-    levels = {t: {"needed": round(float(need[k]), 4), "change": round(float(change[k]), 4),
-                  "change_in_search": round(float(best.parts["change"][k]), 4),
-                  "reached": bool(change[k] >= need[k] - REACHED_TOLERANCE)} for k, t in enumerate(weights)}
-    reached = all(v["reached"] for v in levels.values())
-    expression_weights = ({name: round(float(x), 4) for name, x in zip(RESTING_CHANNELS, best.expression) if x > 0}
-                          if resting else {})
-    details = {
-        "start_cost": cost0,
-        "best_cost": best.cost,
-        "cost_parts": {"impression": float(w @ best.parts["cp"]), "similarity": float(best.parts["cs"]),
-                       "plausibility": float(best.parts["plausibility"])},
-        "acceptance_rate": accepted / max(iterations, 1),
-        "moves": moves,
-        "rounds": rounds,
-        "strength": strength.to_json(),
-        "levels": levels,
-        "reached": reached,
-        "shortfall": {t: round(max(0.0, v["needed"] - v["change"]), 4) for t, v in levels.items()},
-        "levels_before": levels_in,
-        "levels_after": best.evaluation.levels(),
-        "expression_mode": expression,
-        "expression": expression_weights,
-        "attribute_betas": {names[i]: round(float(b), 4) for i, b in enumerate(best.betas) if b != 0.0},
-        "scores_photo_before": eval_input.photo_scores(),
-        "scores_photo_after": best.evaluation.photo_scores(),
-        "predicted_before": {k: round(v, 2) for k, v in eval_input.predicted.items() if k in ("gender", "age")},
-        "predicted_after": {k: round(v, 2) for k, v in best.evaluation.predicted.items() if k in ("gender", "age")},
-        "scoring": {"views": config.views, "landmarks": config.landmarks, "members": list(evaluator.ensemble.names),
-                    "agreement_spread": config.agreement_spread},
-        "timings": evaluator.timings.as_dict(),
-        "edit_counts": stats.counts,
-        "priors": priors_status,
-        "data_problems": [c.to_dict() for c in unusable],
-        # no accepted move lowered the cost: the result is the input (with any locked attributes)
-        "unchanged": bool(np.array_equal(best.theta, theta_start) and not best.expression.any()),
-        "theta_input": np.round(theta_input, 6).tolist(),
-    }
-    return SynthesisResult(
-        theta=best.theta, vertices=vertices, texture=best.texture, renders=renders, impressions=weights, lam=lam,
-        seed=int(seed), cost_trace=trace, scores_before=eval_input.scores(), scores_after=best.evaluation.scores(),
-        identity_distance=float(identity_distance(best.evaluation.descriptor, eval_input.descriptor)),
-        iterations=iterations, seconds=time.perf_counter() - t_start, input_face=input_face, locked=locked,
-        config=config, descriptor=best.evaluation.descriptor, details=details,
-        appearance=evaluator.framing.appearance, expression=expression_weights, reached=reached,
-    )
+    def anneal(self, seed: int, progress=None) -> tuple[_State, list[float], dict]:
+        """Annealed Metropolis–Hastings over the sampler's moves; a retry (when the level is not
+        reached) starts from the best state with its own seed and half the budget."""
+        config, evaluator = self.config, self.evaluator
+        best = self.first_state()
+        stats = {"start_cost": best.cost, "moves": {"region": 0, "prior": 0, "baseline": 0, "expression": 0},
+                 "accepted": 0, "iterations": 0, "rounds": []}
+        trace: list[float] = []
+        moves = stats["moves"]
+        for round_index in range(1 + config.retries):
+            if round_index and bool(np.all(best.parts["change"] >= self.need - REACHED_TOLERANCE)):
+                break
+            rng = np.random.default_rng(seed if round_index == 0 else [seed, 1, round_index])
+            budget = config.max_iterations if round_index == 0 else max(1, config.max_iterations // 2)
+            state = best
+            evaluator.accept(state.texture)
+            round_config = replace(config, max_iterations=budget)
+            n = 0
+            for n in range(budget):
+                ts = time.perf_counter()
+                proposal = self.sampler.propose(state.theta, state.betas, state.expression, rng)
+                evaluator.timings.sampler += time.perf_counter() - ts
+                vp, tp = evaluator.decode(proposal.theta, proposal.changed_regions)
+                candidate = evaluator.evaluate_arrays(self.shown(vp, proposal.expression), tp)
+                c_new, parts_new = self.cost(candidate, proposal.theta)
+                t = temperature(n, config)
+                moves[proposal.move] += 1
+                if c_new <= state.cost or rng.uniform() < np.exp(-(c_new - state.cost) / t):
+                    state = _State(c_new, proposal.theta, proposal.betas, proposal.expression, candidate, tp,
+                                   parts_new)
+                    evaluator.accept(tp)
+                    stats["accepted"] += 1
+                    if state.cost < best.cost:
+                        best = state
+                trace.append(state.cost)
+                if progress:
+                    progress(stats["iterations"] + n, state.cost)
+                if should_stop(trace[len(trace) - n - 1:], n, round_config):
+                    break
+            stats["iterations"] += n + 1
+            stats["rounds"].append({"iterations": n + 1, "best_cost": round(best.cost, 6)})
+        return best, trace, stats
+
+    def result(self, best: _State, trace: list[float], stats: dict, seed: int, unusable, seconds_so_far: float
+               ) -> SynthesisResult:
+        """The result record: the best state, the level reached (read again on shifted renders) and how."""
+        t0 = time.perf_counter()
+        model, evaluator, config, weights = self.model, self.evaluator, self.config, self.weights
+        need, eval_input = self.need, self.eval_input
+        vertices = model.decode_geometry(best.theta)  # the identity; the resting expression is kept apart
+        shown = self.shown(vertices, best.expression)
+        renders = {"front": best.evaluation.image, "input_front": eval_input.image}
+        renders["three_quarter"] = evaluator.renderer.render(shown, best.texture, view="three_quarter",
+                                                             framing=evaluator.framing).image
+        change = _verified_change(evaluator, eval_input, best.evaluation, (self.v_in, self.t_in),
+                                  (shown, best.texture), self.type_index, config.agreement_spread)
+        levels = {t: {"needed": round(float(need[k]), 4), "change": round(float(change[k]), 4),
+                      "change_in_search": round(float(best.parts["change"][k]), 4),
+                      "reached": bool(change[k] >= need[k] - REACHED_TOLERANCE)} for k, t in enumerate(weights)}
+        reached = all(v["reached"] for v in levels.values())
+        expression_weights = ({name: round(float(x), 4) for name, x in zip(RESTING_CHANNELS, best.expression)
+                               if x > 0} if self.resting else {})
+        iterations = stats["iterations"]
+        details = {
+            "start_cost": stats["start_cost"],
+            "best_cost": best.cost,
+            "cost_parts": {"impression": float(self.w @ best.parts["cp"]), "similarity": float(best.parts["cs"]),
+                           "plausibility": float(best.parts["plausibility"])},
+            "acceptance_rate": stats["accepted"] / max(iterations, 1),
+            "moves": stats["moves"],
+            "rounds": stats["rounds"],
+            "strength": self.strength.to_json(),
+            "levels": levels,
+            "reached": reached,
+            "shortfall": {t: round(max(0.0, v["needed"] - v["change"]), 4) for t, v in levels.items()},
+            "levels_before": self.levels_in,
+            "levels_after": best.evaluation.levels(),
+            "expression_mode": self.expression_mode,
+            "expression": expression_weights,
+            "attribute_betas": {model.attribute_names[i]: round(float(b), 4) for i, b in enumerate(best.betas)
+                                if b != 0.0},
+            "scores_photo_before": eval_input.photo_scores(),
+            "scores_photo_after": best.evaluation.photo_scores(),
+            "predicted_before": {k: round(v, 2) for k, v in eval_input.predicted.items() if k in ("gender", "age")},
+            "predicted_after": {k: round(v, 2) for k, v in best.evaluation.predicted.items()
+                                if k in ("gender", "age")},
+            "scoring": {"views": config.views, "landmarks": config.landmarks,
+                        "members": list(evaluator.ensemble.names), "agreement_spread": config.agreement_spread},
+            "timings": evaluator.timings.as_dict(),
+            "edit_counts": self.stats.counts,
+            "priors": self.priors_status,
+            "data_problems": [c.to_dict() for c in unusable],
+            # no accepted move lowered the cost: the result is the input (with any locked attributes)
+            "unchanged": bool(np.array_equal(best.theta, self.theta_start) and not best.expression.any()),
+            "theta_input": np.round(self.theta_input, 6).tolist(),
+        }
+        return SynthesisResult(
+            theta=best.theta, vertices=vertices, texture=best.texture, renders=renders, impressions=weights,
+            lam=self.lam, seed=int(seed), cost_trace=trace, scores_before=eval_input.scores(),
+            scores_after=best.evaluation.scores(),
+            identity_distance=float(identity_distance(best.evaluation.descriptor, eval_input.descriptor)),
+            iterations=iterations, seconds=seconds_so_far + time.perf_counter() - t0, input_face=self.input_face,
+            locked=self.locked, config=config, descriptor=best.evaluation.descriptor, details=details,
+            appearance=evaluator.framing.appearance, expression=expression_weights, reached=reached,
+        )

@@ -11,13 +11,14 @@ from pathlib import Path
 import numpy as np
 
 from crowdgen.errors import CrowdgenError, ValueRangeError, check_seed
-from crowdgen.export.outdir import claim_output_dir, publish_staged
 from crowdgen.export.gltf import expression_glb_bytes
-from crowdgen.export.parts import METRES_PER_UNIT, part_sources
+from crowdgen.export.outdir import claim_output_dir, publish_staged
 from crowdgen.face.expressions import EXPRESSION_MODES, channel_deltas
 from crowdgen.face.macro import Macro
-from crowdgen.recipe.schema import LAMBDA_RANGE
 from crowdgen.impression.strength import DEFAULT_STRENGTH, parse_strength
+from crowdgen.mesh.face import part_sources
+from crowdgen.mesh.part import METRES_PER_UNIT
+from crowdgen.recipe.schema import LAMBDA_RANGE
 
 
 def _locked(text: str | None) -> dict[str, float]:

@@ -170,7 +170,7 @@ def block_norm_bounds(model, theta_input: np.ndarray, quantile: float = 0.99) ->
     from scipy.stats import chi2
 
     m = model.n_components
-    live = [int((np.abs(basis).sum(axis=0) > 0).sum()) for _, _, basis, _ in (*model._geo_blocks, *model._tex_blocks)]
+    live = model.live_components()
     bound = np.sqrt(chi2.ppf(quantile, np.maximum(live, 1)))
     return np.maximum(bound, np.linalg.norm(np.asarray(theta_input).reshape(-1, m), axis=1))
 

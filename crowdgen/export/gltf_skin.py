@@ -11,16 +11,16 @@ the edge, or repeating where the UVs run outside [0, 1]: the hair).
 """
 from __future__ import annotations
 
-import io
 import json
 import os
 import struct
 from pathlib import Path
 
 import numpy as np
-from PIL import Image
 
-from crowdgen.export.parts import part_name, srgb_to_linear, texture_wraps, write_atomic
+from crowdgen.body.skeleton import quaternions
+from crowdgen.fileio import png_bytes, write_atomic
+from crowdgen.mesh.part import part_name, srgb_to_linear, texture_wraps
 
 ROUGHNESS = 0.6
 _FLOAT, _UBYTE, _USHORT, _UINT = 5126, 5121, 5123, 5125
@@ -81,12 +81,6 @@ class _Buffer:
         return data + b"\0" * ((-len(data)) % 4)
 
 
-def _png(image: np.ndarray) -> bytes:
-    out = io.BytesIO()
-    Image.fromarray(np.ascontiguousarray(image, dtype=np.uint8)).save(out, format="PNG")
-    return out.getvalue()
-
-
 class GltfBuilder:
     """A glTF document assembled from skinned bodies and plain meshes (one binary buffer).
 
@@ -120,7 +114,7 @@ class GltfBuilder:
             "baseColorFactor": np.append(srgb_to_linear(colour), 1.0).tolist(),
             "metallicFactor": 0.0, "roughnessFactor": ROUGHNESS}}
         if texture is not None:
-            self.images.append({"bufferView": self.buf.view(_png(texture)), "mimeType": "image/png", "name": name})
+            self.images.append({"bufferView": self.buf.view(png_bytes(texture)), "mimeType": "image/png", "name": name})
             self.textures.append({"sampler": self._sampler(repeat), "source": len(self.images) - 1})
             material["pbrMetallicRoughness"]["baseColorTexture"] = {"index": len(self.textures) - 1}
         self.materials.append(material)
@@ -225,8 +219,6 @@ class GltfBuilder:
 
 def _trs(m: np.ndarray) -> dict:
     """glTF node translation/rotation of a rigid 4×4 (column vectors)."""
-    from crowdgen.body.skeleton import quaternions
-
     m = np.asarray(m, dtype=np.float64)
     return {"translation": m[:3, 3].tolist(), "rotation": quaternions(m[:3, :3]).tolist()}
 

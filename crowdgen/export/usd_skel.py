@@ -21,24 +21,18 @@ from pathlib import Path
 from typing import Mapping
 
 import numpy as np
+from pxr import Gf, Sdf, UsdGeom, UsdShade, UsdSkel, Vt
 
+from crowdgen.body.model import posed_bounds
 from crowdgen.body.skeleton import quaternions
 from crowdgen.errors import CrowdgenError
-from crowdgen.export.parts import texture_wraps, write_atomic
-
+from crowdgen.export.usd_stage import define_material, metric_stage
+from crowdgen.fileio import png_bytes, write_atomic
+from crowdgen.mesh.part import texture_wraps
 
 
 def _matrices(m: np.ndarray):
-    from pxr import Vt
-
     return Vt.Matrix4dArray.FromNumpy(np.ascontiguousarray(np.swapaxes(m, 1, 2), dtype=np.float64))
-
-
-def _material(stage, path: str, colour, texture: str | None, wrap: str = "clamp"):
-    """A UsdPreviewSurface with a base colour, or a texture read through ``st`` (the stage writer's)."""
-    from crowdgen.export.usd import _define_material
-
-    return _define_material(stage, path, texture, colour, wrap)
 
 
 def check_blend_shape_weights(weights) -> np.ndarray:
@@ -63,8 +57,6 @@ def write_skeleton(stage, path: str, body, *, skel_name: str = "Skel", anim_name
     from time samples (without them it leaves the armature in its rest pose). Stages
     for DCCs (the crowd stage, :func:`write_character_usd`) set it; baking such a stage
     (``UsdSkel.BakeSkinning``) writes the skinned points at time 0, not as defaults."""
-    from pxr import UsdSkel, Vt
-
     sk = body.skeleton
     joints = sk.path_names()
     skel = UsdSkel.Skeleton.Define(stage, f"{path}/{skel_name}")
@@ -126,8 +118,6 @@ def write_body_usd(stage, prim_path: str, body, material_paths: Mapping[str, str
     time 0 as well (:func:`write_skeleton`: what Blender reads). Caller sets the stage's up axis (Y)
     and metersPerUnit (1).
     """
-    from pxr import Gf, Sdf, UsdGeom, UsdShade, UsdSkel, Vt
-
     material_paths = dict(material_paths or {})
     texture_paths = dict(texture_paths or {})
     names = prim_names(name)
@@ -165,14 +155,14 @@ def write_body_usd(stage, prim_path: str, body, material_paths: Mapping[str, str
         binding.CreateJointWeightsPrimvar(False, k).Set(Vt.FloatArray.FromNumpy(weights.astype(np.float32).ravel()))
         binding.CreateGeomBindTransformAttr(Gf.Matrix4d(1.0))
         if expression:
-            _expression_shapes(stage, mesh, binding, body.expression_targets(name), [n for n, _ in expression])
+            sparse_blend_shapes(stage, mesh, binding, [n for n, _ in expression], body.expression_targets(name))
         if name in material_paths:
             material = UsdShade.Material(stage.GetPrimAtPath(material_paths[name]))
             if not material:
                 raise CrowdgenError(f"no Material prim at {material_paths[name]}")
         else:
-            material = _material(stage, f"{prim_path}/{names['material'].format(part=name)}", part.base_colour,
-                                 texture, "repeat" if texture_wraps(part) else "clamp")
+            material = define_material(stage, f"{prim_path}/{names['material'].format(part=name)}", texture,
+                                       part.base_colour, "repeat" if texture_wraps(part) else "clamp")
         UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim()).Bind(material)
     lo, hi = posed_bounds(extent_body or body)
     UsdGeom.ModelAPI(root.GetPrim()).SetExtentsHint(Vt.Vec3fArray([Gf.Vec3f(*map(float, lo)),
@@ -180,81 +170,55 @@ def write_body_usd(stage, prim_path: str, body, material_paths: Mapping[str, str
     return root
 
 
-def posed_bounds(body) -> tuple[np.ndarray, np.ndarray]:
-    """(lo, hi) corners of the body in its pose (the skinned parts; the rest mesh for ``rest``)."""
-    parts = body.posed_parts() if body.params.pose != "rest" else body.parts
-    points = np.concatenate([p.positions for p in parts])
-    return points.min(axis=0), points.max(axis=0)
-
-
 def expression_shape_name(channel: str) -> str:
     """The BlendShape prim / token name of a resting-expression channel (``expr_brows_down``)."""
     return "expr_" + channel.replace("-", "_")
 
 
-def _expression_shapes(stage, mesh, binding, targets: np.ndarray, names: list[str]) -> None:
-    """BlendShapes under ``mesh`` for the channels that move any of its points (sparse offsets)."""
-    from pxr import UsdSkel, Vt
-
+def sparse_blend_shapes(stage, mesh, binding, names: list[str], offsets: np.ndarray) -> list[str]:
+    """BlendShapes under ``mesh``, one per name whose offsets (k, 3) for the mesh's k points move
+    any point (only those points are stored), bound with ``skel:blendShapes``; returns the names used."""
     used, paths = [], []
-    for shape_name, offsets in zip(names, targets):
-        hit = np.flatnonzero(np.abs(offsets).max(axis=1) > 0)
+    for shape_name, shape_offsets in zip(names, offsets):
+        hit = np.flatnonzero(np.abs(shape_offsets).max(axis=1) > 0)
         if not len(hit):
             continue
         shape = UsdSkel.BlendShape.Define(stage, f"{mesh.GetPath()}/{shape_name}")
-        shape.CreateOffsetsAttr(Vt.Vec3fArray.FromNumpy(offsets[hit].astype(np.float32)))
+        shape.CreateOffsetsAttr(Vt.Vec3fArray.FromNumpy(shape_offsets[hit].astype(np.float32)))
         shape.CreatePointIndicesAttr(Vt.IntArray.FromNumpy(hit.astype(np.int32)))
         used.append(shape_name)
         paths.append(shape.GetPath())
     if used:
         binding.CreateBlendShapesAttr(used)
         binding.CreateBlendShapeTargetsRel().SetTargets(paths)
+    return used
 
 
 def write_blend_shapes(stage, prim_path: str, body, shapes) -> list[str]:
-    """Face blend shapes on the body's head: the shared-head-on-shared-body path.
+    """Face blend shapes on the body's head (a body written by :func:`write_body_usd` without a name).
 
-    ``shapes`` is a sequence of ``(name, head_rows (m,), offsets (m, 3) metres)``
-    — offsets of head-model vertices, as the head asset of blend-shape mode uses.
-    Each becomes a ``UsdSkel.BlendShape`` under every part of ``<prim>`` that
-    carries head vertices (skin, eyes, teeth), bound with ``skel:blendShapes``.
-    Weights go on a SkelAnimation (``blendShapes`` = the returned names, in order;
-    for a posed body, on ``<prim>/Pose``), each in [0, 1] (:func:`check_blend_shape_weights`;
-    a shape that must move both ways is two shapes, ``+offsets`` and ``−offsets``, as the
-    crowd stage's ``_pos`` / ``_neg``). Returns the shape names.
-    """
-    from pxr import UsdSkel, Vt
-
-    names = [name for name, _, _ in shapes]
+    ``shapes`` is a sequence of ``(name, head_rows (m,), offsets (m, 3) metres)``: offsets of
+    head-model vertices. Each becomes a ``UsdSkel.BlendShape`` under every part of ``<prim>`` that
+    carries head vertices (skin, eyes, teeth). Weights go on a SkelAnimation (``blendShapes`` = the
+    returned names, in order), each in [0, 1] (:func:`check_blend_shape_weights`; a shape that must
+    move both ways is two shapes, as the crowd stage's ``_pos`` / ``_neg``). Returns the shape names."""
     n = len(body.head_index)
+    dense = np.zeros((len(shapes), n, 3))
+    for k, (_, head_rows, offsets) in enumerate(shapes):
+        dense[k, np.asarray(head_rows)] = np.asarray(offsets, dtype=np.float64)
+    names = [name for name, _, _ in shapes]
     for part in body.parts:
         rows = body.head_rows(part.name)
         if not (rows >= 0).any():
             continue
         mesh = stage.GetPrimAtPath(f"{prim_path}/{part.name}")
-        binding = UsdSkel.BindingAPI(mesh)
-        used, targets = [], []
-        for name, head_rows, offsets in shapes:
-            slot = np.full(n, -1)
-            slot[np.asarray(head_rows)] = np.arange(len(head_rows))
-            hit = np.flatnonzero((rows >= 0) & (slot[np.maximum(rows, 0)] >= 0))
-            if not len(hit):
-                continue
-            shape = UsdSkel.BlendShape.Define(stage, f"{mesh.GetPath()}/{name}")
-            shape.CreateOffsetsAttr(Vt.Vec3fArray.FromNumpy(
-                np.asarray(offsets, dtype=np.float32)[slot[rows[hit]]]))
-            shape.CreatePointIndicesAttr(Vt.IntArray.FromNumpy(hit.astype(np.int32)))
-            used.append(name)
-            targets.append(shape.GetPath())
-        binding.CreateBlendShapesAttr(used)
-        binding.CreateBlendShapeTargetsRel().SetTargets(targets)
+        per_point = np.where((rows >= 0)[None, :, None], dense[:, np.maximum(rows, 0)], 0.0)
+        sparse_blend_shapes(stage, mesh, UsdSkel.BindingAPI(mesh), names, per_point)
     return names
 
 
 def write_character_usd(path: str | os.PathLike, body, *, name: str = "Character") -> Path:
     """A standalone stage (``.usda``/``.usdc``) holding one body, textures as PNG beside it."""
-    from crowdgen.export.usd import metric_stage
-
     path = Path(path)
     if path.suffix not in (".usda", ".usdc", ".usd"):
         raise CrowdgenError(f"USD file must end in .usda, .usdc or .usd, got {path.name!r}")
@@ -262,10 +226,8 @@ def write_character_usd(path: str | os.PathLike, body, *, name: str = "Character
     textures = {}
     for part in body.parts:
         if part.texture is not None:
-            from crowdgen.body.gltf import _png
-
             file = path.with_name(f"{path.stem}_{part.name}.png")
-            write_atomic(file, _png(part.texture))
+            write_atomic(file, png_bytes(part.texture))
             textures[part.name] = f"./{file.name}"
     stage = metric_stage()
     root = write_body_usd(stage, f"/{name}", body, texture_paths=textures, time_samples=True)
@@ -276,16 +238,3 @@ def write_character_usd(path: str | os.PathLike, body, *, name: str = "Character
     return path
 
 
-def validation_errors(path: str | os.PathLike) -> list[str]:
-    """Errors and warnings of the ``pxr.UsdValidation`` validators ``usdchecker`` runs
-    (usdz-only ones skipped), as ``"validator: message"`` strings."""
-    from pxr import Usd, UsdValidation
-
-    registry = UsdValidation.ValidationRegistry()
-    names = [m.name for m in registry.GetAllValidatorMetadata()
-             if not m.isSuite and "UsdzValidators" not in list(m.GetKeywords())]
-    context = UsdValidation.ValidationContext(list(registry.GetOrLoadValidatorsByName(sorted(names))))
-    stage = Usd.Stage.Open(str(path))
-    bad = (UsdValidation.ValidationErrorType.Error, UsdValidation.ValidationErrorType.Warn)
-    return sorted(f"{e.GetValidator().GetMetadata().name if e.GetValidator() else '?'}: {e.GetMessage()}"
-                  for e in context.Validate(stage) if e.GetType() in bad)

@@ -13,48 +13,18 @@ image row 0 at v = 1); glTF writers flip v themselves.
 """
 from __future__ import annotations
 
-import os
-import secrets
-from dataclasses import dataclass
-from pathlib import Path
-
 import numpy as np
 
 from crowdgen.errors import CrowdgenError
 from crowdgen.face import brows as brows_mod
 from crowdgen.face import hair as hair_mod
-from crowdgen.face.topology import split_by_uv
+from crowdgen.face.topology import vertex_normals
+from crowdgen.mesh.part import METRES_PER_UNIT, MeshPart, frozen_array
 from crowdgen.render import realism
-from crowdgen.render.renderer import TEETH_COLOUR, vertex_normals
+from crowdgen.render.renderer import TEETH_COLOUR
 
-#: MakeHuman units are decimetres.
-METRES_PER_UNIT = 0.1
 #: (name, triangle_part of the face model) of the exported parts, in order.
 PARTS = (("skin", 0), ("eyes", 1), ("teeth", 2))  # plus "hair" when an appearance is given
-
-
-@dataclass(frozen=True, eq=False)
-class MeshPart:
-    """One part of a face mesh; all arrays are read-only."""
-
-    name: str  # "skin", "eyes", "teeth" or "hair"
-    positions: np.ndarray  # (k, 3) float64, metres
-    normals: np.ndarray  # (k, 3) float64, unit length
-    uv: np.ndarray  # (k, 2) float64, OBJ convention (v up)
-    triangles: np.ndarray  # (t, 3) int64 indices into positions, counter-clockwise seen from outside
-    texture: np.ndarray | None  # (H, W, 3) uint8 sRGB base-colour image, or None
-    base_colour: tuple[float, float, float]  # sRGB in [0, 1]; multiplies the texture
-
-    @property
-    def n_vertices(self) -> int:
-        return len(self.positions)
-
-
-def frozen_array(array: np.ndarray, dtype=None) -> np.ndarray:
-    """A read-only copy (the arrays of a MeshPart, a Body are shared, never edited)."""
-    out = np.array(array, dtype=dtype, copy=True)
-    out.setflags(write=False)
-    return out
 
 
 def face_parts(model, vertices: np.ndarray, albedo: np.ndarray, appearance=None) -> list[MeshPart]:
@@ -79,15 +49,9 @@ def face_parts(model, vertices: np.ndarray, albedo: np.ndarray, appearance=None)
     else:
         textures = {"skin": model.texture_image(realistic_albedo(model, albedo, appearance)),
                     "eyes": realism.eye_texture(model, appearance), "teeth": None}
-    box = np.asarray(model.arrays["eye_uv_box"], dtype=np.float64)
-
     parts = []
     for name, index in PARTS:
-        sel = model.triangle_part == index
-        src, uv_index, triangles = split_by_uv(model.triangles[sel], model.triangle_uv[sel])
-        uv = model.uvs[uv_index].astype(np.float64)
-        if name == "eyes":
-            uv = (uv - box[:2]) / (box[2:] - box[:2])
+        src, uv, triangles = model.part_mesh(index)
         texture = textures[name]
         parts.append(MeshPart(
             name=name,
@@ -110,8 +74,7 @@ def part_sources(model) -> dict[str, np.ndarray]:
     (``face_parts`` positions are ``vertices[src] * METRES_PER_UNIT``)."""
     out = {}
     for name, index in PARTS:
-        sel = model.triangle_part == index
-        out[name] = split_by_uv(model.triangles[sel], model.triangle_uv[sel])[0]
+        out[name] = model.part_mesh(index)[0]
     return out
 
 
@@ -196,36 +159,3 @@ def hair_part(model, vertices: np.ndarray, appearance) -> MeshPart | None:
     return MeshPart(name="hair", positions=frozen_array(positions * METRES_PER_UNIT), normals=frozen_array(normals),
                     uv=frozen_array(uv), triangles=frozen_array(triangles, np.int64), texture=frozen_array(hair.texture, np.uint8),
                     base_colour=(1.0, 1.0, 1.0))
-
-
-def texture_wraps(part: MeshPart) -> bool:
-    """Whether a part's UVs run outside [0, 1] (the hair's strands repeat around the head):
-    its texture must be sampled with *repeat*, not clamped to the edge."""
-    return part.texture is not None and len(part.uv) > 0 and bool(
-        (part.uv.min() < -1e-6) or (part.uv.max() > 1.0 + 1e-6))
-
-
-def srgb_to_linear(c: np.ndarray) -> np.ndarray:
-    """The sRGB transfer function inverted (glTF colour factors are linear)."""
-    c = np.asarray(c, dtype=np.float64)
-    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
-
-
-def part_name(part: MeshPart, name_prefix: str | None) -> str:
-    """``"{prefix}_{part}"``, or the bare part name without a prefix."""
-    return f"{name_prefix}_{part.name}" if name_prefix else part.name
-
-
-def write_atomic(path: str | os.PathLike, data: bytes) -> Path:
-    """Write ``data`` to a temporary file beside ``path``, then rename it into place."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
-    try:
-        with open(tmp, "xb") as fh:  # normal permissions, unlike mkstemp's 0600
-            fh.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    return path
