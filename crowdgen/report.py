@@ -89,23 +89,9 @@ def render_fronts(model, entries: Sequence[dict], resolution: int = 224) -> list
     return [e["front"] if e.get("front") is not None else fresh[id(e)] for e in entries]
 
 
-def write_report(folder: Path, model, entries: Sequence[dict], summary: dict, *, renders=None) -> list[Path]:
-    """``report.md``, ``contact_sheet.png`` and ``cost_curves.png`` in ``folder``.
-
-    ``entries``: one dict per character (name, group, role, impressions,
-    scores_before, scores_after, identity_distance, iterations, seconds, cost_trace,
-    vertices, texture, front (optional), cached, worker); ``summary``: run figures and failures.
-    """
-    folder = Path(folder)
-    sheet_note = None
-    if renders is None and entries:
-        try:
-            renders = render_fronts(model, entries)
-        except Exception as exc:  # noqa: BLE001 - the report must not cost the user the stage
-            sheet_note = f"contact sheet unavailable: the renderer failed ({type(exc).__name__}: {exc})"
-    written = [write_atomic(folder / "cost_curves.png", cost_curves(entries))]
-    if renders is not None and entries:
-        written.append(write_atomic(folder / "contact_sheet.png", contact_sheet(entries, renders)))
+def _summary_lines(summary: dict) -> list[str]:
+    """The head of report.md: the build's figures, unusable data files, failures, the validator's
+    verdict, characters short of their level and variety notes."""
     lines = [f"# Crowd build: {summary['recipe']} (scene {summary['scene']})", "",
              f"- characters: {summary['n_ok']} of {summary['n_characters']} built"
              f" ({summary['n_computed']} computed, {summary['n_cached']} from cache)",
@@ -137,7 +123,12 @@ def write_report(folder: Path, model, entries: Sequence[dict], summary: dict, *,
                   for n, lv in summary["not_reached"].items()] + [""]
     if summary.get("variety"):
         lines += ["## Variety", ""] + [f"- {v}" for v in summary["variety"]] + [""]
-    lines += ["## Characters", "", sheet_note or "![contact sheet](contact_sheet.png)", "",
+    return lines
+
+
+def _character_lines(entries: Sequence[dict], sheet_note: str | None) -> list[str]:
+    """The characters' table of report.md, the contact sheet and cost curves, the workers' peak memory."""
+    lines = ["## Characters", "", sheet_note or "![contact sheet](contact_sheet.png)", "",
               "| name | role | targets | strength | change / level (population SD) | reached | validator change "
               "(rank of 8) | identity distance | iterations | seconds | source |",
               "|---|---|---|---|---|---|---|---|---|---|---|"]
@@ -154,8 +145,26 @@ def write_report(folder: Path, model, entries: Sequence[dict], summary: dict, *,
     peaks = [e["worker"].get("peak_rss_mb") for e in entries if e.get("worker")]
     if peaks:
         lines += [f"Peak memory of a worker process: {max(peaks):.0f} MB.", ""]
+    return lines
+
+
+def write_report(folder: Path, model, entries: Sequence[dict], summary: dict, *, renders=None) -> list[Path]:
+    """``report.md``, ``contact_sheet.png`` and ``cost_curves.png`` in ``folder``.
+
+    ``entries``: one dict per character (name, group, role, impressions,
+    scores_before, scores_after, identity_distance, iterations, seconds, cost_trace,
+    vertices, texture, front (optional), cached, worker); ``summary``: run figures and failures.
+    """
+    folder = Path(folder)
+    sheet_note = None
+    if renders is None and entries:
+        try:
+            renders = render_fronts(model, entries)
+        except Exception as exc:  # noqa: BLE001 - the report must not cost the user the stage
+            sheet_note = f"contact sheet unavailable: the renderer failed ({type(exc).__name__}: {exc})"
+    written = [write_atomic(folder / "cost_curves.png", cost_curves(entries))]
+    if renders is not None and entries:
+        written.append(write_atomic(folder / "contact_sheet.png", contact_sheet(entries, renders)))
+    lines = _summary_lines(summary) + _character_lines(entries, sheet_note)
     written.append(write_atomic(folder / "report.md", "\n".join(lines).encode()))
     return written
-
-
-# ------------------------------------------------------------------ glTF

@@ -96,7 +96,7 @@ def test_killed_worker_is_retried(tmp_path):
 def test_loky_and_dask_give_identical_stages(tmp_path):
     distributed = pytest.importorskip("distributed")
     recipe = parse_text(PHRASE)
-    seq = build(recipe, tmp_path / "seq", options(tmp_path / "1", fmt="usdc"))
+    build(recipe, tmp_path / "seq", options(tmp_path / "1", fmt="usdc"))
     # a slow first job: the parallel runs finish in another order than the recipe's
     slow = make_preview_job(delay=0.6, slow=["silly-man-0"])
     loky = build(recipe, tmp_path / "loky", options(tmp_path / "2", job_fn=slow, n_jobs=2, fmt="usdc"))

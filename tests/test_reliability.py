@@ -865,7 +865,7 @@ def _png_header(width: int, height: int) -> bytes:
 def test_every_cap_gives_a_clear_error(tmp_path):
     from crowdgen.impression.features import MAX_IMAGE_PIXELS, load_image
     from crowdgen.jobs.runner import MAX_JOBS, run_jobs
-    from crowdgen.recipe.scenes import MAX_BOXES, MAX_SCENE_BYTES, MAX_SPAWNS, load_scene, parse_scene
+    from crowdgen.recipe.scenes import MAX_BOXES, MAX_SCENE_BYTES, MAX_SPAWNS, parse_scene
     from crowdgen.recipe.schema import (MAX_CHARACTERS, MAX_FACE_BYTES, MAX_GROUP_COUNT, MAX_GROUPS, MAX_ITERATIONS,
                                         MAX_PHRASE_CHARS, MAX_RECIPE_BYTES)
     from crowdgen.render.renderer import MAX_RESOLUTION

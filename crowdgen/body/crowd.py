@@ -23,8 +23,10 @@ from dataclasses import replace
 
 import numpy as np
 
+from crowdgen.body.model import build_body
 from crowdgen.body.presets import ALIASES, ROLES, body_preset, role_from_text
 from crowdgen.face.macro import Macro
+from crowdgen.face.sampling import seed_from
 
 #: The standing pose of crowd characters (arms relaxed at the sides).
 CROWD_POSE = "idle"
@@ -48,7 +50,6 @@ def body_role(role_word: str, gender: float) -> str:
 
 def body_seed(seed: int) -> int:
     """The body's seed from the character's stable seed."""
-    from crowdgen.face.sampling import seed_from
 
     return seed_from(int(seed), "body")
 
@@ -65,7 +66,6 @@ def character_body(role_word: str, seed: int, macro: Macro, head_vertices: np.nd
 def seeded_body(role_word: str, seed: int, macro: Macro, head_vertices: np.ndarray, albedo: np.ndarray | None,
                 *, face_model=None, model=None, pose: str = CROWD_POSE, appearance=None):
     """:func:`character_body` given the body's own seed (``crowdgen:body:seed`` of a stage)."""
-    from crowdgen.body.model import build_body
 
     role = body_role(role_word, macro.gender)
     preset = body_preset(role, seed, gender=macro.gender, pose=pose)

@@ -111,6 +111,38 @@ def _outward(tri: np.ndarray, v: np.ndarray, skin_tree, skin_normals: np.ndarray
     return tri[:, ::-1] if np.median(np.einsum("ij,ij->i", n, skin_normals[nn])) < 0 else tri
 
 
+def _neck_seam(topo, v0: np.ndarray):
+    """``(seam rows of the head model, their body vertices, each body vertex's nearest seam vertex,
+    the fade of the head/body residual below the seam)``: the seam is the head cut's open border."""
+    skin_tri = topo.triangles[topo.triangle_part == 0]
+    edges = np.sort(np.concatenate([skin_tri[:, [0, 1]], skin_tri[:, [1, 2]], skin_tri[:, [2, 0]]]), axis=1)
+    uniq, count = np.unique(edges, axis=0, return_counts=True)
+    seam_rows = np.unique(uniq[count == 1])
+    seam = topo.base_index[seam_rows]
+    _, seam_nn = cKDTree(v0[seam]).query(v0)
+    below = v0[seam[seam_nn], 1] - v0[:, 1]
+    x = np.clip(1.0 - below / NECK_FADE_DM, 0.0, 1.0)
+    return seam_rows, seam, seam_nn, x * x * (3 - 2 * x)
+
+
+def _garment_helpers(mesh, groups: dict, rig, dense) -> dict:
+    """The garment helpers cut from MakeHuman's tights and skirt helper meshes: name → (blend of body
+    vertices, triangles, extra arrays)."""
+    v0 = mesh.vertices
+    groups_w = dense @ np.eye(len(clothing_mod.GROUPS))[[clothing_mod.GROUPS.index(clothing_mod.joint_group(j))
+                                                          for j in rig.joints]]
+    tights_tri = _triangles(mesh.quads[mesh.face_groups == groups["helper-tights"]])
+    rig_heads = v0[rig.head_index].mean(axis=1)
+    blend, tri, piece = clothing_mod.cut_tights(v0, tights_tri, groups_w[tights_tri].sum(axis=1).argmax(axis=1),
+                                                lambda name: rig_heads[rig.index(name)])
+    helpers = {"tights": (blend, tri, {"tights_piece": piece})}
+    skirt_tri = _triangles(mesh.quads[mesh.face_groups == groups["helper-skirt"]])
+    waist = rig_heads[rig.index("spine_01"), 1] - clothing_mod.WAIST_BELOW_SPINE_DM
+    blend, tri, band = clothing_mod.cut_skirt(v0, skirt_tri, waist)
+    helpers["skirt"] = (blend, tri, {"skirt_band": band})
+    return helpers
+
+
 def build_arrays(progress=None) -> tuple[dict[str, np.ndarray], dict]:
     """Every array of the body model (about 10 s). Returns ``(arrays, metadata)``."""
     t0 = time.perf_counter()
@@ -134,15 +166,7 @@ def build_arrays(progress=None) -> tuple[dict[str, np.ndarray], dict]:
     joints, weights = body_assets.top_influences(dense)
 
     log("seam and garments")
-    skin_tri = topo.triangles[topo.triangle_part == 0]
-    edges = np.sort(np.concatenate([skin_tri[:, [0, 1]], skin_tri[:, [1, 2]], skin_tri[:, [2, 0]]]), axis=1)
-    uniq, count = np.unique(edges, axis=0, return_counts=True)
-    seam_rows = np.unique(uniq[count == 1])
-    seam = topo.base_index[seam_rows]
-    _, seam_nn = cKDTree(v0[seam]).query(v0)
-    below = v0[seam[seam_nn], 1] - v0[:, 1]
-    x = np.clip(1.0 - below / NECK_FADE_DM, 0.0, 1.0)
-    fade = x * x * (3 - 2 * x)
+    seam_rows, seam, seam_nn, fade = _neck_seam(topo, v0)
 
     body_quads = mesh.face_groups == groups["body"]
     body_tri = _triangles(mesh.quads[body_quads])
@@ -152,18 +176,7 @@ def build_arrays(progress=None) -> tuple[dict[str, np.ndarray], dict]:
     skin_tree = cKDTree(v0[:n_body])
     skin_normals = vertex_normals(v0, body_tri, fallback=NO_NORMAL)[:n_body]
 
-    helpers = {}
-    groups_w = dense @ np.eye(len(clothing_mod.GROUPS))[[clothing_mod.GROUPS.index(clothing_mod.joint_group(j))
-                                                          for j in rig.joints]]
-    tights_tri = _triangles(mesh.quads[mesh.face_groups == groups["helper-tights"]])
-    rig_heads = v0[rig.head_index].mean(axis=1)
-    blend, tri, piece = clothing_mod.cut_tights(v0, tights_tri, groups_w[tights_tri].sum(axis=1).argmax(axis=1),
-                                                lambda name: rig_heads[rig.index(name)])
-    helpers["tights"] = (blend, tri, {"tights_piece": piece})
-    skirt_tri = _triangles(mesh.quads[mesh.face_groups == groups["helper-skirt"]])
-    waist = rig_heads[rig.index("spine_01"), 1] - clothing_mod.WAIST_BELOW_SPINE_DM
-    blend, tri, band = clothing_mod.cut_skirt(v0, skirt_tri, waist)
-    helpers["skirt"] = (blend, tri, {"skirt_band": band})
+    helpers = _garment_helpers(mesh, groups, rig, dense)
     arrays = {}
     for name, (blend, tri, extra) in helpers.items():
         base = blend @ v0
@@ -513,6 +526,19 @@ def _posed_skeleton(model: BodyModel, verts: np.ndarray, offset_dm: np.ndarray, 
     return skeleton, posed_y, low
 
 
+def _metrics(parts, joints, skeleton, posed_y, low: float, body_params: BodyParams, appearance) -> dict:
+    """The standing height (the top of the head, not of the hair), the hair style and, seated, the
+    height of the thighs' underside (what a chair must meet)."""
+    metrics = {"height_m": float(max(p.positions[:, 1].max() for p in parts if p.name != "hair"))}
+    if appearance is not None:
+        metrics["hair"] = appearance.hair
+    if body_params.pose == "sit":
+        seat = [skeleton.index(n) for n in ("pelvis", "thigh_l", "thigh_r")]
+        metrics["seat_height_m"] = float(min(y[np.isin(j[:, 0], seat)].min() for y, j in zip(posed_y, joints)
+                                             if np.isin(j[:, 0], seat).any()) - low)
+    return metrics
+
+
 def build_body(macro: Macro, body_params: BodyParams, head_vertices: np.ndarray, seed: int = 0, *,
                albedo: np.ndarray | None = None, skin_tone: float = 0.5, face_model=None,
                model: BodyModel | None = None, appearance=None) -> Body:
@@ -560,14 +586,7 @@ def build_body(macro: Macro, body_params: BodyParams, head_vertices: np.ndarray,
                        (1.0, 1.0, 1.0)))
     parts, sources, joints, weights = _skinned_parts(a, pieces, offset_dm)
     skeleton, posed_y, low = _posed_skeleton(model, verts, offset_dm, parts, joints, weights, body_params)
-    # standing height: the top of the head, not of the hair
-    metrics = {"height_m": float(max(p.positions[:, 1].max() for p in parts if p.name != "hair"))}
-    if appearance is not None:
-        metrics["hair"] = appearance.hair
-    if body_params.pose == "sit":  # the thighs' underside: what a chair must meet
-        seat = [skeleton.index(n) for n in ("pelvis", "thigh_l", "thigh_r")]
-        metrics["seat_height_m"] = float(min(y[np.isin(j[:, 0], seat)].min() for y, j in zip(posed_y, joints)
-                                             if np.isin(j[:, 0], seat).any()) - low)
+    metrics = _metrics(parts, joints, skeleton, posed_y, low, body_params, appearance)
     body = Body(parts=tuple(parts), sources=tuple(sources), joints=tuple(joints), weights=tuple(weights),
                 skeleton=skeleton, vertices_dm=frozen_array(verts), head_index=model.head_index,
                 offset_dm=frozen_array(offset_dm), macro=macro, params=body_params, clothing=clothing,

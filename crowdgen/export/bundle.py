@@ -10,9 +10,11 @@ import numpy as np
 from PIL import Image
 
 from crowdgen.errors import ValueRangeError
+from crowdgen.export import export_glb, export_obj, face_parts
 from crowdgen.export.outdir import OutputDir, claim_output_dir, publish_staged
 from crowdgen.face.model import Face, FaceModel, appearance_for
 from crowdgen.face.regions import REGIONS
+from crowdgen.render import FaceRenderer, frame_face
 
 VIEW_FILES = {"front": "front.png", "three_quarter": "three_quarter.png", "profile": "profile.png"}
 
@@ -31,8 +33,6 @@ def write_face_outputs(model: FaceModel, face: Face, out, *, seed: int | None = 
     if not isinstance(out, OutputDir):
         with claim_output_dir(out, force=force) as folder:
             return write_face_outputs(model, face, folder, seed=seed, resolution=resolution, stem=stem, extra=extra)
-    from crowdgen.export import export_glb, export_obj, face_parts
-    from crowdgen.render import FaceRenderer, frame_face
 
     folder, out = out, out.path
     vertices, albedo = model.geometry(face), model.texture(face)

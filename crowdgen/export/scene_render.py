@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from crowdgen.errors import CrowdgenError
+from crowdgen.errors import CrowdgenError, unknown_name
 from crowdgen.export.character import look_at
 from crowdgen.face.topology import vertex_normals
 from crowdgen.fileio import png_bytes, write_atomic
@@ -179,7 +179,6 @@ def stage_meshes(path: str | os.PathLike) -> list[SceneMesh]:
 
 
 def _look_at(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
-
     return look_at(np.asarray(eye, dtype=np.float64), np.asarray(target, dtype=np.float64))
 
 
@@ -268,7 +267,6 @@ def _floor_under(points: np.ndarray, size: float = 2.4) -> SceneMesh:
 
 def check_png_target(out) -> Path:
     """Refuse, before any work, an ``--out`` that is not a writable PNG file path."""
-    from crowdgen.errors import CrowdgenError  # noqa: PLC0415
 
     text = os.fspath(out) if out is not None else ""
     if not str(text).strip():
@@ -293,7 +291,6 @@ def render_scene(stage_path: str | os.PathLike, out: str | os.PathLike, *, size:
     """
     check_png_target(out)
     if camera not in CAMERAS:
-        from crowdgen.errors import unknown_name
 
         raise unknown_name("camera", camera, CAMERAS)
     w, h = size

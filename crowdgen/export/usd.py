@@ -150,16 +150,7 @@ def write_scene_usd(characters: Sequence[StageCharacter], out_dir: str | os.Path
     shared asset (``body.usdc``: the rig and the head with the face blend shapes; for bare
     heads ``head.usdc``) and carries its own blend-shape weights and skin texture.
     """
-    check_format(fmt)
-    if mode not in MODES:
-        raise unknown_name("USD mode", mode, MODES)
-    names = [c.name for c in characters]
-    if len(set(names)) != len(names):
-        raise CrowdgenError("character names in a stage must be unique")
-    with_body = {c.body is not None for c in characters}
-    if len(with_body) > 1:
-        raise CrowdgenError("either every character of a stage has a body or none has")
-    with_body = with_body == {True}
+    with_body = _check_scene(characters, fmt, mode)
     looks, shared_of, files = _shared_looks(characters)
     texture_paths = {}
     for ch in characters:
@@ -186,21 +177,9 @@ def write_scene_usd(characters: Sequence[StageCharacter], out_dir: str | os.Path
         look_materials = {stem: define_material(stage, f"/World/Looks/{stem}_mat", rel, colour)
                           for stem, (_, rel, colour) in looks.items()}
         for ch in characters:
-            root = f"/World/Characters/{ch.name}"
-            xf = (UsdSkel.Root if with_body else UsdGeom.Xform).Define(stage, root)
-            prim = xf.GetPrim()
-            Usd.ModelAPI(prim).SetKind(Kind.Tokens.component)
-            m = ch.matrix
-            xf.AddTranslateOp().Set(tuple(float(x) for x in m[:3, 3]))
-            xf.AddRotateYOp().Set(float(ch.yaw))
-            set_custom_data(prim, ch.custom_data)
             shared_materials = {part: look_materials[stem] for part, stem in shared_of[ch.name].items()}
-            if asset is not None:
-                asset.author_instance(stage, root, ch, texture_paths[ch.name], shared_materials, asset_path)
-            elif with_body:
-                _author_body(stage, root, ch, texture_paths[ch.name], shared_materials)
-            else:
-                author_character_meshes(stage, root, ch.name, ch.parts, texture_paths[ch.name], shared_materials)
+            _author_character(stage, ch, with_body, asset, asset_path, texture_paths[ch.name], shared_materials)
+            m = ch.matrix
             points.append(ch.bounds() @ m[:3, :3].T + m[:3, 3])
         if asset is not None or with_body:  # poses and weights are sampled at time 0
             stage.SetStartTimeCode(0)
@@ -209,6 +188,40 @@ def write_scene_usd(characters: Sequence[StageCharacter], out_dir: str | os.Path
         return stage
 
     return save_stage(author, Path(out_dir), stem, fmt, files, layers)
+
+
+def _check_scene(characters: Sequence[StageCharacter], fmt: str, mode: str) -> bool:
+    """Refuse a format, mode or character list a stage cannot hold; returns whether the characters have bodies."""
+    check_format(fmt)
+    if mode not in MODES:
+        raise unknown_name("USD mode", mode, MODES)
+    names = [c.name for c in characters]
+    if len(set(names)) != len(names):
+        raise CrowdgenError("character names in a stage must be unique")
+    with_body = {c.body is not None for c in characters}
+    if len(with_body) > 1:
+        raise CrowdgenError("either every character of a stage has a body or none has")
+    return with_body == {True}
+
+
+def _author_character(stage, ch: StageCharacter, with_body: bool, asset, asset_path: str, textures: dict[str, str],
+                      shared_materials: dict) -> None:
+    """``/World/Characters/<name>``: a component placed on its spawn point with its customData, holding
+    a reference to the blend-shape asset, its UsdSkel body, or its head meshes."""
+    root = f"/World/Characters/{ch.name}"
+    xf = (UsdSkel.Root if with_body else UsdGeom.Xform).Define(stage, root)
+    prim = xf.GetPrim()
+    Usd.ModelAPI(prim).SetKind(Kind.Tokens.component)
+    m = ch.matrix
+    xf.AddTranslateOp().Set(tuple(float(x) for x in m[:3, 3]))
+    xf.AddRotateYOp().Set(float(ch.yaw))
+    set_custom_data(prim, ch.custom_data)
+    if asset is not None:
+        asset.author_instance(stage, root, ch, textures, shared_materials, asset_path)
+    elif with_body:
+        _author_body(stage, root, ch, textures, shared_materials)
+    else:
+        author_character_meshes(stage, root, ch.name, ch.parts, textures, shared_materials)
 
 
 def _author_body(stage, root: str, ch: StageCharacter, textures: dict[str, str], shared_materials: dict) -> None:

@@ -132,42 +132,49 @@ def write_body_usd(stage, prim_path: str, body, material_paths: Mapping[str, str
     skel = write_skeleton(stage, prim_path, body, skel_name=names["skel"], anim_name=names["anim"],
                           blend_shapes=blend_shapes, time_samples=time_samples)
     for part, joints, weights in zip(body.parts, body.joints, body.weights):
-        name = part.name
-        mesh = UsdGeom.Mesh.Define(stage, f"{prim_path}/{names['mesh'].format(part=name)}")
-        points = part.positions.astype(np.float32)
-        mesh.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(points))
-        mesh.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(len(part.triangles), 3, dtype=np.int32)))
-        mesh.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(part.triangles.astype(np.int32).ravel()))
-        mesh.CreateNormalsAttr(Vt.Vec3fArray.FromNumpy(part.normals.astype(np.float32)))
-        mesh.SetNormalsInterpolation(UsdGeom.Tokens.vertex)
-        mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
-        mesh.CreateExtentAttr(Vt.Vec3fArray([Gf.Vec3f(*map(float, points.min(axis=0))),
-                                             Gf.Vec3f(*map(float, points.max(axis=0)))]))
-        texture = texture_paths.get(name) if part.texture is not None else None
-        if texture is not None:
-            st = UsdGeom.PrimvarsAPI(mesh).CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray,
-                                                         UsdGeom.Tokens.vertex)
-            st.Set(Vt.Vec2fArray.FromNumpy(part.uv.astype(np.float32)))
-        binding = UsdSkel.BindingAPI.Apply(mesh.GetPrim())
-        binding.CreateSkeletonRel().SetTargets([skel.GetPath()])
-        k = joints.shape[1]
-        binding.CreateJointIndicesPrimvar(False, k).Set(Vt.IntArray.FromNumpy(joints.astype(np.int32).ravel()))
-        binding.CreateJointWeightsPrimvar(False, k).Set(Vt.FloatArray.FromNumpy(weights.astype(np.float32).ravel()))
-        binding.CreateGeomBindTransformAttr(Gf.Matrix4d(1.0))
+        mesh = _skinned_mesh(stage, f"{prim_path}/{names['mesh'].format(part=part.name)}", part, joints, weights,
+                             skel, texture_paths.get(part.name) if part.texture is not None else None)
         if expression:
-            sparse_blend_shapes(stage, mesh, binding, [n for n, _ in expression], body.expression_targets(name))
-        if name in material_paths:
-            material = UsdShade.Material(stage.GetPrimAtPath(material_paths[name]))
+            binding = UsdSkel.BindingAPI(mesh.GetPrim())
+            sparse_blend_shapes(stage, mesh, binding, [n for n, _ in expression], body.expression_targets(part.name))
+        if part.name in material_paths:
+            material = UsdShade.Material(stage.GetPrimAtPath(material_paths[part.name]))
             if not material:
-                raise CrowdgenError(f"no Material prim at {material_paths[name]}")
+                raise CrowdgenError(f"no Material prim at {material_paths[part.name]}")
         else:
-            material = define_material(stage, f"{prim_path}/{names['material'].format(part=name)}", texture,
+            material = define_material(stage, f"{prim_path}/{names['material'].format(part=part.name)}",
+                                       texture_paths.get(part.name) if part.texture is not None else None,
                                        part.base_colour, "repeat" if texture_wraps(part) else "clamp")
         UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim()).Bind(material)
     lo, hi = posed_bounds(extent_body or body)
     UsdGeom.ModelAPI(root.GetPrim()).SetExtentsHint(Vt.Vec3fArray([Gf.Vec3f(*map(float, lo)),
                                                                     Gf.Vec3f(*map(float, hi))]))
     return root
+
+
+def _skinned_mesh(stage, path: str, part, joints: np.ndarray, weights: np.ndarray, skel, texture: str | None):
+    """A part as a UsdGeom.Mesh bound to ``skel`` with its joint indices and weights (``texture``: read
+    its UVs as ``primvars:st``)."""
+    mesh = UsdGeom.Mesh.Define(stage, path)
+    points = part.positions.astype(np.float32)
+    mesh.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(points))
+    mesh.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(len(part.triangles), 3, dtype=np.int32)))
+    mesh.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(part.triangles.astype(np.int32).ravel()))
+    mesh.CreateNormalsAttr(Vt.Vec3fArray.FromNumpy(part.normals.astype(np.float32)))
+    mesh.SetNormalsInterpolation(UsdGeom.Tokens.vertex)
+    mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
+    mesh.CreateExtentAttr(Vt.Vec3fArray([Gf.Vec3f(*map(float, points.min(axis=0))),
+                                         Gf.Vec3f(*map(float, points.max(axis=0)))]))
+    if texture is not None:
+        st = UsdGeom.PrimvarsAPI(mesh).CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray, UsdGeom.Tokens.vertex)
+        st.Set(Vt.Vec2fArray.FromNumpy(part.uv.astype(np.float32)))
+    binding = UsdSkel.BindingAPI.Apply(mesh.GetPrim())
+    binding.CreateSkeletonRel().SetTargets([skel.GetPath()])
+    k = joints.shape[1]
+    binding.CreateJointIndicesPrimvar(False, k).Set(Vt.IntArray.FromNumpy(joints.astype(np.int32).ravel()))
+    binding.CreateJointWeightsPrimvar(False, k).Set(Vt.FloatArray.FromNumpy(weights.astype(np.float32).ravel()))
+    binding.CreateGeomBindTransformAttr(Gf.Matrix4d(1.0))
+    return mesh
 
 
 def expression_shape_name(channel: str) -> str:

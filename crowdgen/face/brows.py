@@ -25,7 +25,10 @@ from scipy.interpolate import LinearNDInterpolator
 from scipy.spatial import cKDTree
 
 from crowdgen.face import texture as tex
+from crowdgen.face.derived import cached_arrays
+from crowdgen.face.hair import _ray_far_hits
 from crowdgen.face.regions import REGIONS
+from crowdgen.face.topology import vertex_normals
 
 N_ALONG = 64
 N_ACROSS = 7
@@ -103,7 +106,6 @@ class BrowMesh:
 @lru_cache(maxsize=4)
 def _surface(key: int, model):
     """Front-surface height z(x, y) and normals of the neutral skin around the brows."""
-    from crowdgen.face.topology import vertex_normals  # noqa: PLC0415
 
     v = model.v0
     tri = model.triangles[model.triangle_part == 0]
@@ -122,8 +124,6 @@ def _height_grid(key: int, model):
     """z(x, y) of the front skin around the brows: rays from the front on a 1 mm grid."""
     from scipy.interpolate import RegularGridInterpolator  # noqa: PLC0415
 
-    from crowdgen.face.derived import cached_arrays  # noqa: PLC0415
-    from crowdgen.face.hair import _ray_far_hits  # noqa: PLC0415
 
     eye_y = float(model.arrays["anchor_eyes"][:, 1].mean())
     xs = np.arange(-0.80, 0.801, 0.01)

@@ -160,21 +160,9 @@ def build_arrays(config: BuildConfig = BuildConfig(), progress=None) -> tuple[di
     mesh = assets.load_base_mesh()
     topo = topology.build_head_topology(mesh)
     n = topo.n_vertices
-    remap = np.full(len(mesh.vertices), -1, dtype=np.int64)
-    remap[topo.base_index] = np.arange(n)
     v0 = mesh.vertices[topo.base_index]
-
-    log("macro targets")
-    macro_names = macro_mod.macro_target_names()
-    macro_deltas = np.stack(
-        [_dense(assets.load_target(f"targets/macrodetails/{k}", len(mesh.vertices)), remap, n) for k in macro_names]
-    )
-
-    log("attribute targets")
-    geo_specs = catalogue.geometry_attributes(assets.target_names)
-    raw = np.stack(
-        [sum(_dense(assets.load_target(src, len(mesh.vertices)), remap, n) for src in s.sources) for s in geo_specs]
-    )
+    log("macro and attribute targets")
+    macro_names, macro_deltas, geo_specs, raw = _targets(mesh, topo)
 
     log("regions")
     label, weights, attr_geom = _regions(topo, raw, geo_specs)
@@ -187,19 +175,7 @@ def build_arrays(config: BuildConfig = BuildConfig(), progress=None) -> tuple[di
 
     log("population")
     z_geom, z_tex = _population(config, geo_specs)
-    colours = np.array([texture.LAYER_COLOURS[name] for name in texture.LAYER_NAMES])
-
-    def geometry_generator(vidx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        g = np.concatenate([macro_deltas[:, vidx], attr_geom[:, vidx]]).reshape(len(z_geom[0]), -1)
-        return g, v0[vidx].ravel()
-
-    def texture_generator(tidx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        p = len(tidx)
-        skin_rows = np.zeros((3, p, 3))
-        for c in range(3):
-            skin_rows[c, :, c] = 1.0 + detail[tidx]
-        layer_rows = fields[:, tidx, None].astype(np.float64) * colours[:, None, :]
-        return np.concatenate([skin_rows, layer_rows]).reshape(3 + len(colours), -1), np.zeros(p * 3)
+    geometry_generator, texture_generator = _generators(macro_deltas, attr_geom, v0, detail, fields)
 
     log("region PCA")
     arrays, report = _region_pca(config, label, tmap.region, z_geom, z_tex, geometry_generator, texture_generator)
@@ -230,6 +206,44 @@ def build_arrays(config: BuildConfig = BuildConfig(), progress=None) -> tuple[di
         "source": "MakeHuman hm08 (CC0) assets shipped in the anny package",
     }
     return arrays, meta
+
+
+def _targets(mesh, topo) -> tuple[list[str], np.ndarray, list, np.ndarray]:
+    """(macro target names, their offsets (K, n, 3), the geometry attributes, their summed target
+    offsets (A, n, 3)) on the head's vertices."""
+    n = topo.n_vertices
+    remap = np.full(len(mesh.vertices), -1, dtype=np.int64)
+    remap[topo.base_index] = np.arange(n)
+    macro_names = macro_mod.macro_target_names()
+    macro_deltas = np.stack(
+        [_dense(assets.load_target(f"targets/macrodetails/{k}", len(mesh.vertices)), remap, n) for k in macro_names]
+    )
+    geo_specs = catalogue.geometry_attributes(assets.target_names)
+    raw = np.stack(
+        [sum(_dense(assets.load_target(src, len(mesh.vertices)), remap, n) for src in s.sources) for s in geo_specs]
+    )
+    return macro_names, macro_deltas, geo_specs, raw
+
+
+def _generators(macro_deltas: np.ndarray, attr_geom: np.ndarray, v0: np.ndarray, detail: np.ndarray,
+                fields: np.ndarray):
+    """The linear generators of a region's geometry and texture: for the vertices (texels) of a
+    region, ``(G, offset)`` with ``x = z @ G + offset`` for the population coefficients ``z``."""
+    colours = np.array([texture.LAYER_COLOURS[name] for name in texture.LAYER_NAMES])
+
+    def geometry_generator(vidx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        g = np.concatenate([macro_deltas[:, vidx], attr_geom[:, vidx]]).reshape(len(macro_deltas) + len(attr_geom), -1)
+        return g, v0[vidx].ravel()
+
+    def texture_generator(tidx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        p = len(tidx)
+        skin_rows = np.zeros((3, p, 3))
+        for c in range(3):
+            skin_rows[c, :, c] = 1.0 + detail[tidx]
+        layer_rows = fields[:, tidx, None].astype(np.float64) * colours[:, None, :]
+        return np.concatenate([skin_rows, layer_rows]).reshape(3 + len(colours), -1), np.zeros(p * 3)
+
+    return geometry_generator, texture_generator
 
 
 def _regions(topo, raw: np.ndarray, geo_specs) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

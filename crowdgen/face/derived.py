@@ -28,13 +28,12 @@ import numpy as np
 
 from crowdgen.checked_npz import load_checked_npz, save_checked_npz
 from crowdgen.errors import AssetError
+from crowdgen.face.build import cache_dir
 
 DERIVED_FORMAT = "crowdgen-derived-v1"
 
 
 def derived_dir() -> Path:
-    from crowdgen.face.build import cache_dir  # noqa: PLC0415
-
     return cache_dir() / "derived"
 
 

@@ -30,6 +30,8 @@ from scipy import ndimage
 from scipy.spatial import cKDTree
 
 from crowdgen.errors import unknown_name
+from crowdgen.face.derived import cached_arrays
+from crowdgen.face.topology import vertex_normals
 
 #: Hair styles a character can have ("auto" picks one from gender, age and a seed).
 HAIR_STYLES = ("bald", "buzz", "crop", "side_part", "bob", "long")
@@ -161,9 +163,6 @@ def _ray_far_hits(origin: np.ndarray, dirs: np.ndarray, tris: np.ndarray, neares
 
 @lru_cache(maxsize=4)
 def _rig_cached(key: int, model) -> HeadRig:
-    from crowdgen.face.derived import cached_arrays  # noqa: PLC0415
-    from crowdgen.face.topology import vertex_normals  # noqa: PLC0415
-
     v = model.v0
     skin = model.part == 0
     lm = model.landmarks
@@ -346,6 +345,38 @@ def _build_cached(key: int, model, style: str, seed: int, colour: tuple) -> Hair
         return None
     rig = head_rig(model)
     rng = np.random.default_rng(seed)
+    radius, hull, theta_end, curtain_cols = _scalp(rig, spec, rng)
+    phi = rig.phi
+    columns, uvs, tangents = [], [], []
+    clump = ndimage.gaussian_filter(rng.standard_normal((len(phi), N_CAP + N_CURTAIN)), (1.0, 1.0),
+                                    mode=("wrap", "nearest"))
+    length_noise = ndimage.gaussian_filter1d(rng.standard_normal(len(phi)), 1.2, mode="wrap") * 0.05
+    length_noise[-1] = length_noise[0]
+    for j, ph in enumerate(phi):
+        pts, uv, tan = _column(rig, spec, j, ph, radius, hull, theta_end[j], bool(curtain_cols[j]), clump[j],
+                               length_noise[j])
+        columns.append(pts)
+        uvs.append(uv)
+        tangents.append(tan)
+    col_len = np.array([len(c) for c in columns])
+    start = np.concatenate([[0], np.cumsum(col_len)[:-1]])
+    positions = np.concatenate(columns)
+    uv = np.concatenate(uvs)
+    tangent = np.concatenate(tangents)
+    if spec.curtain:  # keep the falling hair out of the face, neck and shoulders
+        curtain_rows = np.concatenate([np.arange(n) >= N_CAP for n in col_len])
+        moved = _push_out(positions[curtain_rows], rig, model, clearance=0.05)
+        positions[curtain_rows] = moved
+    triangles = _grid_triangles(len(columns), col_len, start)
+    idx, w, off = _anchor(positions, rig, model)
+    texture = _hair_texture(colour, seed)
+    return HairMesh(style, positions, triangles, uv.astype(np.float32), tangent, idx, w, off, texture, colour)
+
+
+def _scalp(rig, spec, rng):
+    """Where the hair lies: the skull radius grid (holes filled), its smoothed hull, and per column
+    of azimuth the polar angle the hair reaches (the hairline, or for a curtain the widest point of
+    the head) and whether the column falls as a curtain."""
     radius = _fill_nan(rig.radius)
     modes = ("wrap", "nearest")  # φ goes round the head, θ does not
     hull = ndimage.maximum_filter(radius, size=(5, 9), mode=modes)
@@ -369,62 +400,46 @@ def _build_cached(key: int, model, style: str, seed: int, colour: tuple) -> Hair
         curtain_cols = a >= 58.0
         # the hair falls from the widest point of the head at the sides and back
         horiz = np.linalg.norm((hull[..., None] * dirs)[..., [0, 2]] + rig.centre[[0, 2]] * 0, axis=-1)
-        widest = np.array([theta[np.argmax(np.where((theta > 60) & (theta < 112), horiz[j], -1))] for j in range(len(phi))])
+        widest = np.array([theta[np.argmax(np.where((theta > 60) & (theta < 112), horiz[j], -1))]
+                           for j in range(len(phi))])
         theta_end = np.where(curtain_cols, np.minimum(np.maximum(widest, 80.0), 100.0), theta_end)
+    return radius, hull, theta_end, curtain_cols
 
-    def interp(field, j, th):
-        return np.interp(th, theta, field[j])
 
-    columns, uvs, tangents = [], [], []
-    clump = ndimage.gaussian_filter(rng.standard_normal((len(phi), N_CAP + N_CURTAIN)), (1.0, 1.0),
-                                    mode=("wrap", "nearest"))
-    length_noise = ndimage.gaussian_filter1d(rng.standard_normal(len(phi)), 1.2, mode="wrap") * 0.05
-    length_noise[-1] = length_noise[0]
-    for j, ph in enumerate(phi):
-        fr = np.linspace(0.0, 1.0, N_CAP)
-        th = theta_end[j] * fr
-        d = _directions(np.full_like(th, ph), th)
-        r_raw = interp(radius, j, th)
-        r_hull = interp(hull, j, th)
-        edge = 1.0 - _smoothstep((fr - 0.55) / 0.45) if not curtain_cols[j] else np.ones_like(fr)
-        r_base = r_raw + (r_hull - r_raw) * edge
-        thick = _thickness(spec, np.full_like(th, ph), th) * (1.0 + 0.12 * clump[j, :N_CAP])
-        # every column meets at the crown: blend to one crown thickness there (no spike)
-        crown = _smoothstep(th / 18.0)
-        thick = spec.top * (1 - crown) + thick * crown
-        if not curtain_cols[j]:
-            thick = thick * (0.04 + 0.96 * _smoothstep((1.0 - fr) / 0.35))
-        pts = rig.centre + d * (r_base + thick)[:, None]
-        arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
-        if curtain_cols[j]:
-            bottom = (rig.chin_y + 0.12 if spec.curtain == "bob" else rig.chin_y - 1.0) + length_noise[j]
-            start = pts[-1]
-            out = np.array([np.sin(np.radians(ph)), 0.0, np.cos(np.radians(ph))])
-            s = np.linspace(0.0, 1.0, N_CURTAIN + 1)[1:]
-            drop = (start[1] - bottom) * s
-            flare = 0.05 * s + (0.03 * np.sin(np.pi * s) if spec.curtain == "bob" else 0.02 * s)
-            tuck = (-0.06 * _smoothstep((s - 0.8) / 0.2)) if spec.curtain == "bob" else 0.0
-            cpts = start + np.outer(-drop, [0, 1, 0]) + np.outer(flare + tuck, out)
-            pts = np.concatenate([pts, cpts])
-            arc = np.concatenate([arc, arc[-1] + np.cumsum(np.linalg.norm(np.diff(pts[N_CAP - 1:], axis=0), axis=1))])
-        tan = np.gradient(pts, axis=0)
-        tan /= np.maximum(np.linalg.norm(tan, axis=1, keepdims=True), 1e-9)
-        columns.append(pts)
-        uvs.append(np.stack([np.full(len(pts), (ph + 180.0) / 360.0 * 4.0), arc / 1.5], axis=1))
-        tangents.append(tan)
-    col_len = np.array([len(c) for c in columns])
-    start = np.concatenate([[0], np.cumsum(col_len)[:-1]])
-    positions = np.concatenate(columns)
-    uv = np.concatenate(uvs)
-    tangent = np.concatenate(tangents)
-    if spec.curtain:  # keep the falling hair out of the face, neck and shoulders
-        curtain_rows = np.concatenate([np.arange(n) >= N_CAP for n in col_len])
-        moved = _push_out(positions[curtain_rows], rig, model, clearance=0.05)
-        positions[curtain_rows] = moved
-    triangles = _grid_triangles(len(columns), col_len, start)
-    idx, w, off = _anchor(positions, rig, model)
-    texture = _hair_texture(colour, seed)
-    return HairMesh(style, positions, triangles, uv.astype(np.float32), tangent, idx, w, off, texture, colour)
+def _column(rig, spec, j: int, ph: float, radius, hull, theta_end: float, curtain: bool, clump, length_noise: float):
+    """One column of the hair grid at azimuth ``ph``: its points (crown to tip, then the curtain's fall),
+    UVs (u round the head, v along the arc) and unit tangents."""
+    theta = rig.theta
+    fr = np.linspace(0.0, 1.0, N_CAP)
+    th = theta_end * fr
+    d = _directions(np.full_like(th, ph), th)
+    r_raw = np.interp(th, theta, radius[j])
+    r_hull = np.interp(th, theta, hull[j])
+    edge = 1.0 - _smoothstep((fr - 0.55) / 0.45) if not curtain else np.ones_like(fr)
+    r_base = r_raw + (r_hull - r_raw) * edge
+    thick = _thickness(spec, np.full_like(th, ph), th) * (1.0 + 0.12 * clump[:N_CAP])
+    # every column meets at the crown: blend to one crown thickness there (no spike)
+    crown = _smoothstep(th / 18.0)
+    thick = spec.top * (1 - crown) + thick * crown
+    if not curtain:
+        thick = thick * (0.04 + 0.96 * _smoothstep((1.0 - fr) / 0.35))
+    pts = rig.centre + d * (r_base + thick)[:, None]
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
+    if curtain:
+        bottom = (rig.chin_y + 0.12 if spec.curtain == "bob" else rig.chin_y - 1.0) + length_noise
+        start = pts[-1]
+        out = np.array([np.sin(np.radians(ph)), 0.0, np.cos(np.radians(ph))])
+        s = np.linspace(0.0, 1.0, N_CURTAIN + 1)[1:]
+        drop = (start[1] - bottom) * s
+        flare = 0.05 * s + (0.03 * np.sin(np.pi * s) if spec.curtain == "bob" else 0.02 * s)
+        tuck = (-0.06 * _smoothstep((s - 0.8) / 0.2)) if spec.curtain == "bob" else 0.0
+        cpts = start + np.outer(-drop, [0, 1, 0]) + np.outer(flare + tuck, out)
+        pts = np.concatenate([pts, cpts])
+        arc = np.concatenate([arc, arc[-1] + np.cumsum(np.linalg.norm(np.diff(pts[N_CAP - 1:], axis=0), axis=1))])
+    tan = np.gradient(pts, axis=0)
+    tan /= np.maximum(np.linalg.norm(tan, axis=1, keepdims=True), 1e-9)
+    uv = np.stack([np.full(len(pts), (ph + 180.0) / 360.0 * 4.0), arc / 1.5], axis=1)
+    return pts, uv, tan
 
 
 def build_hair(model, style: str, seed: int, colour) -> HairMesh | None:

@@ -11,7 +11,7 @@ from dataclasses import asdict, dataclass, fields
 
 import numpy as np
 
-from crowdgen.errors import ValueRangeError
+from crowdgen.errors import ValueRangeError, unknown_name
 
 ETHNICITIES = ("african", "asian", "caucasian")
 GENDERS = ("female", "male")
@@ -58,7 +58,6 @@ class Macro:
     def from_dict(cls, data: dict) -> "Macro":
         unknown = set(data) - {f.name for f in fields(cls)}
         if unknown:
-            from crowdgen.errors import unknown_name
 
             raise unknown_name("macro parameter", sorted(unknown)[0], [f.name for f in fields(cls)])
         return cls(**{k: float(v) for k, v in data.items()})

@@ -26,6 +26,7 @@ from crowdgen.face import build as build_mod
 from crowdgen.face import hair as hair_mod
 from crowdgen.face import texture as tex
 from crowdgen.face.catalogue import BETA_RANGE, AttributeSpec, texture_attributes
+from crowdgen.face.landmarks import load_landmarks
 from crowdgen.face.macro import Macro, macro_weights
 from crowdgen.face.regions import REGIONS
 from crowdgen.face.topology import split_by_uv
@@ -392,8 +393,6 @@ class FaceModel:
 
     @cached_property
     def landmarks(self):
-        from crowdgen.face.landmarks import load_landmarks
-
         return load_landmarks()
 
 

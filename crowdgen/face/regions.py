@@ -14,6 +14,8 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
+from crowdgen.errors import unknown_name
+
 #: Region order is fixed: it is the order of (v_1 … v_8) and (t_1 … t_8) in θ.
 REGIONS = ("eyes", "jaw", "nose", "chin", "cheeks", "mouth", "eyebrows", "face_contour")
 
@@ -96,8 +98,6 @@ def falloff_weights(labels: np.ndarray, adjacency: sp.csr_matrix, isolated: np.n
 
 
 def region_index(name: str) -> int:
-    from crowdgen.errors import unknown_name
-
     if name not in REGIONS:
         raise unknown_name("region", name, REGIONS)
     return REGIONS.index(name)

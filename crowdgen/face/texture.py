@@ -182,6 +182,8 @@ def _smoothstep(x: np.ndarray) -> np.ndarray:
     return x * x * (3 - 2 * x)
 
 
+# One screen too long on purpose: a table of the 20 layers' formulas, which all read the same
+# anchors and texel coordinates; split, each piece would take them all as arguments.
 def layer_fields(
     pos: np.ndarray,
     normal_z: np.ndarray,

@@ -34,10 +34,11 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from torch import nn
 import torch.nn.functional as F
+from torch import nn
 
 from crowdgen.errors import AssetError
+from crowdgen.impression import dlib_models
 
 __all__ = ["load_dlib_resnet", "descriptors", "parse_dat", "DlibResNet", "device", "full_fp32"]
 
@@ -241,8 +242,6 @@ def _parse_bytes(buf: bytes) -> ParsedNet:
 
 
 def _default_path() -> Path:
-    from crowdgen.impression import dlib_models  # noqa: PLC0415
-
     return dlib_models.model_path(dlib_models.RESNET)
 
 

@@ -16,9 +16,10 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
-from crowdgen.face.landmarks import FIVE_FROM_68
 from crowdgen.errors import ImageError
+from crowdgen.face.landmarks import FIVE_FROM_68
 from crowdgen.impression import dlib_models
+from crowdgen.impression.dlib_torch import descriptors
 from crowdgen.impression.geometry import geometry_features
 
 DESCRIPTOR_DIM = 128
@@ -134,7 +135,6 @@ def descriptor_from_five(img: np.ndarray, five: np.ndarray) -> np.ndarray:
     chip = face_chip(img, five)
     # the torch port of dlib's network: same weights, same output to < 1e-6, ~13× faster;
     # imported here, so that importing this module does not load torch (~1 s)
-    from crowdgen.impression.dlib_torch import descriptors  # noqa: PLC0415
 
     return descriptors(chip)[0]
 

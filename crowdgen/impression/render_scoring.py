@@ -22,8 +22,13 @@ import numpy as np
 from crowdgen.blas import single_thread_blas
 from crowdgen.errors import AssetError, ImageError, ValueRangeError
 from crowdgen.face.landmarks import FIVE_FROM_68, eye_frame, from_eye_frame
+from crowdgen.face.model import Face
+from crowdgen.impression import load_default_model
+from crowdgen.impression.calibration import load_calibration
+from crowdgen.impression.dlib_torch import descriptors
 from crowdgen.impression.features import FaceFeatures, extract_features, face_chip
 from crowdgen.impression.geometry import geometry_features
+from crowdgen.render import FaceRenderer, frame_face
 
 LANDMARK_SOURCES = ("mesh", "calibrated", "detector")
 
@@ -33,8 +38,6 @@ class RenderScorer:
 
     def __init__(self, model, impression_model=None, renderer=None, *, resolution: int = 224,
                  landmarks: str = "mesh", landmark_offset: np.ndarray | None = None):
-        from crowdgen.impression import load_default_model  # noqa: PLC0415
-        from crowdgen.render import FaceRenderer  # noqa: PLC0415
 
         if landmarks not in LANDMARK_SOURCES:
             raise ValueRangeError(f"landmarks must be one of {', '.join(LANDMARK_SOURCES)}, got {landmarks!r}")
@@ -61,7 +64,6 @@ class RenderScorer:
 
     def arrays(self, face) -> tuple[np.ndarray, np.ndarray]:
         """(vertices, texture) of θ (640,), a ``(v, t)`` pair or a Face."""
-        from crowdgen.face.model import Face  # noqa: PLC0415
 
         if isinstance(face, Face):
             return self.model.geometry(face), self.model.texture(face)
@@ -76,7 +78,6 @@ class RenderScorer:
 
     def render(self, face, framing=None, **kwargs):
         """The :class:`~crowdgen.render.RenderResult` of a face (framing fixed if given)."""
-        from crowdgen.render import frame_face  # noqa: PLC0415
 
         v, t = self.arrays(face)
         return self.renderer.render(v, t, framing=framing or frame_face(self.model, v), **kwargs)
@@ -112,7 +113,6 @@ class RenderScorer:
         """Features of renders from their projected landmarks: chips aligned one by one,
         then one batched descriptor pass (the torch port of dlib's network) and vectorised
         geometry.  Same numbers as :func:`extract_features` with ``landmarks68``."""
-        from crowdgen.impression.dlib_torch import descriptors  # noqa: PLC0415
 
         if not renders:
             return []
@@ -149,7 +149,6 @@ class RenderScorer:
     def _cg_probabilities(self, scores: np.ndarray) -> np.ndarray | None:
         """CG-relative probabilities (see :mod:`crowdgen.impression.calibration`), if shipped."""
         try:
-            from crowdgen.impression.calibration import load_calibration  # noqa: PLC0415
 
             cal = load_calibration()
         except (ImportError, AssetError):

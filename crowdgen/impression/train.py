@@ -25,11 +25,11 @@ import numpy as np
 
 from crowdgen.errors import AssetError, ImageError, ValueRangeError, unknown_name
 from crowdgen.impression.features import EXTRACTOR_VERSION, extract_features, load_image
-from crowdgen.impression.labels import (IMPRESSION_TYPES, LABELLING_RULE, PREDICTED_ATTRIBUTES,
-                                        TYPE_MAPPING, Ratings, TypeScale, combined_scores, fit_scale,
-                                        read_ratings, tercile_labels)
-from crowdgen.impression.model import (FEATURE_NAMES, FEATURE_SETS, ImpressionModel, kfold_indices,
-                                       log_loss, logistic_fit, ridge_loo, standardise_fit)
+from crowdgen.impression.geometry import geometry_features
+from crowdgen.impression.labels import (IMPRESSION_TYPES, LABELLING_RULE, PREDICTED_ATTRIBUTES, TYPE_MAPPING, Ratings,
+                                        TypeScale, combined_scores, fit_scale, read_ratings, tercile_labels)
+from crowdgen.impression.model import (FEATURE_NAMES, FEATURE_SETS, ImpressionModel, kfold_indices, log_loss,
+                                       logistic_fit, ridge_loo, standardise_fit)
 
 HEADS = ("ridge", "logistic")
 DEFAULT_HEAD = "ridge"
@@ -108,7 +108,6 @@ class Dataset:
 def load_dataset(data_dir: str | os.PathLike, cache_dir: str | os.PathLike | None = None,
                  progress: bool = False) -> Dataset:
     """Ratings and (cached) features of every face in an OMI-style folder."""
-    from crowdgen.impression.geometry import geometry_features  # noqa: PLC0415
 
     ratings = read_ratings(data_dir)
     cache = FeatureCache(cache_dir)

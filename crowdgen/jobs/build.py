@@ -23,6 +23,7 @@ and returns at once (``up_to_date``); ``force`` rebuilds anyway.
 """
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import os
@@ -33,6 +34,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
+import crowdgen
 from crowdgen.body import load_body_model
 from crowdgen.body.crowd import body_custom_data, character_body, standing_point
 from crowdgen.body.model import default_model_path as body_model_path
@@ -149,15 +151,12 @@ def _character_record(job, spec: JobSpec, result: CharacterResult) -> dict:
 
 #: code an output file depends on beyond the characters' job keys (which cover the synthesis,
 #: render, impression code, the face model and the shipped data)
-_EXPORT_CODE = ("export", "body", "recipe", "face", "jobs/build.py", "report.py", "validation")
+_EXPORT_CODE = ("export", "body", "mesh", "render", "recipe", "face", "fileio.py", "jobs/build.py", "report.py",
+                "validation")
 
 
 def build_key(jobs, specs: dict, template, recipe, options: "BuildOptions", job_fn: Callable) -> str:
     """Content hash of everything a build's output files depend on."""
-    import dataclasses
-
-    import crowdgen
-
     root = Path(crowdgen.__file__).parent
     code = hashlib.sha256()
     for name in _EXPORT_CODE:
@@ -280,7 +279,7 @@ def _build_into(folder: OutputDir, recipe, template, jobs, o: BuildOptions, t0: 
     specs = {j.name: _spec(j, model, o.max_iterations) for j in jobs}
     key = build_key(jobs, specs, template, recipe, o, o.job_fn or synthesis_job)
     previous = None if (o.force or not o.use_cache) else _previous_build(folder, key)
-    if previous is not None:
+    if previous is not None:  # this exact build is already there
         return BuildSummary(out=out, stage=out / previous["stage"], names=[j.name for j in jobs], computed=[],
                             cached=[], corrupt=[], failures={}, variety=list(previous.get("variety", [])),
                             seconds=time.perf_counter() - t0, run_seconds=0.0, up_to_date=True)
@@ -293,11 +292,7 @@ def _build_into(folder: OutputDir, recipe, template, jobs, o: BuildOptions, t0: 
     body_seconds = time.perf_counter()
     body_model = load_body_model() if built else None  # built into the cache on first use (~10 s)
     body_seconds = time.perf_counter() - body_seconds
-    _remove_stale_staging(out)
-    try:
-        staging = Path(tempfile.mkdtemp(prefix=f"{STAGING_PREFIX}{os.getpid()}-", dir=out))
-    except OSError as exc:
-        raise CrowdgenError(f"cannot write into the output directory: {exc.strerror or exc}", where=str(out)) from exc
+    staging = _new_staging(out)
     try:
         characters, entries, seconds = _assemble(staging, built, specs, results, reports, model, body_model, template)
         body_seconds += seconds
@@ -315,8 +310,7 @@ def _build_into(folder: OutputDir, recipe, template, jobs, o: BuildOptions, t0: 
                    "n_computed": sum(len(r.computed) for r in reports), "n_cached": len(report.cached),
                    "backend": report.backend, "seconds": time.perf_counter() - t0, "run_seconds": run_seconds,
                    "export_seconds": export_seconds, "body_seconds": body_seconds, "stage": stage.name,
-                   "usd_mode": o.usd_mode,
-                   "failures": failures, "variety": variety_notes,
+                   "usd_mode": o.usd_mode, "failures": failures, "variety": variety_notes,
                    "not_reached": {e["name"]: {t: v for t, v in e["levels"].items() if not v["reached"]}
                                    for e in entries if not e["reached"]},
                    "data_files": [c.to_dict() for c in data_files]}
@@ -324,11 +318,7 @@ def _build_into(folder: OutputDir, recipe, template, jobs, o: BuildOptions, t0: 
             summary["validator"] = _grade(staging, entries)
             write_report(staging, model, entries, summary)
         summary["seconds"] = time.perf_counter() - t0
-        manifest = {"format": "crowdgen.build/1", **summary, "build_key": key,
-                    "computed": sorted(set().union(*[r.computed for r in reports])),
-                    "cached": report.cached, "corrupt_cache_entries": report.corrupt,
-                    "worker_peak_rss_mb": max([e["worker"].get("peak_rss_mb", 0) for e in entries if e["worker"]],
-                                              default=None)}
+        manifest = _manifest(summary, key, reports, entries)
         files = sorted(str(p.relative_to(staging)) for p in staging.rglob("*") if p.is_file())
         (staging / MANIFEST).write_text(json.dumps(seal_manifest(manifest, staging, files), indent=1) + "\n")
         _publish(staging, folder)
@@ -343,6 +333,25 @@ def _build_into(folder: OutputDir, recipe, template, jobs, o: BuildOptions, t0: 
                         computed=manifest["computed"], cached=report.cached, corrupt=report.corrupt,
                         failures=failures, variety=variety_notes, seconds=time.perf_counter() - t0,
                         run_seconds=run_seconds, reports=reports)
+
+
+def _new_staging(out: Path) -> Path:
+    """A fresh staging folder inside ``out`` (left-overs of killed builds removed first)."""
+    _remove_stale_staging(out)
+    try:
+        return Path(tempfile.mkdtemp(prefix=f"{STAGING_PREFIX}{os.getpid()}-", dir=out))
+    except OSError as exc:
+        raise CrowdgenError(f"cannot write into the output directory: {exc.strerror or exc}", where=str(out)) from exc
+
+
+def _manifest(summary: dict, key: str, reports, entries) -> dict:
+    """build.json: the summary, the build key and what was computed, cached or found corrupt."""
+    report = reports[0]
+    return {"format": "crowdgen.build/1", **summary, "build_key": key,
+            "computed": sorted(set().union(*[r.computed for r in reports])),
+            "cached": report.cached, "corrupt_cache_entries": report.corrupt,
+            "worker_peak_rss_mb": max([e["worker"].get("peak_rss_mb", 0) for e in entries if e["worker"]],
+                                      default=None)}
 
 
 def _run_with_variety(jobs, specs: dict, model, recipe, o: BuildOptions, run_kw: dict):

@@ -19,14 +19,13 @@ from pathlib import Path
 
 import numpy as np
 
+from crowdgen.face.build import cache_dir
 from crowdgen.jobs.spec import CharacterResult
 
 SUFFIX = ".npz.ck"
 
 
 def default_cache_dir() -> Path:
-    from crowdgen.face.build import cache_dir
-
     return cache_dir() / "characters"
 
 

@@ -17,14 +17,15 @@ from types import SimpleNamespace
 
 import numpy as np
 
+from crowdgen.face import load_face_model
+from crowdgen.impression import IMPRESSION_TYPES
+
 CACHE_VERSION = "preview-1"
 
 
 def preview_job(spec, *, fail: tuple[str, ...] = (), crash_once: tuple[str, ...] = (), marker_dir: str | None = None,
                 delay: float = 0.0, slow: tuple[str, ...] = ()):
     """A result-like object for ``spec`` in a few milliseconds."""
-    from crowdgen.face import load_face_model
-    from crowdgen.impression import IMPRESSION_TYPES
 
     t0 = time.perf_counter()
     if spec.name in fail:

@@ -175,6 +175,72 @@ def _dask(fn: Callable, specs: Sequence[JobSpec], scheduler) -> Iterator[tuple[s
             client.close()
 
 
+def _look_up(specs: list[JobSpec], keys: dict, cache: ResultCache | None, report: RunReport, log) -> list[JobSpec]:
+    """Put the cached results into ``report``; returns the specs still to run (corrupt entries are recomputed)."""
+    todo = []
+    for spec in specs:
+        hit = None
+        if cache is not None:
+            before = len(cache.corrupt)
+            hit = cache.get(keys[spec.name])
+            if len(cache.corrupt) > before:
+                report.corrupt.append(spec.name)
+                log(f"crowdgen: cache entry of {spec.name} was corrupt (checksum); recomputing it")
+        if hit is None:
+            todo.append(spec)
+        else:
+            report.results[spec.name] = hit
+            report.cached.append(spec.name)
+    return todo
+
+
+def _stream(fn: Callable, batch: list[JobSpec], scheduler, n_jobs: int):
+    """(name, result or Failure) of each job of ``batch`` as it finishes, on the chosen backend."""
+    if scheduler is not None:
+        return _dask(fn, batch, scheduler)
+    if n_jobs > 1:  # even one job runs in a worker (joblib runs n_jobs=1 in-process), so a job
+        # that kills its process (out of memory, a crash) cannot take the whole build with it
+        return _loky(fn, batch, min(n_jobs, max(len(batch), 2)))
+    return _sequential(fn, batch)
+
+
+def _drain(fn: Callable, todo: list[JobSpec], scheduler, n_jobs: int, max_retries: int, report: RunReport, take,
+           bar, log) -> None:
+    """Run ``todo`` until every job has a result or a failure. A worker that dies while several jobs
+    run is retried up to ``max_retries`` times; after that the jobs run one at a time, so that a death
+    names the job that caused it (then that job fails, the others go on)."""
+    remaining = {s.name: s for s in todo}
+    breaks = 0  # worker deaths while several jobs ran at once (the culprit unknown)
+    alone = False  # after more than max_retries of those: one job at a time, so a death names its job
+    while remaining:
+        batch = list(remaining.values())[:1] if alone else list(remaining.values())
+        try:
+            for name, outcome in _stream(fn, batch, scheduler, n_jobs):
+                remaining.pop(name, None)
+                take(name, outcome)
+            for spec in batch:  # a backend that returned without every result
+                if remaining.pop(spec.name, None) is not None:
+                    report.failures[spec.name] = Failure(spec.name, "no result came back from the worker")
+        except _worker_died_errors() as exc:
+            report.retries += 1
+            if alone:  # it ran by itself: this job kills its worker
+                name = batch[0].name
+                remaining.pop(name)
+                deaths = f"worker process died {breaks + 1} times running it ({breaks} with other jobs, then alone)"
+                report.failures[name] = Failure(name, f"{deaths}: {str(exc).splitlines()[0][:200]}")
+                log(f"crowdgen: character {name} failed: its {deaths}")
+                bar.update(1)
+                continue
+            breaks += 1
+            if breaks > max_retries:
+                alone = True
+                log(f"crowdgen: worker processes died {breaks} times; running the {len(remaining)} unfinished "
+                    f"jobs one at a time, so that only a job that kills its worker fails")
+            else:
+                log(f"crowdgen: a worker process died; retrying {len(remaining)} unfinished jobs "
+                    f"({breaks}/{max_retries})")
+
+
 def run_jobs(specs: Iterable[JobSpec], job_fn: Callable | None = None, *, n_jobs: int = 1, scheduler=None,
              cache: ResultCache | None = None, progress: bool = False, max_retries: int = 2,
              log: Callable[[str], None] | None = None) -> RunReport:
@@ -195,27 +261,12 @@ def run_jobs(specs: Iterable[JobSpec], job_fn: Callable | None = None, *, n_jobs
     report = RunReport(backend="dask" if scheduler is not None else ("loky" if n_jobs > 1 else "sequential"))
     t0 = time.perf_counter()
     keys = {s.name: job_key(s, fn) for s in specs}
-    todo = []
-    for spec in specs:
-        hit = None
-        if cache is not None:
-            before = len(cache.corrupt)
-            hit = cache.get(keys[spec.name])
-            if len(cache.corrupt) > before:
-                report.corrupt.append(spec.name)
-                log(f"crowdgen: cache entry of {spec.name} was corrupt (checksum); recomputing it")
-        if hit is None:
-            todo.append(spec)
-        else:
-            report.results[spec.name] = hit
-            report.cached.append(spec.name)
+    todo = _look_up(specs, keys, cache, report, log)
     bar = tqdm(total=len(specs), initial=len(report.cached), desc="characters", unit="char",
                disable=not progress, file=sys.stderr, dynamic_ncols=True)
-    remaining = {s.name: s for s in todo}
-    breaks = 0  # worker deaths while several jobs ran at once (the culprit unknown)
-    alone = False  # after more than max_retries of those: one job at a time, so a death names its job
 
     def take(name: str, outcome) -> None:
+        """Record one finished job (and cache its result) and advance the progress bar."""
         if isinstance(outcome, Failure):
             report.failures[name] = outcome
             log(f"crowdgen: character {name} failed: {outcome.message}")
@@ -233,40 +284,7 @@ def run_jobs(specs: Iterable[JobSpec], job_fn: Callable | None = None, *, n_jobs
         bar.set_postfix(failed=len(report.failures), refresh=False)
 
     try:
-        while remaining:
-            batch = list(remaining.values())[:1] if alone else list(remaining.values())
-            if scheduler is not None:
-                stream = _dask(fn, batch, scheduler)
-            elif n_jobs > 1:  # even one job runs in a worker (joblib runs n_jobs=1 in-process), so a job
-                # that kills its process (out of memory, a crash) cannot take the whole build with it
-                stream = _loky(fn, batch, min(n_jobs, max(len(batch), 2)))
-            else:
-                stream = _sequential(fn, batch)
-            try:
-                for name, outcome in stream:
-                    remaining.pop(name, None)
-                    take(name, outcome)
-                for spec in batch:  # a backend that returned without every result
-                    if remaining.pop(spec.name, None) is not None:
-                        report.failures[spec.name] = Failure(spec.name, "no result came back from the worker")
-            except _worker_died_errors() as exc:
-                report.retries += 1
-                if alone:  # it ran by itself: this job kills its worker
-                    name = batch[0].name
-                    remaining.pop(name)
-                    deaths = f"worker process died {breaks + 1} times running it ({breaks} with other jobs, then alone)"
-                    report.failures[name] = Failure(name, f"{deaths}: {str(exc).splitlines()[0][:200]}")
-                    log(f"crowdgen: character {name} failed: its {deaths}")
-                    bar.update(1)
-                    continue
-                breaks += 1
-                if breaks > max_retries:
-                    alone = True
-                    log(f"crowdgen: worker processes died {breaks} times; running the {len(remaining)} unfinished "
-                        f"jobs one at a time, so that only a job that kills its worker fails")
-                else:
-                    log(f"crowdgen: a worker process died; retrying {len(remaining)} unfinished jobs "
-                        f"({breaks}/{max_retries})")
+        _drain(fn, todo, scheduler, n_jobs, max_retries, report, take, bar, log)
     finally:
         bar.close()
     report.seconds = time.perf_counter() - t0

@@ -15,7 +15,15 @@ from typing import Callable
 
 import numpy as np
 
-from crowdgen.face import Face
+import crowdgen
+from crowdgen.face import Face, load_face_model
+from crowdgen.face.model import default_model_path
+from crowdgen.impression import DEFAULT_MODEL_PATH
+from crowdgen.impression.ensemble import load_ensemble
+from crowdgen.render import FaceRenderer
+from crowdgen.synthesis import SynthesisConfig, synthesize
+from crowdgen.synthesis.api import face_theta
+from crowdgen.synthesis.evaluator import FaceEvaluator
 
 JOB_FORMAT = 1
 
@@ -143,10 +151,6 @@ def function_id(fn: Callable) -> str:
 def model_versions() -> dict[str, str]:
     """Versions of what a result depends on: face model build, impression model, the
     synthesis, render and impression code, the shipped data files and the crowdgen version."""
-    import crowdgen
-    from crowdgen.face.model import default_model_path
-    from crowdgen.impression import DEFAULT_MODEL_PATH
-
     versions = {"crowdgen": crowdgen.__version__, "face_model": default_model_path().name,
                 "impression_model": _file_digest(DEFAULT_MODEL_PATH) if DEFAULT_MODEL_PATH.is_file() else "none",
                 "job_format": str(JOB_FORMAT)}
@@ -181,7 +185,6 @@ def synthesis_job(spec: JobSpec):
     A character without target impressions, or with a budget of 0 iterations, keeps
     its input face (with locked attributes applied) and is only scored.
     """
-    from crowdgen.synthesis import SynthesisConfig, synthesize
 
     if spec.impressions and spec.max_iterations > 0:
         return synthesize(spec.face, dict(spec.impressions), lam=spec.lam, seed=spec.seed,
@@ -192,10 +195,6 @@ def synthesis_job(spec: JobSpec):
 
 @functools.lru_cache(maxsize=1)
 def _evaluator_parts():
-    from crowdgen.face import load_face_model
-    from crowdgen.impression.ensemble import load_ensemble
-    from crowdgen.render import FaceRenderer
-
     model = load_face_model()
     return model, load_ensemble(), FaceRenderer(model, 224)
 
@@ -204,8 +203,6 @@ def kept_face(spec: JobSpec):
     """The input face as a result: θ (locked attributes applied), decoded mesh and texture, scores."""
     from types import SimpleNamespace
 
-    from crowdgen.synthesis.api import face_theta
-    from crowdgen.synthesis.evaluator import FaceEvaluator
 
     t0 = time.perf_counter()
     model, ensemble, renderer = _evaluator_parts()

@@ -18,6 +18,7 @@ from typing import Sequence
 import numpy as np
 
 from crowdgen.jobs.spec import CharacterResult
+from crowdgen.similarity import load_reference
 
 THETA_RANDOM_MEDIAN = 0.833  # RMS θ distance, median over pairs of random_face seeds 0–99
 DESCRIPTOR_RANDOM_MEDIAN = 0.343  # fallback if the reference set cannot be read
@@ -27,7 +28,6 @@ DESCRIPTOR_RANDOM_MEDIAN = 0.343  # fallback if the reference set cannot be read
 def descriptor_median() -> float:
     """Median Euclidean descriptor distance between the reference set's random faces."""
     try:
-        from crowdgen.similarity import load_reference
 
         d = load_reference().descriptors
     except Exception:  # noqa: BLE001 - the constant measured on the same set

@@ -13,10 +13,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from crowdgen.errors import UnknownNameError
-from crowdgen.face.sampling import seed_from
+from crowdgen.errors import CrowdgenError, UnknownNameError
+from crowdgen.face import Face
+from crowdgen.face.sampling import random_face, seed_from
 from crowdgen.fileio import prim_name
-from crowdgen.recipe.schema import Group, Recipe, RecipeError
+from crowdgen.recipe.roles import BY_NAME
+from crowdgen.recipe.schema import (MAX_CHARACTERS, MAX_FACE_BYTES, MAX_GROUP_COUNT, MAX_REGION_POINTS, Group, Recipe,
+                                    RecipeError)
 
 
 @dataclass(frozen=True)
@@ -51,7 +54,6 @@ def character_seed(recipe: Recipe, group: str, index: int) -> int:
 
 def _region_points(region, n: int, spacing: float, taken: list, seed: int, what: str) -> list[np.ndarray]:
     """``n`` seeded floor points (x, z) in ``region`` at least ``spacing`` from each other and ``taken``."""
-    from crowdgen.recipe.schema import MAX_REGION_POINTS
 
     x0, z0, x1, z1 = region
     cells = (max(x1 - x0, 0.0) / spacing + 1) * (max(z1 - z0, 0.0) / spacing + 1)
@@ -80,15 +82,32 @@ def _region_points(region, n: int, spacing: float, taken: list, seed: int, what:
 def expand(recipe: Recipe, template=None) -> list[CharacterJob]:
     """The jobs of a recipe, in recipe order. ``template`` (a SceneTemplate) places them;
     without it every character stands at the origin."""
-    from crowdgen.recipe.schema import MAX_CHARACTERS, MAX_GROUP_COUNT
-
     if recipe.n_characters > MAX_CHARACTERS or any(not 1 <= g.count <= MAX_GROUP_COUNT for g in recipe.groups):
         raise RecipeError(f"group counts must be in [1, {MAX_GROUP_COUNT}] and the recipe at most "
                           f"{MAX_CHARACTERS} characters", file=recipe.source)
+    places, pending, used, taken = _named_places(recipe, template)
+    if template is not None:
+        _automatic_places(recipe, template, pending, used, taken, places)
     jobs: list[CharacterJob] = []
+    for g in recipe.groups:
+        for i in range(g.count):
+            position, yaw, spawn = places[(g.name, i)]
+            jobs.append(CharacterJob(
+                name=f"{g.name}-{i}", group=g.name, index=i, seed=character_seed(recipe, g.name, i), role=g.role,
+                impressions=dict(g.impressions), lam=recipe.lam if g.lam is None else g.lam,
+                max_iterations=recipe.max_iterations if g.max_iterations is None else g.max_iterations,
+                face_file=g.face, locked=g.locked, strength="clear" if g.strength is None else g.strength,
+                expression=g.expression or "resting", position=tuple(float(v) for v in position), yaw=float(yaw),
+                spawn=spawn))
+    return jobs
+
+
+def _named_places(recipe: Recipe, template):
+    """The characters placed on the spawn points their group names (or at the origin without a
+    template): ``(places {(group, index): (position, yaw, spawn)}, characters still to place,
+    spawn names used, (x, z) taken)``."""
     used: set[str] = set()
     taken: list = []  # (x, z) of placed characters
-    free = [s for s in (template.spawns if template else ())]
     pending: list[tuple[Group, int]] = []  # characters waiting for automatic placement
     places: dict[tuple[str, int], tuple[tuple[float, float, float], float, str | None]] = {}
     for g in recipe.groups:
@@ -117,55 +136,43 @@ def expand(recipe: Recipe, template=None) -> list[CharacterJob]:
                 places[(g.name, i)] = (s.position, s.facing if p.facing is None else p.facing, s.name)
             else:
                 pending.append((g, i))
-    if template is not None:
-        free = [s for s in template.spawns if s.name not in used]
-        by_region: list[tuple[Group, int]] = []
-        for g, i in pending:
-            if g.placement.region is None and free:
-                s = free.pop(0)
-                taken.append((s.position[0], s.position[2]))
-                places[(g.name, i)] = (s.position, s.facing if g.placement.facing is None else g.placement.facing,
-                                       s.name)
-            else:
-                by_region.append((g, i))
-        groups_order = list(dict.fromkeys(g.name for g, _ in by_region))
-        for gname in groups_order:
-            members = [(g, i) for g, i in by_region if g.name == gname]
-            g = members[0][0]
-            region = g.placement.region or template.region
-            if region is None:
-                raise RecipeError(f"group {g.name!r} needs {len(members)} more places than the scene's spawn points",
-                                  file=recipe.source, line=g.line,
-                                  hint=f"scene {template.name!r} has no [region]; give the group a region")
-            pts = _region_points(region, len(members), g.placement.spacing, taken,
-                                 seed_from(recipe.name, g.name, "placement"), f"group {g.name!r}")
-            for (g_, i), (x, z) in zip(members, pts):
-                taken.append((x, z))
-                places[(g_.name, i)] = ((round(float(x), 4), 0.0, round(float(z), 4)), g_.placement.facing or 0.0, None)
-    for g in recipe.groups:
-        for i in range(g.count):
-            position, yaw, spawn = places[(g.name, i)]
-            jobs.append(CharacterJob(
-                name=f"{g.name}-{i}", group=g.name, index=i, seed=character_seed(recipe, g.name, i), role=g.role,
-                impressions=dict(g.impressions), lam=recipe.lam if g.lam is None else g.lam,
-                max_iterations=recipe.max_iterations if g.max_iterations is None else g.max_iterations,
-                face_file=g.face, locked=g.locked, strength="clear" if g.strength is None else g.strength,
-                expression=g.expression or "resting", position=tuple(float(v) for v in position), yaw=float(yaw),
-                spawn=spawn))
-    return jobs
+    return places, pending, used, taken
+
+
+def _automatic_places(recipe: Recipe, template, pending, used: set, taken: list, places: dict) -> None:
+    """Place the pending characters: on the scene's free spawn points in order, then (groups with a
+    region, or when the spawn points run out) on seeded points of the region, apart from the others."""
+    free = [s for s in template.spawns if s.name not in used]
+    by_region: list[tuple[Group, int]] = []
+    for g, i in pending:
+        if g.placement.region is None and free:
+            s = free.pop(0)
+            taken.append((s.position[0], s.position[2]))
+            places[(g.name, i)] = (s.position, s.facing if g.placement.facing is None else g.placement.facing,
+                                   s.name)
+        else:
+            by_region.append((g, i))
+    for gname in dict.fromkeys(g.name for g, _ in by_region):
+        members = [(g, i) for g, i in by_region if g.name == gname]
+        g = members[0][0]
+        region = g.placement.region or template.region
+        if region is None:
+            raise RecipeError(f"group {g.name!r} needs {len(members)} more places than the scene's spawn points",
+                              file=recipe.source, line=g.line,
+                              hint=f"scene {template.name!r} has no [region]; give the group a region")
+        pts = _region_points(region, len(members), g.placement.spacing, taken,
+                             seed_from(recipe.name, g.name, "placement"), f"group {g.name!r}")
+        for (g_, i), (x, z) in zip(members, pts):
+            taken.append((x, z))
+            places[(g_.name, i)] = ((round(float(x), 4), 0.0, round(float(z), 4)), g_.placement.facing or 0.0, None)
 
 
 def input_face(job: CharacterJob, model, seed: int | None = None):
     """The face a character starts from: its ``face_file``, or a seeded face of its role."""
     import json
 
-    from crowdgen.errors import CrowdgenError
-    from crowdgen.face import Face
-    from crowdgen.face.sampling import random_face
-    from crowdgen.recipe.roles import BY_NAME
 
     if job.face_file:
-        from crowdgen.recipe.schema import MAX_FACE_BYTES
 
         try:
             with open(job.face_file, "rb") as fh:

@@ -22,6 +22,8 @@ from dataclasses import replace
 from pathlib import Path
 
 from crowdgen.errors import CrowdgenError, UnknownNameError, closest_names
+from crowdgen.face import load_face_model
+from crowdgen.face.catalogue import BETA_RANGE
 from crowdgen.face.expressions import EXPRESSION_MODES
 from crowdgen.fileio import prim_name
 from crowdgen.impression.labels import IMPRESSION_TYPES, IMPRESSION_WORDS, lookup_impression, opposites_in
@@ -223,7 +225,25 @@ def _is_count(word: str) -> bool:
 
 
 def _phrase_item(tokens: list[tuple[str, int]], err) -> Group:
+    """One group of a phrase (``2 very hostile guards``): count, impression words, role."""
     words = [w.lower().rstrip(".") for w, _ in tokens]
+    count, i = _phrase_count(words, tokens, err)
+    role, rest = _phrase_role([(words[k], tokens[k][1]) for k in range(i, len(words))], err)
+    impressions = _phrase_impressions(rest, err)
+    problem = _check_opposites(impressions)
+    if problem:
+        raise err(problem, tokens[0][1])
+    name = "-".join(list(impressions) + [role.name.replace(" ", "-")])
+    # "very hostile": one modifier on every type is the strength; mixed ones keep their relative weights
+    kinds = set(impressions.values())
+    strength = MODIFIER_STRENGTH.get(next(iter(kinds))) if len(kinds) == 1 else None
+    if strength is not None:
+        impressions = dict.fromkeys(impressions, 1.0)
+    return Group(name=name, count=count, role=role.name, impressions=impressions, strength=strength)
+
+
+def _phrase_count(words: list[str], tokens: list[tuple[str, int]], err) -> tuple[int, int]:
+    """(count, index of the first word after it): a number, a number word, ``a pair of``; 1 if none."""
     i = 0
     while i < len(words) and words[i] in CONNECTORS:
         i += 1
@@ -246,25 +266,31 @@ def _phrase_item(tokens: list[tuple[str, int]], err) -> Group:
     if count > MAX_GROUP_COUNT:
         raise err(f"count {count} is above the cap of {MAX_GROUP_COUNT} characters per group", pos,
                   "see the documented caps in docs/recipes.md")
-    rest = [(words[k], tokens[k][1]) for k in range(i, len(words))]
-    role = None
+    return count, i
+
+
+def _phrase_role(rest: list[tuple[str, int]], err):
+    """(the role the last words name, the words before them); ``person`` when no role word ends the
+    group, unless the last word is neither a role, an impression nor a modifier (then an error)."""
     for n in range(min(roles_mod.MAX_ROLE_WORDS, len(rest)), 0, -1):
         phrase = " ".join(x for x, _ in rest[-n:])
         if phrase in roles_mod.ROLE_WORDS:
-            role, rest = roles_mod.ROLE_WORDS[phrase], rest[:-n]
-            break
-    if role is None:
-        if rest and impression_word(rest[-1][0]) is None and rest[-1][0] not in MODIFIERS | dict.fromkeys(FILLERS):
-            word, at = rest[-1]
-            try:
-                roles_mod.get_role(word)
-            except UnknownNameError as exc:
-                hint = exc.hint
-                near = closest_names(word, IMPRESSION_WORDS)
-                if near and not closest_names(word, roles_mod.ROLE_WORDS):
-                    hint = f"did you mean {', '.join(repr(x) for x in near)}?"
-                raise err(f"unknown role word {word!r}", at, hint) from None
-        role = roles_mod.BY_NAME["person"]
+            return roles_mod.ROLE_WORDS[phrase], rest[:-n]
+    if rest and impression_word(rest[-1][0]) is None and rest[-1][0] not in MODIFIERS | dict.fromkeys(FILLERS):
+        word, at = rest[-1]
+        try:
+            roles_mod.get_role(word)
+        except UnknownNameError as exc:
+            hint = exc.hint
+            near = closest_names(word, IMPRESSION_WORDS)
+            if near and not closest_names(word, roles_mod.ROLE_WORDS):
+                hint = f"did you mean {', '.join(repr(x) for x in near)}?"
+            raise err(f"unknown role word {word!r}", at, hint) from None
+    return roles_mod.BY_NAME["person"], rest
+
+
+def _phrase_impressions(rest: list[tuple[str, int]], err) -> dict[str, float]:
+    """Impression type → weight of the impression words (a modifier weights the word after it)."""
     impressions: dict[str, float] = {}
     weight = 1.0
     for word, at in rest:
@@ -281,16 +307,7 @@ def _phrase_item(tokens: list[tuple[str, int]], err) -> Group:
             raise err(f"unknown impression word {word!r}", at, hint)
         impressions[t] = impressions.get(t, 0.0) + weight
         weight = 1.0
-    problem = _check_opposites(impressions)
-    if problem:
-        raise err(problem, tokens[0][1])
-    name = "-".join(list(impressions) + [role.name.replace(" ", "-")])
-    # "very hostile": one modifier on every type is the strength; mixed ones keep their relative weights
-    kinds = set(impressions.values())
-    strength = MODIFIER_STRENGTH.get(next(iter(kinds))) if len(kinds) == 1 else None
-    if strength is not None:
-        impressions = dict.fromkeys(impressions, 1.0)
-    return Group(name=name, count=count, role=role.name, impressions=impressions, strength=strength)
+    return impressions
 
 
 # -------------------------------------------------------------------- TOML
@@ -410,13 +427,11 @@ def _group(loc: Locator, g: dict, k: int, base: Path | None, allow_outside: bool
 
 def _locked(loc: Locator, value, k: int) -> tuple[tuple[str, float], ...]:
     """``{ attribute = β }``: attributes set to β and kept fixed (names checked against the face model)."""
-    from crowdgen.face.catalogue import BETA_RANGE
 
     if not isinstance(value, dict):
         raise loc.error("must be a table attribute = β, e.g. { \"mouth-angles-up\" = 0.3 }", "locked", k)
     if not value:
         return ()
-    from crowdgen.face import load_face_model
 
     names = load_face_model().attribute_names
     out = []

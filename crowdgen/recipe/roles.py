@@ -13,6 +13,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from crowdgen.errors import unknown_name
+from crowdgen.face.macro import years_to_age
+from crowdgen.face.sampling import seed_from
 
 
 @dataclass(frozen=True)
@@ -29,8 +31,6 @@ class Role:
 
     def sample(self, seed: int) -> dict[str, float]:
         """Macro values for one character (a stream independent of the face's own)."""
-        from crowdgen.face.macro import years_to_age
-        from crowdgen.face.sampling import seed_from
 
         rng = np.random.default_rng(seed_from(seed, "role", self.name))
         lo = np.array([self.gender[0], self.years[0], self.muscle[0], self.weight[0]])

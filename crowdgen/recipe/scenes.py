@@ -8,11 +8,14 @@ Templates are found by name in the project's ``scenes/`` folder, or by path.
 """
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
+import tomllib
+
 from crowdgen.errors import CrowdgenError, unknown_name
+from crowdgen.recipe.parse import safe_path
+from crowdgen.recipe.schema import NAME_RE, RecipeError
 
 SCENES_DIR = Path(__file__).resolve().parents[2] / "scenes"
 MAX_SCENE_BYTES = 1024 * 1024
@@ -53,7 +56,6 @@ class SceneTemplate:
 
 def recipe_scene(recipe, *, allow_outside: bool = False) -> SceneTemplate:
     """The template a recipe names; errors point at the recipe's ``scene`` line."""
-    from crowdgen.recipe.schema import RecipeError
 
     base = Path(recipe.source).resolve().parent if recipe.source else None
     try:
@@ -80,8 +82,6 @@ def _vec(value, n: int, what: str, where: str) -> tuple[float, ...]:
 
 
 def _name(value, what: str, where: str) -> str:
-    from crowdgen.recipe.schema import NAME_RE
-
     if not isinstance(value, str) or not NAME_RE.fullmatch(value):
         raise CrowdgenError(f"{what} must be a name of letters, digits, '-' or '_' starting with a letter, "
                             f"got {value!r}", where=where)
@@ -139,7 +139,6 @@ def load_scene(name_or_path: str, *, base: Path | None = None, allow_outside: bo
 
     Paths must stay inside ``base`` or the project unless ``allow_outside``.
     """
-    from crowdgen.recipe.parse import safe_path
 
     if name_or_path.endswith(".toml") or "/" in name_or_path:
         path = safe_path(name_or_path, base, allow_outside=allow_outside, what="scene template")

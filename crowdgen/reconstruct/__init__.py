@@ -6,13 +6,13 @@ Public surface::
     result = reconstruct(photo_rgb_uint8)        # .face, .theta, .pose, .residual_px, .texture_coverage
     priors = load_priors()                       # per-type normal priors over θ (CC BY-NC-SA 4.0 data)
 """
-from crowdgen.reconstruct.fit import (DEFAULT_ATTRIBUTES, Pose, ReconstructionResult, Reconstructor,
-                                      detect_landmarks, reconstruct)
+from crowdgen.reconstruct.fit import (DEFAULT_ATTRIBUTES, Pose, ReconstructionResult, Reconstructor, detect_landmarks,
+                                      reconstruct)
+from crowdgen.reconstruct.priors import load_priors as _load
 
 
 def load_priors(path=None):
     """The shipped impression priors (see :mod:`crowdgen.reconstruct.priors`)."""
-    from crowdgen.reconstruct.priors import load_priors as _load  # noqa: PLC0415
 
     return _load(path)
 

@@ -26,10 +26,18 @@ from scipy.optimize import least_squares
 
 from crowdgen.blas import single_thread_blas
 from crowdgen.errors import ImageError, ValueRangeError
+from crowdgen.face import load_face_model
 from crowdgen.face.landmarks import eye_frame, from_eye_frame, to_eye_frame
 from crowdgen.face.macro import Macro, macro_weights
 from crowdgen.face.model import Face, FaceModel
 from crowdgen.face.regions import REGIONS
+from crowdgen.face.sampling import random_face
+from crowdgen.face.topology import vertex_normals
+from crowdgen.impression import dlib_models
+from crowdgen.render import FaceRenderer
+from crowdgen.render.renderer import GAMMA
+from crowdgen.render.sh import DEFAULT_SH, shade
+from crowdgen.similarity.metric import load_reference
 
 #: Geometry attributes fitted by default: those that move the 68 landmarks by more than
 #: ~0.6 % of the inter-ocular distance (RMS, after removing a 2-D similarity), without
@@ -110,7 +118,6 @@ class ReconstructionResult:
 
 def detect_landmarks(image: np.ndarray, path: str | None = None) -> np.ndarray:
     """(68, 2) landmarks of the largest face (HOG detector, upsampling once if needed)."""
-    from crowdgen.impression import dlib_models  # noqa: PLC0415
 
     det = dlib_models.detector()
     rects = list(det(image, 0)) or list(det(image, 1))
@@ -148,7 +155,6 @@ def detector_bias(model: FaceModel, n_faces: int = 16) -> np.ndarray:
     if key in _BIAS:
         return _BIAS[key]
     try:
-        from crowdgen.similarity.metric import load_reference  # noqa: PLC0415
 
         offset = load_reference().offset_for(model)
         if offset is not None:
@@ -158,8 +164,6 @@ def detector_bias(model: FaceModel, n_faces: int = 16) -> np.ndarray:
         pass
     import inspect  # noqa: PLC0415
 
-    from crowdgen.face.sampling import random_face  # noqa: PLC0415
-    from crowdgen.render import FaceRenderer  # noqa: PLC0415
 
     offsets = []
     bare = {"realism": False} if "realism" in inspect.signature(FaceRenderer).parameters else {}
@@ -196,7 +200,6 @@ class Reconstructor:
                  prior_sd: float = 0.35, contour_weight: float = 0.3, fit_yaw: bool = True,
                  max_yaw_deg: float = 45.0, bias: np.ndarray | None = None):
         if model is None:
-            from crowdgen.face import load_face_model  # noqa: PLC0415
             model = load_face_model()
         if model.landmarks is None:
             raise ValueRangeError("the face model has no landmark vertices")
@@ -363,9 +366,6 @@ class Reconstructor:
     # ---------------------------------------------------------------- texture
     def sample_texture(self, image: np.ndarray, vertices: np.ndarray, pose: Pose):
         """(photo albedo (P, 3), blend weight (P,)) of the head texels."""
-        from crowdgen.face.topology import vertex_normals  # noqa: PLC0415
-        from crowdgen.render.renderer import GAMMA  # noqa: PLC0415
-        from crowdgen.render.sh import DEFAULT_SH, shade  # noqa: PLC0415
 
         h, w = image.shape[:2]
         corners, bary = self._texel_corners, self._texel_bary
@@ -467,7 +467,6 @@ def reconstruct(image: np.ndarray, landmarks68: np.ndarray | None = None, *, mod
     ``macro_prior``: see :meth:`Reconstructor.fit_shape`.
     """
     if model is None:
-        from crowdgen.face import load_face_model  # noqa: PLC0415
         model = load_face_model()
     rec = _DEFAULT.get(id(model))
     if rec is None or rec.model is not model:

@@ -13,6 +13,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from crowdgen.face.model import appearance_for
+
 
 @dataclass(frozen=True)
 class Framing:
@@ -76,7 +78,6 @@ def frame_face(model, vertices: np.ndarray, texture: np.ndarray | None = None, a
     pivot = np.array([0.0, (eyes[0][1] + mouth[0][1]) / 2, skin[:, 2].min() * 0.5 + skin[:, 2].max() * 0.5])
     if appearance is None:
         if face is not None:
-            from crowdgen.face.model import appearance_for  # noqa: PLC0415
 
             appearance = appearance_for(face)
         elif hasattr(model, "estimate_appearance"):

@@ -29,7 +29,7 @@ import numpy as np
 from scipy import ndimage
 from scipy.spatial import cKDTree
 
-from crowdgen.face import brows as brows_mod
+from crowdgen.face import assets
 from crowdgen.face import hair as hair_mod
 from crowdgen.face.derived import cached_arrays
 from crowdgen.face.model import Appearance
@@ -65,7 +65,6 @@ class TexelGeometry:
 
 @lru_cache(maxsize=4)
 def _texel_geometry(key: int, model) -> TexelGeometry:
-
     tm = model.texel_map
     skin_tris = model.triangles[model.triangle_part == 0]
     corners = skin_tris[tm.triangle]
@@ -87,7 +86,6 @@ def _lid_margins(key: int, model) -> tuple[np.ndarray, np.ndarray]:
 
     MakeHuman places its eyelash helper cards on the lid margins; their roots (the
     card vertices nearest the skin) trace the margins, densified along each lid."""
-    from crowdgen.face import assets  # noqa: PLC0415
 
     mesh = assets.load_base_mesh()
     groups = assets.vertex_groups()
@@ -393,7 +391,6 @@ def _ao_cached(key: int, model, style: str) -> tuple[np.ndarray, np.ndarray | No
     v = model.v0
 
     def compute() -> dict[str, np.ndarray]:
-
         tris = [model.triangles]
         pts = [v]
         hair = hair_mod.build_hair(model, style, 0, (0.1, 0.1, 0.1)) if style != "auto" else None
@@ -428,7 +425,7 @@ def _shininess(key: int, model) -> np.ndarray:
     v = model.v0
     eyes = model.arrays["anchor_eyes"]
     eye_y = float(eyes[:, 1].mean())
-    x, y, z = v[:, 0], v[:, 1], v[:, 2]
+    x, y = v[:, 0], v[:, 1]
     s = 0.045 * np.ones(len(v))
     s += 0.05 * np.exp(-0.5 * (x / 0.22) ** 2) * _smoothstep((y - (eye_y + 0.25)) / 0.2) * (y < eye_y + 1.0)  # forehead
     s += 0.06 * np.exp(-0.5 * (x / 0.12) ** 2) * np.exp(-0.5 * ((y - (eye_y - 0.35)) / 0.3) ** 2)  # nose

@@ -25,6 +25,7 @@ from crowdgen.checked_npz import load_checked_npz, save_checked_npz  # noqa: F40
 from crowdgen.datacheck import DataCheck
 from crowdgen.errors import AssetError, ValueRangeError
 from crowdgen.face.signature import check_data_file
+from crowdgen.impression.features import extract_features
 
 DATA_DIR = Path(__file__).resolve().parents[1] / "data"
 REFERENCE_PATH = DATA_DIR / "similarity_reference.npz"
@@ -135,6 +136,5 @@ class SimilarityCost:
     def for_image(cls, image: np.ndarray, landmarks68=None, reference=None, path: str | None = None
                   ) -> "SimilarityCost":
         """Cs towards a photo or render (detection unless ``landmarks68`` are given)."""
-        from crowdgen.impression.features import extract_features  # noqa: PLC0415
 
         return cls(extract_features(image, landmarks68=landmarks68, path=path).descriptor, reference)

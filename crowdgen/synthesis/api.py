@@ -30,6 +30,7 @@ from crowdgen.impression import IMPRESSION_TYPES
 from crowdgen.impression.calibration import check_calibration
 from crowdgen.impression.ensemble import agreed_change, load_ensemble
 from crowdgen.reconstruct.priors import PRIORS_PATH, check_priors, load_priors
+from crowdgen.render import FaceRenderer
 from crowdgen.similarity import SimilarityCost, identity_distance
 from crowdgen.similarity.metric import check_reference
 from crowdgen.synthesis.edits import DEFAULT_EDITS, check_edits, edit_statistics, read_edits
@@ -103,8 +104,6 @@ class SynthesisResult:
 
 @lru_cache(maxsize=4)
 def _renderer(resolution: int):
-    from crowdgen.render import FaceRenderer
-
     return FaceRenderer(load_face_model(), resolution)
 
 
