@@ -71,8 +71,7 @@ def test_expression_moves_stay_within_the_bounds_of_a_resting_face(model):
     bounds = resting_bounds()
     region_of = np.array([s.region_index for s in model.attributes])
     cfg = SynthesisConfig(expression_rate=0.9, expression_total=1.0)
-    sampler = MoveSampler(model.delta_theta_table, region_of, np.full(8, 1 / 8), None, {"friendly": 1.0},
-                          model.n_components, cfg, np.ones(len(region_of), dtype=bool), expression_bounds=bounds)
+    sampler = MoveSampler.from_model(model, np.full(8, 1 / 8), None, {"friendly": 1.0}, cfg, expression_bounds=bounds)
     rng = np.random.default_rng(3)
     theta, betas, e = np.zeros(model.theta_size), np.zeros(len(region_of)), np.zeros(len(bounds))
     kinds = set()

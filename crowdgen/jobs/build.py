@@ -54,7 +54,7 @@ from crowdgen.jobs.cache import ResultCache
 from crowdgen.jobs.runner import RunReport, check_n_jobs, run_jobs
 from crowdgen.jobs.spec import CharacterResult, JobSpec, job_key, model_versions, synthesis_job
 from crowdgen.jobs.variety import too_close
-from crowdgen.recipe.expand import expand, input_face
+from crowdgen.recipe.expand import CharacterJob, expand, input_face
 from crowdgen.recipe.parse import validate_recipe
 from crowdgen.recipe.scenes import recipe_scene
 from crowdgen.recipe.schema import MAX_ITERATIONS
@@ -135,18 +135,6 @@ def _grade(staging: Path, entries: list[dict]) -> dict | None:
         e["validator"] = {t: {"change": round(g["target_change"][t], 3), "rank": g["target_rank"][t]}
                           for t in g["target_rank"]}
     return validation_report(graded)["summary"]
-
-
-def _character_record(job, spec: JobSpec, result: CharacterResult) -> dict:
-    return {"format": "crowdgen.character/1", "name": job.name, "group": job.group, "index": job.index,
-            "role": job.role, "seed": spec.seed, "impressions": dict(job.impressions), "lambda": job.lam,
-            "max_iterations": spec.max_iterations, "locked": dict(job.locked), "face": spec.face.to_dict(),
-            "position": list(job.position), "yaw": job.yaw, "spawn": job.spawn,
-            "scores_before": result.scores_before, "scores_after": result.scores_after,
-            "identity_distance": result.identity_distance, "iterations": result.iterations,
-            "cost_trace": result.cost_trace, "theta": [float(x) for x in result.theta],
-            "theta_input": result.theta_input, "expression": result.expression,
-            "reached": result.reached, **result.outcome}
 
 
 #: code an output file depends on beyond the characters' job keys (which cover the synthesis,
@@ -387,38 +375,77 @@ def _run_with_variety(jobs, specs: dict, model, recipe, o: BuildOptions, run_kw:
     return results, failures, variety_notes, reports
 
 
+@dataclass
+class BuiltCharacter:
+    """One finished character of a build: its job, spec, synthesis result and body. The files that
+    describe it are views of this one record: ``characters/<name>.json``, the USD customData and the
+    report's row."""
+
+    job: CharacterJob
+    spec: JobSpec
+    result: CharacterResult
+    body: object  # crowdgen.body.Body
+    cached: bool = False
+
+    @property
+    def strength(self) -> str:
+        return self.result.outcome.get("strength", {}).get("label", str(self.spec.strength))
+
+    def record(self) -> dict:
+        """``characters/<name>.json``: everything needed to rebuild the character (θ, face, placement)."""
+        job, spec, result = self.job, self.spec, self.result
+        return {"format": "crowdgen.character/1", "name": job.name, "group": job.group, "index": job.index,
+                "role": job.role, "seed": spec.seed, "impressions": dict(job.impressions), "lambda": job.lam,
+                "max_iterations": spec.max_iterations, "locked": dict(job.locked), "face": spec.face.to_dict(),
+                "position": list(job.position), "yaw": job.yaw, "spawn": job.spawn,
+                "scores_before": result.scores_before, "scores_after": result.scores_after,
+                "identity_distance": result.identity_distance, "iterations": result.iterations,
+                "cost_trace": result.cost_trace, "theta": [float(x) for x in result.theta],
+                "theta_input": result.theta_input, "expression": result.expression,
+                "reached": result.reached, **result.outcome}
+
+    def custom_data(self) -> dict:
+        """The ``crowdgen`` customData of the character's prim (``docs/usd.md``)."""
+        job, res = self.job, self.result
+        return {"impressions": dict(job.impressions), "seed": self.spec.seed, "scores": res.scores_after,
+                "identityDistance": round(res.identity_distance, 6), "lambda": job.lam,
+                "theta": f"characters/{job.prim_name}.json", "group": job.group, "role": job.role,
+                "iterations": res.iterations, "reached": res.reached, "strength": self.strength,
+                "levels": res.outcome.get("levels", {}), "expression": res.expression,
+                "body": body_custom_data(self.body)}
+
+    def report_entry(self) -> dict:
+        """The character as ``crowdgen.report.write_report`` and the validator's grading read it."""
+        job, res = self.job, self.result
+        return {"name": job.name, "group": job.group, "role": job.role, "impressions": dict(job.impressions),
+                "scores_before": res.scores_before, "scores_after": res.scores_after,
+                "identity_distance": res.identity_distance, "iterations": res.iterations,
+                "seconds": res.seconds, "cost_trace": res.cost_trace, "vertices": res.vertices,
+                "texture": res.texture, "worker": res.worker, "front": res.front, "cached": self.cached,
+                "levels": res.outcome.get("levels", {}), "reached": res.reached,
+                "gradable": res.theta_input is not None, "strength": self.strength}
+
+    def stage_character(self, template) -> StageCharacter:
+        return StageCharacter(self.job.prim_name, list(self.body.parts), standing_point(template, self.job.position),
+                              self.job.yaw, self.custom_data(), self.result.theta, body=self.body)
+
+
 def _assemble(staging: Path, built, specs: dict, results: dict, reports, model, body_model, template):
-    """Each finished character: its record (``characters/<name>.json`` in ``staging``), its body and
-    stage character, and the report's entry. Returns ``(characters, entries, seconds spent on bodies)``."""
+    """Each finished character: its body, its record (``characters/<name>.json`` in ``staging``), its
+    stage character and the report's entry. Returns ``(characters, entries, seconds spent on bodies)``."""
     characters, entries = [], []
     body_seconds = 0.0
     (staging / "characters").mkdir()
     for j in built:
         spec, res = specs[j.name], results[j.name]
-        record = _character_record(j, spec, res)
-        (staging / "characters" / f"{j.prim_name}.json").write_text(json.dumps(record, indent=1) + "\n")
-        custom = {"impressions": dict(j.impressions), "seed": spec.seed, "scores": res.scores_after,
-                  "identityDistance": round(res.identity_distance, 6), "lambda": j.lam,
-                  "theta": f"characters/{j.prim_name}.json", "group": j.group, "role": j.role,
-                  "iterations": res.iterations, "reached": res.reached,
-                  "strength": res.outcome.get("strength", {}).get("label", str(spec.strength)),
-                  "levels": res.outcome.get("levels", {}), "expression": res.expression}
         t_body = time.perf_counter()
         body = character_body(j.role, j.seed, spec.face.macro, res.vertices, res.texture, face_model=model,
                               model=body_model, appearance=appearance_for(spec.face))
         if res.expression:
             body = body.with_expression(res.expression, channel_deltas(model, res.expression, spec.face.macro))
         body_seconds += time.perf_counter() - t_body
-        custom["body"] = body_custom_data(body)
-        characters.append(StageCharacter(j.prim_name, list(body.parts), standing_point(template, j.position),
-                                         j.yaw, custom, res.theta, body=body))
-        entries.append({"name": j.name, "group": j.group, "role": j.role, "impressions": dict(j.impressions),
-                        "scores_before": res.scores_before, "scores_after": res.scores_after,
-                        "identity_distance": res.identity_distance, "iterations": res.iterations,
-                        "seconds": res.seconds, "cost_trace": res.cost_trace, "vertices": res.vertices,
-                        "texture": res.texture, "worker": res.worker, "front": res.front,
-                        "cached": any(j.name in r.cached for r in reports),
-                        "levels": res.outcome.get("levels", {}), "reached": res.reached,
-                        "gradable": res.theta_input is not None,
-                        "strength": res.outcome.get("strength", {}).get("label", str(spec.strength))})
+        character = BuiltCharacter(j, spec, res, body, cached=any(j.name in r.cached for r in reports))
+        (staging / "characters" / f"{j.prim_name}.json").write_text(json.dumps(character.record(), indent=1) + "\n")
+        characters.append(character.stage_character(template))
+        entries.append(character.report_entry())
     return characters, entries, body_seconds

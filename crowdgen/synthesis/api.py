@@ -363,9 +363,8 @@ class _Search:
 
         self.stats = _edit_stats(str(DEFAULT_EDITS), model.n_components)
         priors, self.priors_status = _priors(model)
-        self.sampler = MoveSampler(
-            model.delta_theta_table, np.array([s.region_index for s in model.attributes]),
-            self.stats.for_targets(weights), priors, weights, model.n_components, config, movable,
+        self.sampler = MoveSampler.from_model(
+            model, self.stats.for_targets(weights), priors, weights, config, movable,
             prior_base=prior_base(model, theta_input, input_face, priors, config.photo_demographics),
             proposable=proposable, expression_bounds=resting_bounds() if self.resting else None,
             guide=_guide(model, weights),

@@ -226,6 +226,16 @@ class MoveSampler:
                 c = np.clip(np.asarray(guide[1], dtype=np.float64), 0.0, None)
                 self.channel_odds = c / c.sum() if c.sum() > 0 else None
 
+
+    @classmethod
+    def from_model(cls, model, region_probs: np.ndarray, priors, target_weights: dict[str, float],
+                   config: SynthesisConfig, movable: np.ndarray | None = None, **kwargs) -> "MoveSampler":
+        """A sampler over ``model``'s attributes (its Δθ table and each attribute's region); ``movable``
+        defaults to every attribute; the keyword arguments are the constructor's."""
+        region_of = np.array([s.region_index for s in model.attributes])
+        movable = np.ones(len(region_of), dtype=bool) if movable is None else np.asarray(movable, dtype=bool)
+        return cls(model.delta_theta_table, region_of, region_probs, priors, target_weights, model.n_components,
+                   config, movable, **kwargs)
     def propose(self, theta: np.ndarray, betas: np.ndarray, expression: np.ndarray, rng: np.random.Generator
                 ) -> Proposal:
         """θ', β' and the resting expression of one move from the state (θ, β, expression)."""
