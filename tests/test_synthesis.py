@@ -379,3 +379,22 @@ def test_guided_moves_follow_the_measured_gains(model):
             assert p.betas[a] > 0
     share = np.mean(np.array(picked) == a)
     assert 0.6 < share < 0.8  # the guided share, plus the unguided chance of the same attribute
+
+
+def test_the_skin_under_the_hair_may_not_move_far(model):
+    """The scorers cannot see the scalp; the penalty keeps the skull where the hair was fitted to it."""
+    from crowdgen.synthesis.optimizer import scalp_penalty, scalp_rows
+
+    start = model.decode_geometry(np.zeros(model.theta_size))
+    rows = scalp_rows(model, start)
+    eyes = np.concatenate([model.arrays["eye_left_vertices"], model.arrays["eye_right_vertices"]])
+    assert len(rows) > 100 and (model.part[rows] == 0).all() and start[rows, 1].min() > start[eyes, 1].mean()
+    sunk = start.copy()
+    sunk[rows[:5], 1] -= 0.05  # 5 mm (vertices are in decimetres): inside the 10 mm limit
+    assert scalp_penalty(sunk, start, rows, 10.0) == 0.0
+    sunk[rows[:5], 1] -= 0.25  # 30 mm: the crown sinks under the hair
+    assert scalp_penalty(sunk, start, rows, 10.0) == pytest.approx(100.0 * (30 / 10 - 1) ** 2)
+    assert scalp_penalty(sunk, start, rows, None) == 0.0
+    face = start.copy()
+    face[eyes, 2] += 0.3  # the eyes are not scalp
+    assert scalp_penalty(face, start, rows, 10.0) == 0.0

@@ -36,8 +36,8 @@ from crowdgen.similarity.metric import check_reference
 from crowdgen.synthesis.edits import DEFAULT_EDITS, check_edits, edit_statistics, read_edits
 from crowdgen.synthesis.evaluator import Evaluation, FaceEvaluator
 from crowdgen.synthesis.optimizer import (MoveSampler, SynthesisConfig, block_norm_bounds, plausibility_penalty,
-                                          sex_bound_attributes, sex_bound_directions, sex_bound_penalty, should_stop,
-                                          temperature)
+                                          scalp_penalty, scalp_rows, sex_bound_attributes, sex_bound_directions,
+                                          sex_bound_penalty, should_stop, temperature)
 from crowdgen.synthesis.sensitivity import check_sensitivity, load_sensitivity
 from crowdgen.synthesis.targets import parse_impressions, parse_strength, type_needs
 
@@ -359,6 +359,9 @@ class _Search:
         self.sex_bound = sex_bound_directions(model, gender)
         proposable = ~np.isin(names, sex_bound_attributes(model, gender))  # Region-Move does not propose them
         self.theta_start = self.theta.copy()  # what a user set stays allowed
+        # the skin under the hair stays where the start face has it (locked attributes included)
+        self.scalp = scalp_rows(model, self.v_in)
+        self.v_start = model.decode_geometry(self.theta) if locked else self.v_in
         self.others = np.array([k for k in range(len(IMPRESSION_TYPES)) if k not in self.type_index])
 
         self.stats = _edit_stats(str(DEFAULT_EDITS), model.n_components)
@@ -374,7 +377,7 @@ class _Search:
         """The vertices with the resting expression ``e`` applied (the identity itself stays neutral)."""
         return vertices + np.tensordot(e, self.expr_deltas, axes=1) if len(e) else vertices
 
-    def cost(self, ev: Evaluation, th: np.ndarray) -> tuple[float, dict]:
+    def cost(self, ev: Evaluation, th: np.ndarray, vertices: np.ndarray) -> tuple[float, dict]:
         """The cost of a state and its parts: each type pulls until the agreed change reaches its level,
         then leaves the rest to identity; and it should rise more than any type that was not asked for
         (a friendly face that reads as humorous first was not what the user asked), by
@@ -390,7 +393,8 @@ class _Search:
             cp = cp + np.where(need > 0, np.clip(lead / scale, 0.0, 1.0), 0.0)
         cs = self.similarity(ev.descriptor)
         plaus = (plausibility_penalty(th, self.bound, self.block_bound, self.model.n_components)
-                 + sex_bound_penalty(th, self.theta_start, self.sex_bound))
+                 + sex_bound_penalty(th, self.theta_start, self.sex_bound)
+                 + scalp_penalty(vertices, self.v_start, self.scalp, config.scalp_limit_mm))
         c = float(self.w @ cp + self.lam * cs + config.plausibility_weight * plaus)
         return c, {"cp": cp, "cs": cs, "plausibility": plaus, "change": change}
 
@@ -401,8 +405,8 @@ class _Search:
             v0, t0 = self.evaluator.decode(self.theta)
             first = self.evaluator.evaluate_arrays(self.shown(v0, expression0), t0)
         else:
-            t0, first = self.t_in, self.eval_input
-        cost0, parts0 = self.cost(first, self.theta)
+            v0, t0, first = self.v_in, self.t_in, self.eval_input
+        cost0, parts0 = self.cost(first, self.theta, v0)
         return _State(cost0, self.theta, self.betas, expression0, first, t0, parts0)
 
     def anneal(self, seed: int, progress=None) -> tuple[_State, list[float], dict]:
@@ -429,7 +433,7 @@ class _Search:
                 evaluator.timings.sampler += time.perf_counter() - ts
                 vp, tp = evaluator.decode(proposal.theta, proposal.changed_regions)
                 candidate = evaluator.evaluate_arrays(self.shown(vp, proposal.expression), tp)
-                c_new, parts_new = self.cost(candidate, proposal.theta)
+                c_new, parts_new = self.cost(candidate, proposal.theta, vp)
                 t = temperature(n, config)
                 moves[proposal.move] += 1
                 if c_new <= state.cost or rng.uniform() < np.exp(-(c_new - state.cost) / t):

@@ -71,6 +71,7 @@ class SynthesisConfig:
     guided: float = 0.7  # share of Region- and Expression-Moves drawn from the measured sensitivity
     # a target type should also rise this much (SD) more than every type not asked for; None: off
     specificity_margin: float | None = 0.75
+    scalp_limit_mm: float | None = 10.0  # how far the skin under the hair may move (scalp_penalty); None: off
 
     def __post_init__(self):
         if not 0.0 <= self.alpha <= 1.0:
@@ -161,6 +162,28 @@ def sex_bound_penalty(theta: np.ndarray, theta_input: np.ndarray, directions: np
         return 0.0
     added = directions @ (np.asarray(theta) - np.asarray(theta_input))
     return float((np.clip(added - tolerance, 0.0, None) ** 2).sum() * 100.0)
+
+
+#: Height above the eyes (decimetres) from which the skin counts as scalp: under the hair, unseen by
+#: the scorers, yet it carries the character's hair.
+SCALP_ABOVE_EYES_DM = 0.6
+
+
+def scalp_rows(model, vertices: np.ndarray) -> np.ndarray:
+    """Skin vertices of a head (decimetres) higher than :data:`SCALP_ABOVE_EYES_DM` above its eyes."""
+    eyes = np.concatenate([model.arrays["eye_left_vertices"], model.arrays["eye_right_vertices"]])
+    eye_y = float(np.asarray(vertices)[eyes, 1].mean())
+    return np.flatnonzero((model.part == 0) & (np.asarray(vertices)[:, 1] > eye_y + SCALP_ABOVE_EYES_DM))
+
+
+def scalp_penalty(vertices: np.ndarray, start: np.ndarray, rows: np.ndarray, limit_mm: float | None) -> float:
+    """``100 × max(0, d / limit − 1)²`` with ``d`` the largest displacement (mm) of the scalp ``rows``
+    from ``start``: the scorers cannot see the scalp, so only this keeps a search from reshaping the
+    skull under the hair (which then no longer fits it). 0 within the limit or without one."""
+    if limit_mm is None or not len(rows):
+        return 0.0
+    d = float(np.linalg.norm(np.asarray(vertices)[rows] - np.asarray(start)[rows], axis=1).max()) * 100.0
+    return 100.0 * max(0.0, d / limit_mm - 1.0) ** 2
 
 
 def block_norm_bounds(model, theta_input: np.ndarray, quantile: float = 0.99) -> np.ndarray:
