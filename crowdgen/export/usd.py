@@ -145,7 +145,7 @@ def write_scene_usd(characters: Sequence[StageCharacter], out_dir: str | os.Path
 
     ``characters`` are authored in the order given (callers pass recipe order, not
     completion order). A character with a ``body`` is a UsdSkel character standing on
-    its spawn point; one without is a bare head (the earlier layout). ``mode="blendshapes"``
+    its spawn point; one without is a bare head, lifted to head height. ``mode="blendshapes"``
     needs ``model`` and each character's ``theta``: every character then references the
     shared asset (``body.usdc``: the rig and the head with the face blend shapes; for bare
     heads ``head.usdc``) and carries its own blend-shape weights and skin texture.

@@ -34,7 +34,7 @@ def face_parts(model, vertices: np.ndarray, albedo: np.ndarray, appearance=None)
     ``model.geometry``), ``albedo`` (P, 3) the head-texel albedo (from
     ``model.texture``), ``appearance`` the character's look
     (``crowdgen.face.model.appearance_for(face)``, or a framing's ``appearance``);
-    without it the bare head is exported as before. The model's arrays are only read.
+    without it the bare head is exported (no hair, no painted overlay). The model's arrays are only read.
     """
     vertices = np.asarray(vertices, dtype=np.float64)
     if vertices.shape != (len(model.part), 3):
