@@ -39,7 +39,7 @@ def check_blend_shape_weights(weights) -> np.ndarray:
     """``weights`` as float32 after checking each is a number in [0, 1]: the range of
     Blender's shape-key sliders (it clamps imported values to it) and of game engines'
     blend-shape / morph-target weights. Signed or larger coefficients are split into
-    shapes of their own (``crowdgen.export.usd.encode_blend_shape_weights``)."""
+    shapes of their own (``crowdgen.export.usd_assets.encode_blend_shape_weights``)."""
     values = np.asarray(weights, dtype=np.float32)
     bad = ~((values >= 0.0) & (values <= 1.0))
     if bad.any():
