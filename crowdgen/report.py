@@ -83,7 +83,6 @@ def render_fronts(model, entries: Sequence[dict], resolution: int = 224) -> list
     missing = [e for e in entries if e.get("front") is None]
     fresh = {}
     if missing:
-
         with FaceRenderer(model, resolution) as renderer:
             fresh = {id(e): renderer.render(e["vertices"], e["texture"]).image for e in missing}
     return [e["front"] if e.get("front") is not None else fresh[id(e)] for e in entries]

@@ -98,7 +98,6 @@ def drape_on_body(body):
     stored hair gives the draped hair exactly; hair that clears the body is unchanged."""
     from dataclasses import replace
 
-
     names = [p.name for p in body.parts]
     if "hair" not in names:
         return body

@@ -291,7 +291,6 @@ def render_scene(stage_path: str | os.PathLike, out: str | os.PathLike, *, size:
     """
     check_png_target(out)
     if camera not in CAMERAS:
-
         raise unknown_name("camera", camera, CAMERAS)
     w, h = size
     if not (16 <= w <= MAX_SIZE and 16 <= h <= MAX_SIZE):

@@ -124,7 +124,6 @@ def _height_grid(key: int, model):
     """z(x, y) of the front skin around the brows: rays from the front on a 1 mm grid."""
     from scipy.interpolate import RegularGridInterpolator  # noqa: PLC0415
 
-
     eye_y = float(model.arrays["anchor_eyes"][:, 1].mean())
     xs = np.arange(-0.80, 0.801, 0.01)
     ys = np.arange(eye_y - 0.05, eye_y + 0.45, 0.01)

@@ -58,7 +58,6 @@ class Macro:
     def from_dict(cls, data: dict) -> "Macro":
         unknown = set(data) - {f.name for f in fields(cls)}
         if unknown:
-
             raise unknown_name("macro parameter", sorted(unknown)[0], [f.name for f in fields(cls)])
         return cls(**{k: float(v) for k, v in data.items()})
 

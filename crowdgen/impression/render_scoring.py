@@ -149,7 +149,6 @@ class RenderScorer:
     def _cg_probabilities(self, scores: np.ndarray) -> np.ndarray | None:
         """CG-relative probabilities (see :mod:`crowdgen.impression.calibration`), if shipped."""
         try:
-
             cal = load_calibration()
         except (ImportError, AssetError):
             return None

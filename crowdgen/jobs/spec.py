@@ -203,7 +203,6 @@ def kept_face(spec: JobSpec):
     """The input face as a result: θ (locked attributes applied), decoded mesh and texture, scores."""
     from types import SimpleNamespace
 
-
     t0 = time.perf_counter()
     model, ensemble, renderer = _evaluator_parts()
     theta = face_theta(model, spec.face)

@@ -28,7 +28,6 @@ DESCRIPTOR_RANDOM_MEDIAN = 0.343  # fallback if the reference set cannot be read
 def descriptor_median() -> float:
     """Median Euclidean descriptor distance between the reference set's random faces."""
     try:
-
         d = load_reference().descriptors
     except Exception:  # noqa: BLE001 - the constant measured on the same set
         return DESCRIPTOR_RANDOM_MEDIAN

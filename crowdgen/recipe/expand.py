@@ -171,9 +171,7 @@ def input_face(job: CharacterJob, model, seed: int | None = None):
     """The face a character starts from: its ``face_file``, or a seeded face of its role."""
     import json
 
-
     if job.face_file:
-
         try:
             with open(job.face_file, "rb") as fh:
                 raw = fh.read(MAX_FACE_BYTES + 1)

@@ -155,7 +155,6 @@ def detector_bias(model: FaceModel, n_faces: int = 16) -> np.ndarray:
     if key in _BIAS:
         return _BIAS[key]
     try:
-
         offset = load_reference().offset_for(model)
         if offset is not None:
             _BIAS[key] = offset
@@ -163,7 +162,6 @@ def detector_bias(model: FaceModel, n_faces: int = 16) -> np.ndarray:
     except Exception:  # noqa: BLE001 - no usable reference set: measure instead
         pass
     import inspect  # noqa: PLC0415
-
 
     offsets = []
     bare = {"realism": False} if "realism" in inspect.signature(FaceRenderer).parameters else {}

@@ -78,7 +78,6 @@ def frame_face(model, vertices: np.ndarray, texture: np.ndarray | None = None, a
     pivot = np.array([0.0, (eyes[0][1] + mouth[0][1]) / 2, skin[:, 2].min() * 0.5 + skin[:, 2].max() * 0.5])
     if appearance is None:
         if face is not None:
-
             appearance = appearance_for(face)
         elif hasattr(model, "estimate_appearance"):
             appearance = model.estimate_appearance(vertices, texture)

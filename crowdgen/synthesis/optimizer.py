@@ -249,7 +249,6 @@ class MoveSampler:
                 c = np.clip(np.asarray(guide[1], dtype=np.float64), 0.0, None)
                 self.channel_odds = c / c.sum() if c.sum() > 0 else None
 
-
     @classmethod
     def from_model(cls, model, region_probs: np.ndarray, priors, target_weights: dict[str, float],
                    config: SynthesisConfig, movable: np.ndarray | None = None, **kwargs) -> "MoveSampler":
