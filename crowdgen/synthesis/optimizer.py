@@ -258,6 +258,7 @@ class MoveSampler:
         movable = np.ones(len(region_of), dtype=bool) if movable is None else np.asarray(movable, dtype=bool)
         return cls(model.delta_theta_table, region_of, region_probs, priors, target_weights, model.n_components,
                    config, movable, **kwargs)
+
     def propose(self, theta: np.ndarray, betas: np.ndarray, expression: np.ndarray, rng: np.random.Generator
                 ) -> Proposal:
         """θ', β' and the resting expression of one move from the state (θ, β, expression)."""
