@@ -15,9 +15,8 @@ from crowdgen.export.character import box_matrix, box_mesh
 from crowdgen.export.gltf_skin import GltfBuilder, body_gltf
 from crowdgen.export.gltf_skin import glb_bytes as pack
 from crowdgen.fileio import write_atomic
-from crowdgen.mesh.part import MeshPart, part_name, srgb_to_linear
+from crowdgen.mesh.part import ROUGHNESS, MeshPart, part_name, srgb_to_linear
 
-ROUGHNESS = 0.6
 _ARRAY_BUFFER, _ELEMENT_ARRAY_BUFFER = 34962, 34963
 
 

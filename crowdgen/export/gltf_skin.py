@@ -20,9 +20,8 @@ import numpy as np
 
 from crowdgen.body.skeleton import quaternions
 from crowdgen.fileio import png_bytes, write_atomic
-from crowdgen.mesh.part import part_name, srgb_to_linear, texture_wraps
+from crowdgen.mesh.part import ROUGHNESS, part_name, srgb_to_linear, texture_wraps
 
-ROUGHNESS = 0.6
 _FLOAT, _UBYTE, _USHORT, _UINT = 5126, 5121, 5123, 5125
 _ARRAY_BUFFER, _ELEMENT_ARRAY_BUFFER = 34962, 34963
 _CLAMP, _REPEAT = 33071, 10497

@@ -11,10 +11,9 @@ import numpy as np
 
 from crowdgen.errors import CrowdgenError
 from crowdgen.fileio import png_bytes, write_atomic
-from crowdgen.mesh.part import MeshPart, part_name
+from crowdgen.mesh.part import ROUGHNESS, MeshPart, part_name
 
 #: Roughness written as the MTL PBR extension (``Pr``); matches the glTF export.
-ROUGHNESS = 0.6
 _SAFE_STEM = re.compile(r"[A-Za-z0-9._-]+")
 
 

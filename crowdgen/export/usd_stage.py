@@ -18,11 +18,10 @@ from pxr import Gf, Kind, Sdf, Usd, UsdGeom, UsdShade, UsdSkel, UsdUtils, Vt
 
 from crowdgen.errors import CrowdgenError, unknown_name
 from crowdgen.fileio import png_bytes
-from crowdgen.mesh.part import MeshPart, srgb_to_linear, texture_wraps
+from crowdgen.mesh.part import ROUGHNESS, MeshPart, srgb_to_linear, texture_wraps
 
 FORMATS = ("usda", "usdc", "usdz")
 MODES = ("mesh", "blendshapes")
-ROUGHNESS = 0.6
 TEXTURE_DIR = "textures"
 
 

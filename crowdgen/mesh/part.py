@@ -11,6 +11,8 @@ import numpy as np
 
 #: MakeHuman units are decimetres.
 METRES_PER_UNIT = 0.1
+#: Roughness of every exported material (skin, eyes, teeth, hair, garments): glTF, USD and OBJ alike.
+ROUGHNESS = 0.6
 
 
 @dataclass(frozen=True, eq=False)
