@@ -180,12 +180,11 @@ def job_key(spec: JobSpec, fn: Callable) -> str:
 
 # ------------------------------------------------------------- running
 def synthesis_job(spec: JobSpec):
-    """The default job: ``crowdgen.synthesis.synthesize`` (imported in the worker).
+    """The default job: ``crowdgen.synthesis.synthesize``.
 
     A character without target impressions, or with a budget of 0 iterations, keeps
     its input face (with locked attributes applied) and is only scored.
     """
-
     if spec.impressions and spec.max_iterations > 0:
         return synthesize(spec.face, dict(spec.impressions), lam=spec.lam, seed=spec.seed,
                           locked=dict(spec.locked) or None, config=SynthesisConfig(max_iterations=spec.max_iterations),
