@@ -44,7 +44,7 @@ from crowdgen.face.macro import Macro
 from crowdgen.face.model import load_face_model
 from crowdgen.face.topology import vertex_normals
 from crowdgen.mesh.face import realistic_albedo
-from crowdgen.mesh.part import METRES_PER_UNIT, MeshPart, frozen_array
+from crowdgen.mesh.part import METRES_PER_UNIT, NO_NORMAL, MeshPart, frozen_array
 from crowdgen.render import realism
 from crowdgen.render.renderer import TEETH_COLOUR
 
@@ -52,8 +52,6 @@ MODEL_FORMAT_VERSION = 1
 RIG = "game_engine"
 #: Below the neck seam the head/body residual fades out over this height (decimetres).
 NECK_FADE_DM = 1.0
-#: The normal of a vertex that no triangle gives a direction (readers reject zero normals).
-NO_NORMAL = (0.0, 0.0, 1.0)
 _BUILD_MODULES = (body_assets, clothing_mod, face_assets, macro_mod, topo_mod)
 
 

@@ -19,7 +19,7 @@ from crowdgen.errors import CrowdgenError
 from crowdgen.face import brows as brows_mod
 from crowdgen.face import hair as hair_mod
 from crowdgen.face.topology import vertex_normals
-from crowdgen.mesh.part import METRES_PER_UNIT, MeshPart, frozen_array
+from crowdgen.mesh.part import METRES_PER_UNIT, NO_NORMAL, MeshPart, frozen_array
 from crowdgen.render import realism
 from crowdgen.render.renderer import TEETH_COLOUR
 
@@ -39,11 +39,7 @@ def face_parts(model, vertices: np.ndarray, albedo: np.ndarray, appearance=None)
     vertices = np.asarray(vertices, dtype=np.float64)
     if vertices.shape != (len(model.part), 3):
         raise CrowdgenError(f"vertices must have shape ({len(model.part)}, 3) for this face model, got {vertices.shape}")
-    normals = vertex_normals(vertices, model.triangles)
-    # a vertex whose triangles are all degenerate has no direction: give it +Z
-    # rather than a zero vector, which readers and validators reject
-    flat = np.linalg.norm(normals, axis=1) < 0.5
-    normals[flat] = (0.0, 0.0, 1.0)
+    normals = vertex_normals(vertices, model.triangles, fallback=NO_NORMAL)
     if appearance is None:
         textures = {"skin": model.texture_image(albedo), "eyes": model.arrays["eye_texture"], "teeth": None}
     else:

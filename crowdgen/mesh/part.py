@@ -11,6 +11,8 @@ import numpy as np
 
 #: MakeHuman units are decimetres.
 METRES_PER_UNIT = 0.1
+#: The normal of a vertex that no triangle gives a direction (readers and validators reject zero normals).
+NO_NORMAL = (0.0, 0.0, 1.0)
 #: Roughness of every exported material (skin, eyes, teeth, hair, garments): glTF, USD and OBJ alike.
 ROUGHNESS = 0.6
 
