@@ -358,7 +358,7 @@ def test_corrupt_face_model_cache_is_refused_by_path_and_rebuilt_as_default(tmp_
         return dict(real.arrays), dict(real.meta)
 
     monkeypatch.setattr(build_mod, "build_arrays", rebuild)
-    monkeypatch.setattr(model_mod, "_DEFAULT", None)
+    monkeypatch.setattr(model_mod, "_DEFAULT", {})
     rebuilt = model_mod.load_face_model()  # the default cache: rebuilt once, then checked again
     assert len(builds) == 1 and rebuilt.arrays.keys() == real.arrays.keys()
     assert model_mod.load_model_file(target).meta == real.meta

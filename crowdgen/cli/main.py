@@ -3,11 +3,13 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 import warnings
 
 from crowdgen.datacheck import DataWarning
 from crowdgen.errors import CrowdgenError
+from crowdgen.face.build import APPEARANCE_ENV, APPEARANCES
 
 # Modules that contribute sub-commands, each with ``register(subparsers)``.
 COMMAND_MODULES = (
@@ -34,6 +36,9 @@ def build_parser() -> argparse.ArgumentParser:
         prog="crowdgen",
         description="Generate 3D faces and crowds that give chosen personality impressions.",
     )
+    parser.add_argument("--appearance", choices=APPEARANCES, default=None,
+                        help="skin of the faces: 'photo' (learned from photographs, CC BY-NC-SA data; the "
+                             f"default) or 'procedural' (CC0 only); sets ${APPEARANCE_ENV} for this run")
     sub = parser.add_subparsers(dest="group", metavar="COMMAND")
     sub.required = True
     sub.groups = {}  # command groups that later stages extend, by name
@@ -51,6 +56,8 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    if args.appearance is not None:  # read by every face model load, in this process and its workers
+        os.environ[APPEARANCE_ENV] = args.appearance
     warnings.showwarning = _show_warning
     warnings.simplefilter("default", DataWarning)  # each distinct problem once per process
     try:
@@ -62,8 +69,6 @@ def main(argv: list[str] | None = None) -> int:
         print("crowdgen: interrupted", file=sys.stderr)
         return 130
     except BrokenPipeError:  # output piped into `head` and closed: not an error
-        import os
-
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
     except OSError as exc:  # disk full, permissions, read-only file system: the machine's state, not a bug

@@ -10,16 +10,30 @@ import hashlib
 import json
 import os
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from importlib import metadata
 from pathlib import Path
 
 import numpy as np
 
-from crowdgen.face import assets, catalogue, regions, texture, topology
+from crowdgen.errors import AssetError, unknown_name
+from crowdgen.face import assets, catalogue, photo_space, regions, texture, topology
 from crowdgen.face import macro as macro_mod
 
 MODEL_FORMAT_VERSION = 1
+#: The skin of the faces: "photo" (the region texture space learned from photographs,
+#: crowdgen.face.photo_space; CC BY-NC-SA data) or "procedural" (the CC0-only procedural albedo).
+APPEARANCES = ("photo", "procedural")
+#: Environment variable that sets the appearance of the default face model (default "photo").
+APPEARANCE_ENV = "CROWDGEN_APPEARANCE"
+
+
+def default_appearance() -> str:
+    """The appearance of the default model: ``$CROWDGEN_APPEARANCE`` or ``"photo"``."""
+    value = os.environ.get(APPEARANCE_ENV, "photo")
+    if value not in APPEARANCES:
+        raise unknown_name("appearance", value, APPEARANCES, where=f"${APPEARANCE_ENV}")
+    return value
 _BUILD_MODULES = (assets, catalogue, macro_mod, regions, texture, topology)
 
 
@@ -32,6 +46,9 @@ class BuildConfig:
     attribute_scale: float = 0.7  # sampled |β| ≤ this: plausible, not caricature
     attribute_rate: float = 0.35  # chance that a slider is used in a sampled face
     seed: int = 0
+    # "photo": θ's texture blocks are the region texture space learned from photographs;
+    # "procedural": the PCA of the procedural albedo (see APPEARANCES)
+    appearance: str = field(default_factory=default_appearance)
 
 
 def cache_dir() -> Path:
@@ -47,6 +64,9 @@ def build_key(config: BuildConfig) -> str:
         digest.update(metadata.version("anny").encode())
     except metadata.PackageNotFoundError:
         digest.update(str(assets.asset_root()).encode())
+    if config.appearance == "photo":
+        digest.update(Path(photo_space.__file__).read_bytes())
+        digest.update(photo_space.SPACE_PATH.read_bytes() if photo_space.SPACE_PATH.is_file() else b"missing")
     return digest.hexdigest()[:16]
 
 
@@ -179,6 +199,9 @@ def build_arrays(config: BuildConfig = BuildConfig(), progress=None) -> tuple[di
 
     log("region PCA")
     arrays, report = _region_pca(config, label, tmap.region, z_geom, z_tex, geometry_generator, texture_generator)
+    if config.appearance == "photo":
+        log("photo texture space")
+        report = _photo_texture_blocks(config, tmap, arrays, report)
 
     arrays.update(
         base_index=topo.base_index, part=topo.part, triangles=topo.triangles, triangle_uv=topo.triangle_uv,
@@ -361,6 +384,36 @@ def _region_pca(config: BuildConfig, label: np.ndarray, texel_region: np.ndarray
             arrays[f"pca_{kind}_basis_{r}"] = basis
             arrays[f"pca_{kind}_sdev_{r}"] = sdev
     return arrays, report
+
+
+def _photo_texture_blocks(config: BuildConfig, tmap, arrays: dict, report: dict) -> dict:
+    """Replace the texture blocks of ``arrays`` by the shipped photo texture space's; returns the
+    report with the space's fit statistics for the texture blocks."""
+    space = photo_space.load_photo_space_for(tmap.flat_index, tmap.region)
+    if space.n_components != config.n_components:
+        raise AssetError(f"the photo texture space has {space.n_components} components per region, the model "
+                         f"{config.n_components}", where=str(photo_space.SPACE_PATH))
+    arrays.update(photo_space_arrays(space))
+    stats = space.meta.get("stats", {})
+    out = {k: v for k, v in report.items() if not k.endswith("/tex")}
+    for name in regions.REGIONS:
+        out[f"{name}/tex"] = {"rms_8bit": stats.get("rms_8bit", {}).get(name),
+                              "explained": stats.get("explained", {}).get(name), "source": "photo texture space"}
+    return out
+
+
+def photo_space_arrays(space: photo_space.PhotoTextureSpace) -> dict[str, np.ndarray]:
+    """The face-model arrays of a photo texture space: its blocks as θ's texture blocks, and its
+    demographic regression."""
+    out: dict[str, np.ndarray] = {}
+    for r, (idx, mean, basis, sd) in enumerate(space.blocks):
+        out[f"pca_tex_index_{r}"] = idx
+        out[f"pca_tex_mean_{r}"] = mean.astype(np.float32)
+        out[f"pca_tex_basis_{r}"] = basis.astype(np.float32)
+        out[f"pca_tex_sdev_{r}"] = np.where(sd > 0, sd, 0.0).astype(np.float32)
+    out.update(photo_centre=space.centre, photo_intercept=space.intercept, photo_slopes=space.slopes,
+               photo_residual_factor=space.residual_factor.astype(np.float32))
+    return out
 
 
 def _population(config: BuildConfig, geo_specs) -> tuple[np.ndarray, np.ndarray]:

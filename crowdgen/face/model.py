@@ -24,6 +24,7 @@ from crowdgen.errors import AssetError, ValueRangeError, unknown_name
 from crowdgen.face import brows as brows_mod
 from crowdgen.face import build as build_mod
 from crowdgen.face import hair as hair_mod
+from crowdgen.face import photo_space
 from crowdgen.face import texture as tex
 from crowdgen.face.catalogue import BETA_RANGE, AttributeSpec, texture_attributes
 from crowdgen.face.landmarks import load_landmarks
@@ -32,14 +33,26 @@ from crowdgen.face.regions import REGIONS
 from crowdgen.face.topology import split_by_uv
 
 
+#: Share of the photographed population's residual skin SD a random face draws: at 0.5 the reader
+#: of 24 random faces correlates its age with the asked age at r = 0.79, at 1.0 only 0.63 (the
+#: residual also holds what the photos' light removal and masks left), with the same gender gap.
+PHOTO_RESIDUAL_SCALE = 0.5
+
+
 @dataclass(frozen=True)
 class Face:
-    """A parametric face: macro identity, skin tone, attribute values β and a hair style."""
+    """A parametric face: macro identity, skin tone, attribute values β, a hair style and, for the
+    photo appearance, the seed of its skin's individual part."""
 
     macro: Macro = field(default_factory=Macro)
     skin_tone: float = 0.5  # 0 lightest … 1 darkest within the ethnicity mix
     attributes: dict[str, float] = field(default_factory=dict)
     hair: str = "auto"  # "auto" (from gender, age and a seed) or one of crowdgen.face.hair.HAIR_STYLES
+    # photo appearance (crowdgen.face.photo_space; the procedural albedo ignores both): the skin's
+    # coefficients in the photo texture space (e.g. of a reconstructed photo), else its demographic
+    # mean plus a residual drawn from skin_seed (None: the mean alone)
+    skin_seed: int | None = None
+    skin_code: tuple[float, ...] | None = None
 
     def __post_init__(self):
         hair_mod.check_style(self.hair)
@@ -48,13 +61,19 @@ class Face:
         out = {"macro": self.macro.to_dict(), "skin_tone": self.skin_tone, "attributes": dict(self.attributes)}
         if self.hair != "auto":  # omitted when automatic, so existing face files and hashes are unchanged
             out["hair"] = self.hair
+        if self.skin_seed is not None:
+            out["skin_seed"] = self.skin_seed
+        if self.skin_code is not None:
+            out["skin_code"] = [round(float(c), 4) for c in self.skin_code]
         return out
 
     @classmethod
     def from_dict(cls, data: dict) -> "Face":
+        seed, code = data.get("skin_seed"), data.get("skin_code")
         return cls(Macro.from_dict(data.get("macro", {})), float(data.get("skin_tone", 0.5)),
                    {str(k): float(v) for k, v in data.get("attributes", {}).items()},
-                   str(data.get("hair", "auto")))
+                   str(data.get("hair", "auto")), None if seed is None else int(seed),
+                   None if code is None else tuple(float(c) for c in code))
 
 
 #: Iris colours (sRGB) an appearance draws from.
@@ -163,6 +182,7 @@ class FaceModel:
             for r in range(len(REGIONS))
         ]
         self.theta_size = 2 * len(REGIONS) * m
+        self.appearance = str(meta["config"].get("appearance", "procedural"))
 
     # ----------------------------------------------------------------- naming
     @property
@@ -204,7 +224,13 @@ class FaceModel:
         spec = self.attributes[i]
         layer = self._layer_index[spec.sources[0]]
         sign = 1.0 if spec.direction == "+" else -1.0
-        return None, sign * self.layer_fields[layer][:, None].astype(np.float64) * self._colours[layer]
+        delta = sign * self.layer_fields[layer][:, None].astype(np.float64) * self._colours[layer]
+        if self.appearance == "photo":  # what the photo texture space holds of it: its region's projection
+            idx, _, basis, _ = self._tex_blocks[spec.region_index]
+            projected = np.zeros_like(delta)
+            projected[idx] = (basis @ (basis.T @ delta[idx].ravel())).reshape(-1, 3)
+            delta = projected
+        return None, delta
 
     def _betas(self, face: Face) -> tuple[np.ndarray, np.ndarray]:
         geo = np.zeros(self._n_geometry)
@@ -228,13 +254,53 @@ class FaceModel:
         return out
 
     def texture(self, face: Face) -> np.ndarray:
-        """(P, 3) albedo of the head texels (sRGB, nominally in [0, 1])."""
+        """(P, 3) albedo of the head texels (sRGB, nominally in [0, 1]).
+
+        Procedural appearance: skin colour, detail and the layers of the face's gender, age and
+        texture attributes. Photo appearance: the photo texture space's skin for the face's gender,
+        age, ethnicity and tone (plus its residual drawn from ``skin_seed``), and the texture
+        attributes' layers on top."""
         if not 0.0 <= face.skin_tone <= 1.0:
             raise ValueRangeError(f"skin_tone must be in [0, 1], got {face.skin_tone}")
+        if self.appearance == "photo":
+            return self._photo_texture(face)
         _, layers = self._betas(face)
         skin = tex.skin_colour(face.macro.ethnicity, face.skin_tone)
         strengths = tex.baseline_strengths(face.macro.gender, face.macro.age_years) + layers
         return tex.compose_texture(skin, strengths, self.layer_fields, self.detail).astype(np.float64)
+
+    def photo_code(self, face: Face) -> np.ndarray:
+        """(R·m,) the photo texture coefficients of a face (photo appearance only)."""
+        if face.skin_code is not None:
+            code = np.asarray(face.skin_code, dtype=np.float64)
+            if code.shape != (self.theta_size // 2,):
+                raise ValueRangeError(f"skin_code must have {self.theta_size // 2} values, got {code.size}")
+            return code
+        a = self.arrays
+        m = face.macro
+        code = photo_space.demographic_code(a["photo_centre"], a["photo_intercept"], a["photo_slopes"],
+                                            m.gender, m.age_years, m.ethnicity, face.skin_tone)
+        if face.skin_seed is not None:
+            code = code + PHOTO_RESIDUAL_SCALE * photo_space.residual(a["photo_residual_factor"], m.gender,
+                                                                      face.skin_seed)
+        return code
+
+    def _photo_texture(self, face: Face) -> np.ndarray:
+        """The photo skin of the face, with its texture attributes as they are in θ (each layer's
+        projection into its region's block), so that ``decode(encode_face(face))`` is exact."""
+        code = self.photo_code(face)
+        half = self.theta_size // 2
+        for name, beta in face.attributes.items():
+            i = self._index[name]
+            if i >= self._n_geometry:
+                code = code + self.check_beta(name, beta) * self._delta_theta_table[i, half:]
+        code = code.reshape(len(REGIONS), self.n_components)
+        out = np.empty((self.texel_map.n_texels, 3))
+        for r, (idx, mu, basis, sd) in enumerate(self._tex_blocks):
+            # einsum, not BLAS: a threaded GEMV sums in another order, and a face must come out
+            # bit-identical in a worker process and in the main one
+            out[idx] = (mu + np.einsum("ij,j->i", basis, code[r] * sd)).reshape(-1, 3)
+        return out
 
     # -------------------------------------------------------------- θ space
     def encode(self, vertices: np.ndarray, texture: np.ndarray) -> np.ndarray:
@@ -370,6 +436,13 @@ class FaceModel:
             tone = float(np.clip((mean - light) @ (dark - light) / max((dark - light) @ (dark - light), 1e-9), 0, 1))
         return Appearance.create(round(gender), round(age / 5.0) * 5.0, np.round(eth, 1) + 1e-3, round(tone, 1))
 
+    def with_photo_space(self, space: photo_space.PhotoTextureSpace) -> "FaceModel":
+        """This model with another photo texture space (e.g. one fitted without some faces, for a
+        cross-validated check); the geometry is shared."""
+        arrays = {**self.arrays, **build_mod.photo_space_arrays(space)}
+        meta = {**self.meta, "config": {**self.meta["config"], "appearance": "photo"}}
+        return FaceModel(arrays, meta)
+
     # ------------------------------------------------------------ utilities
     def fingerprint(self, theta_only: bool = False) -> str:
         """SHA-256 (16 hex) of the model's arrays (``theta_only``: the θ (PCA) basis alone),
@@ -412,28 +485,34 @@ def load_model_file(path: Path) -> FaceModel:
     return FaceModel(*load_sidecar_npz(path, "face model"))
 
 
-_DEFAULT: FaceModel | None = None
+_DEFAULT: dict[str, FaceModel] = {}
 
 
-def load_face_model(path: str | Path | None = None, *, progress=None) -> FaceModel:
-    """The default face model, built into the cache on first use (~10 s)."""
-    global _DEFAULT
+def load_face_model(path: str | Path | None = None, *, progress=None, appearance: str | None = None) -> FaceModel:
+    """The default face model of an appearance (``"photo"`` or ``"procedural"``; default
+    :func:`~crowdgen.face.build.default_appearance`), built into the cache on first use (~10 s)."""
     if path is not None:
         return load_model_file(Path(path))
-    if _DEFAULT is not None:
-        return _DEFAULT
-    target = default_model_path()
+    config = build_mod.BuildConfig()
+    if appearance is not None:
+        if appearance not in build_mod.APPEARANCES:
+            raise unknown_name("appearance", appearance, build_mod.APPEARANCES)
+        config = replace(config, appearance=appearance)
+    if config.appearance in _DEFAULT:
+        return _DEFAULT[config.appearance]
+    target = default_model_path(config)
     if not target.exists():
         t0 = time.perf_counter()
-        arrays, meta = build_mod.build_arrays(build_mod.BuildConfig(), progress=progress)
+        arrays, meta = build_mod.build_arrays(config, progress=progress)
         save_model(arrays, meta, target)
         if progress:
             progress(f"face model built in {time.perf_counter() - t0:.1f} s → {target}")
     try:
-        _DEFAULT = load_model_file(target)
+        model = load_model_file(target)
     except AssetError:
         target.unlink(missing_ok=True)  # corrupt cache entry: rebuild once
-        arrays, meta = build_mod.build_arrays(build_mod.BuildConfig(), progress=progress)
+        arrays, meta = build_mod.build_arrays(config, progress=progress)
         save_model(arrays, meta, target)
-        _DEFAULT = load_model_file(target)
-    return _DEFAULT
+        model = load_model_file(target)
+    _DEFAULT[config.appearance] = model
+    return model

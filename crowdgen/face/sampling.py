@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import hashlib
+from dataclasses import replace
 
 import numpy as np
 
@@ -28,9 +29,13 @@ def random_macro(rng: np.random.Generator, **fixed: float) -> Macro:
 
 
 def random_face(model: FaceModel, seed: int, n_attributes: int = 6, scale: float = 0.5, **macro: float) -> Face:
-    """A face with a random macro identity and ``n_attributes`` random edits, |β| ≤ ``scale``."""
+    """A face with a random macro identity and ``n_attributes`` random edits, |β| ≤ ``scale``; with
+    the photo appearance, its skin is a random photographed skin of its demographics (``skin_seed``)."""
     rng = np.random.default_rng(seed)
     names = model.attribute_names
     chosen = rng.choice(len(names), size=min(n_attributes, len(names)), replace=False)
     attributes = {names[i]: round(float(rng.uniform(-scale, scale)), 4) for i in sorted(chosen)}
-    return Face(random_macro(rng, **macro), float(rng.uniform(0.2, 0.8)), attributes)
+    face = Face(random_macro(rng, **macro), float(rng.uniform(0.2, 0.8)), attributes)
+    if model.appearance == "photo":
+        face = replace(face, skin_seed=seed_from("skin", seed))
+    return face

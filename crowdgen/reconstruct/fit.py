@@ -12,13 +12,14 @@ silhouette, not a fixed surface point, and is down-weighted.  A Gaussian prior p
 
 Texture: every head texel is placed on the fitted mesh, posed and projected; where it
 is front-facing and not hidden (a point z-buffer of the skin and eyeballs) the photo
-is sampled there and divided by the renderer's default shading (so a default render
-looks like the photo), and it is blended into the model's albedo (skin tone fitted
-to the photo, colour-matched) elsewhere.  θ = ``model.encode(vertices, texture)``.
+is sampled there; the photo's light is removed, what is not skin masked, the unseen side
+filled by symmetry, and the result blended into the model's albedo (skin tone fitted to
+the photo) elsewhere (:mod:`crowdgen.reconstruct.photo_texture`).
+θ = ``model.encode(vertices, texture)``.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy import ndimage
@@ -30,13 +31,13 @@ from crowdgen.face import load_face_model
 from crowdgen.face.landmarks import eye_frame, from_eye_frame, to_eye_frame
 from crowdgen.face.macro import Macro, macro_weights
 from crowdgen.face.model import Face, FaceModel
+from crowdgen.face.photo_space import mirror_texels
 from crowdgen.face.regions import REGIONS
 from crowdgen.face.sampling import random_face
 from crowdgen.face.topology import vertex_normals
 from crowdgen.impression import dlib_models
 from crowdgen.render import FaceRenderer
-from crowdgen.render.renderer import GAMMA
-from crowdgen.render.sh import DEFAULT_SH, shade
+from crowdgen.reconstruct.photo_texture import PhotoAlbedo, TexelView, not_skin, photo_albedo
 from crowdgen.similarity.metric import load_reference
 
 #: Geometry attributes fitted by default: those that move the 68 landmarks by more than
@@ -109,11 +110,12 @@ class ReconstructionResult:
     landmarks_fit: np.ndarray = field(repr=False)
     residual_inner_px: float = 0.0  # mean over points 17-67
     cost: float = 0.0
+    texture_quality: dict = field(default_factory=dict)  # see crowdgen.reconstruct.photo_texture
 
     def summary(self) -> dict:
         return {"face": self.face.to_dict(), "pose": self.pose.to_dict(),
                 "residual_px": self.residual_px, "residual_inner_px": self.residual_inner_px,
-                "texture_coverage": self.texture_coverage}
+                "texture_coverage": self.texture_coverage, "texture_quality": self.texture_quality}
 
 
 def detect_landmarks(image: np.ndarray, path: str | None = None) -> np.ndarray:
@@ -140,6 +142,27 @@ def detection_offset(image: np.ndarray, landmarks: np.ndarray) -> np.ndarray | N
 
 
 _BIAS: dict[tuple, np.ndarray] = {}
+
+
+#: An open mouth (inner-lip gap above this share of the inter-ocular distance) is closed before the
+#: shape fit, so that a smile or speech does not become the identity's open slit of a mouth.
+OPEN_MOUTH = 0.06
+
+
+def closed_mouth(landmarks68: np.ndarray) -> np.ndarray:
+    """The 68 landmarks with an open mouth closed: the inner upper and lower lip points (61–63,
+    67–65) meet at their midline, and the outer lips move by half as much. Unchanged when closed."""
+    lm = np.array(landmarks68, dtype=np.float64)
+    iod = np.linalg.norm(lm[42:48].mean(0) - lm[36:42].mean(0))
+    upper, lower = [61, 62, 63], [67, 66, 65]
+    gap = lm[lower] - lm[upper]
+    if np.linalg.norm(gap, axis=1).max() <= OPEN_MOUTH * iod:
+        return lm
+    lm[upper] += 0.5 * gap
+    lm[lower] -= 0.5 * gap
+    lm[[50, 51, 52]] += 0.25 * gap
+    lm[[58, 57, 56]] -= 0.25 * gap
+    return lm
 
 
 def detector_bias(model: FaceModel, n_faces: int = 16) -> np.ndarray:
@@ -227,6 +250,11 @@ class Reconstructor:
         self._occluders = np.flatnonzero(model.part == 1)                    # eyeballs
         self._tone_texels = np.isin(model.texel_map.region,
                                     [REGIONS.index("cheeks"), REGIONS.index("face_contour")])
+        positions = np.einsum("pk,pkd->pd", self._texel_bary, model.v0[self._texel_corners])
+        self._mirror = mirror_texels(positions, tolerance=0.05)
+        normals = vertex_normals(model.v0, skin)
+        front_nz = np.einsum("pk,pk->p", self._texel_bary, normals[self._texel_corners, 2])
+        self._front = (front_nz > 0.5) & (model.texel_map.region != REGIONS.index("face_contour"))
 
     # ------------------------------------------------------------------ shape
     def _n(self) -> int:
@@ -362,9 +390,8 @@ class Reconstructor:
         return macro, attrs, P, float(sol.cost)
 
     # ---------------------------------------------------------------- texture
-    def sample_texture(self, image: np.ndarray, vertices: np.ndarray, pose: Pose):
-        """(photo albedo (P, 3), blend weight (P,)) of the head texels."""
-
+    def texel_view(self, image: np.ndarray, vertices: np.ndarray, pose: Pose) -> TexelView:
+        """What the posed mesh sees of the photo at each head texel (colour, normal, pixel, weight)."""
         h, w = image.shape[:2]
         corners, bary = self._texel_corners, self._texel_bary
         normals = vertex_normals(vertices, self._skin_triangles)
@@ -389,20 +416,12 @@ class Reconstructor:
         weight = np.where(visible, facing * facing * (3 - 2 * facing), 0.0)
         img = image.astype(np.float64) / 255.0
         coords = [uv[:, 1], uv[:, 0]]
-        photo = np.stack([ndimage.map_coordinates(img[..., c], coords, order=1, mode="nearest")
-                          for c in range(3)], axis=1)
-        shading = shade(nrm, DEFAULT_SH) ** (1.0 / GAMMA)
-        albedo = np.clip(photo / np.maximum(shading, 0.2), 0.0, 1.0)
-        return albedo, weight
+        colour = np.stack([ndimage.map_coordinates(img[..., c], coords, order=1, mode="nearest")
+                           for c in range(3)], axis=1)
+        return TexelView(colour, nrm, uv, weight)
 
-    @staticmethod
-    def _to_pixels(rotated: np.ndarray, pose: Pose) -> np.ndarray:
-        q = rotated[:, :2] * (1.0, -1.0)
-        c, s = np.cos(pose.roll), np.sin(pose.roll)
-        return pose.scale * q @ np.array([[c, s], [-s, c]]) + (pose.tx, pose.ty)
-
-    def blend_texture(self, macro: Macro, attrs: dict, albedo: np.ndarray, weight: np.ndarray):
-        """(blended texture (P, 3), fitted skin tone): photo where seen, tone-matched model elsewhere."""
+    def tone_matched_base(self, macro: Macro, attrs: dict, albedo: np.ndarray, weight: np.ndarray):
+        """(model albedo (P, 3) of the skin tone and colour that match the photo's, fitted tone)."""
         model = self.model
         t0 = model.texture(Face(macro, 0.0, attrs))
         t1 = model.texture(Face(macro, 1.0, attrs))
@@ -416,8 +435,29 @@ class Reconstructor:
         tone = float(np.clip(dm @ (target - m0) / max(dm @ dm, 1e-12), 0.0, 1.0))
         fill = t0 + tone * (t1 - t0)
         gain = np.clip(target / np.maximum(np.median(fill[sel], axis=0), 1e-3), 0.6, 1.6)
-        w = weight[:, None]
-        return w * albedo + (1 - w) * np.clip(fill * gain, 0.0, 1.0), tone
+        return np.clip(fill * gain, 0.0, 1.0), tone
+
+    def photo_texture(self, image: np.ndarray, landmarks68: np.ndarray, macro: Macro, attrs: dict,
+                      vertices: np.ndarray, pose: Pose) -> tuple[PhotoAlbedo, float]:
+        """(the photo's albedo on the head texels, fitted skin tone); see
+        :mod:`crowdgen.reconstruct.photo_texture`."""
+        view = self.texel_view(image, vertices, pose)
+        fitted = {}
+
+        def base_for(albedo, weight):
+            base, fitted["tone"] = self.tone_matched_base(macro, attrs, albedo, weight)
+            return base
+
+        tm = self.model.texel_map
+        result = photo_albedo(view, not_skin(image, landmarks68), base_for, self._mirror, tm.flat_index, tm.size,
+                              self._front)
+        return result, fitted["tone"]
+
+    @staticmethod
+    def _to_pixels(rotated: np.ndarray, pose: Pose) -> np.ndarray:
+        q = rotated[:, :2] * (1.0, -1.0)
+        c, s = np.cos(pose.roll), np.sin(pose.roll)
+        return pose.scale * q @ np.array([[c, s], [-s, c]]) + (pose.tx, pose.ty)
 
     # ------------------------------------------------------------------- all
     def __call__(self, image: np.ndarray, landmarks68: np.ndarray | None = None, *,
@@ -433,22 +473,26 @@ class Reconstructor:
             fit_to = correct_detections(lm, self.bias if self.bias is not None else detector_bias(self.model))
         else:
             fit_to = lm
+        fit_to = closed_mouth(fit_to)
         try:
             macro, attrs, pose, cost = self.fit_shape(fit_to, macro_prior)
         except ImageError as exc:
             raise ImageError(exc.message, where=path) from None
         model = self.model
         vertices = model.geometry(Face(macro, 0.5, attrs))
-        albedo, weight = self.sample_texture(img, vertices, pose)
-        texture, tone = self.blend_texture(macro, attrs, albedo, weight)
+        photo, tone = self.photo_texture(img, lm, macro, attrs, vertices, pose)
+        texture, weight = photo.albedo, photo.weight
         face = Face(macro, round(tone, 4), attrs)
         fit2d = pose.project(vertices[self._lm])
         d = np.linalg.norm(fit2d - fit_to, axis=1)
+        theta = model.encode(vertices, texture)
+        if model.appearance == "photo":  # the parametric face keeps the photo's skin
+            face = replace(face, skin_code=tuple(np.round(model.split_theta(theta)[1].ravel(), 4)))
         return ReconstructionResult(
-            face=face, theta=model.encode(vertices, texture), pose=pose,
+            face=face, theta=theta, pose=pose,
             residual_px=float(d.mean()), texture_coverage=float(weight.mean()),
             vertices=vertices, texture=texture, texture_weight=weight, landmarks_photo=lm,
-            landmarks_fit=fit2d, residual_inner_px=float(d[17:].mean()), cost=cost,
+            landmarks_fit=fit2d, residual_inner_px=float(d[17:].mean()), cost=cost, texture_quality=photo.quality,
         )
 
 
