@@ -32,7 +32,8 @@ def main(argv: list[str]) -> int:
             return 0
         found = re.match(r"hm08-v(\d+)-", old.id)
         version = int(found.group(1)) + 1 if found else 1
-    sig = type(sig)(signature_id(sig, version), sig.topology, sig.probe_theta, sig.probe_vertices, sig.probe_texels)
+    sig = type(sig)(signature_id(sig, version), sig.topology, sig.probe_theta, sig.probe_vertices, sig.probe_texels,
+                    sig.appearance)
     SIGNATURE_PATH.write_text(json.dumps(sig.to_json(), separators=(",", ":")) + "\n")
     print(f"wrote {SIGNATURE_PATH} ({sig.id}); now rebuild the derived data files (docs/architecture.md)")
     return 0

@@ -26,7 +26,7 @@ def test_light_fit_recovers_a_side_light_and_a_constant_albedo():
     albedo = np.array([0.55, 0.35, 0.25])
     linear = albedo * shade(n, side)
     view = pt.TexelView(colour=linear ** (1 / 2.2), normal=n, pixel=np.zeros((3000, 2)), weight=np.ones(3000))
-    out, gamma, _ = pt.light_removed(view, np.zeros(3000))
+    out, gamma = pt.light_removed(view, np.zeros(3000))
     # the side light is gone: the photo's shading spans 0.3 of its mean, the albedo's 1 %
     photo = view.colour.mean(axis=1)
     assert np.ptp(photo) > 0.3 * photo.mean()

@@ -398,3 +398,28 @@ def test_the_skin_under_the_hair_may_not_move_far(model):
     face = start.copy()
     face[eyes, 2] += 0.3  # the eyes are not scalp
     assert scalp_penalty(face, start, rows, 10.0) == 0.0
+
+
+def test_seam_penalty_reads_colour_steps_across_region_borders(model):
+    """A texture edit confined to one region's block draws that region's border; the penalty
+    reads the step, not the edit itself."""
+    from crowdgen.synthesis.optimizer import seam_operator, seam_penalty
+
+    op = seam_operator(model)
+    half = model.theta_size // 2
+    theta0 = np.zeros(model.theta_size)
+    assert op.shape[1] == half and len(op) > 300
+    cheeks = REGIONS.index("cheeks") * model.n_components
+    edited = theta0.copy()
+    edited[half + cheeks] = 2.0                           # 2 SD of the cheeks' first component
+    step = np.abs(op @ (edited - theta0)[half:])
+    decoded = model.decode_texture(edited) - model.decode_texture(theta0)
+    # the step is the change on the region's side of the border: within the edit's own largest change
+    assert 1.0 < step.max() <= np.abs(decoded).max() * 255 * (1 + 1e-9)
+    assert seam_penalty(edited, theta0, op, 3.0) > 0.0
+    assert seam_penalty(edited, theta0, op, 1e3) == 0.0
+    assert seam_penalty(edited, theta0, op, None) == 0.0
+    assert seam_penalty(edited, edited, op, 3.0) == 0.0   # what the start face has stays allowed
+    geometry_only = theta0.copy()
+    geometry_only[:half] = 1.0
+    assert seam_penalty(geometry_only, theta0, op, 3.0) == 0.0

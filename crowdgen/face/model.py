@@ -33,16 +33,17 @@ from crowdgen.face.regions import REGIONS
 from crowdgen.face.topology import split_by_uv
 
 
-#: Share of the photographed population's residual skin SD a random face draws: at 0.5 the reader
-#: of 24 random faces correlates its age with the asked age at r = 0.79, at 1.0 only 0.63 (the
-#: residual also holds what the photos' light removal and masks left), with the same gender gap.
+#: Share of the photographed population's residual skin SD a random face draws. On the 24 character
+#: starts of benchmarks/bench_photo_skin.py the reader's age correlates with the asked age at
+#: r = 0.87 / 0.82 / 0.76 / 0.69 for 0 / 0.5 / 0.75 / 1 (the residual also holds what the photos'
+#: light removal and masks left), with the same gender gap (34–36): 0.5 keeps a crowd varied.
 PHOTO_RESIDUAL_SCALE = 0.5
 
 
 @dataclass(frozen=True)
 class Face:
     """A parametric face: macro identity, skin tone, attribute values β, a hair style and, for the
-    photo appearance, the seed of its skin's individual part."""
+    photo appearance, its skin's own part (a seed or coefficients)."""
 
     macro: Macro = field(default_factory=Macro)
     skin_tone: float = 0.5  # 0 lightest … 1 darkest within the ethnicity mix
@@ -258,8 +259,9 @@ class FaceModel:
 
         Procedural appearance: skin colour, detail and the layers of the face's gender, age and
         texture attributes. Photo appearance: the photo texture space's skin for the face's gender,
-        age, ethnicity and tone (plus its residual drawn from ``skin_seed``), and the texture
-        attributes' layers on top."""
+        age, ethnicity and tone (plus its residual drawn from ``skin_seed``, or the face's own
+        ``skin_code``), and its texture attributes' layers as the space holds them (their projection
+        into their region's block)."""
         if not 0.0 <= face.skin_tone <= 1.0:
             raise ValueRangeError(f"skin_tone must be in [0, 1], got {face.skin_tone}")
         if self.appearance == "photo":

@@ -66,9 +66,10 @@ class ModelSignature:
     probe_theta: np.ndarray     # (4, D)
     probe_vertices: np.ndarray  # (2, K, 3) decoded at the probe vertices
     probe_texels: np.ndarray    # (2, K, 3)
+    appearance: str = "procedural"  # the skin of the model (files before the photo skin: procedural)
 
     def to_json(self) -> dict:
-        return {"format": SIGNATURE_FORMAT, "id": self.id, "topology": self.topology,
+        return {"format": SIGNATURE_FORMAT, "id": self.id, "topology": self.topology, "appearance": self.appearance,
                 "theta_atol": THETA_ATOL, "decode_atol": DECODE_ATOL,
                 "probe_theta": np.round(self.probe_theta, 7).tolist(),
                 "probe_vertices": np.round(self.probe_vertices, 8).tolist(),
@@ -109,7 +110,7 @@ def compute_signature(model: FaceModel) -> ModelSignature:
         v, t = model.decode(th)
         verts.append(v[vi])
         texels.append(t[ti])
-    return ModelSignature("", topology_digest(model), theta, np.stack(verts), np.stack(texels))
+    return ModelSignature("", topology_digest(model), theta, np.stack(verts), np.stack(texels), model.appearance)
 
 
 def signature_id(sig: ModelSignature, version: int) -> str:
@@ -129,7 +130,8 @@ def load_signature(path: str | None = None) -> ModelSignature:
         sig = ModelSignature(str(data["id"]), str(data["topology"]),
                              np.asarray(data["probe_theta"], dtype=np.float64),
                              np.asarray(data["probe_vertices"], dtype=np.float64),
-                             np.asarray(data["probe_texels"], dtype=np.float64))
+                             np.asarray(data["probe_texels"], dtype=np.float64),
+                             str(data.get("appearance", "procedural")))
     except (OSError, ValueError, KeyError, TypeError) as exc:
         raise AssetError(f"cannot read the face-model signature: {exc}", where=str(p),
                          hint="restore it from git (git checkout -- crowdgen/data/face_model_signature.json)") from None
@@ -142,6 +144,8 @@ def compare(model_sig: ModelSignature, ref: ModelSignature) -> str:
     """'' when the two agree within tolerance, else what differs."""
     if model_sig.topology != ref.topology:
         return f"its topology {model_sig.topology} differs from the signature's {ref.topology}"
+    if model_sig.appearance != ref.appearance:
+        return f"its skin is {model_sig.appearance!r}, the data files were built for {ref.appearance!r}"
     if model_sig.probe_theta.shape != ref.probe_theta.shape:
         return f"its θ has {model_sig.probe_theta.shape[1]} values, the signature's {ref.probe_theta.shape[1]}"
     d_theta = float(np.abs(model_sig.probe_theta - ref.probe_theta).max())
@@ -186,6 +190,11 @@ def check_built_on(model: FaceModel, recorded: str | None, name: str, path, fix:
                    ) -> DataCheck:
     """Whether a data file that records face-model id ``recorded`` can be used with ``model``."""
     why = mismatch(model)
+    if why and model.appearance != load_signature().appearance:
+        return DataCheck(name, str(path), False, f"this face model's skin is {model.appearance!r}, the shipped data "
+                         f"files were built for {load_signature().appearance!r}",
+                         f"use the {load_signature().appearance!r} skin (crowdgen --appearance), or rebuild the "
+                         "data files on this one (docs/architecture.md gives the order)", effect)
     if why:
         return DataCheck(name, str(path), False, f"this machine's face model does not match the shipped one ({why})",
                          f"{REBUILD_HINT}; if that does not help, run `crowdgen doctor` and report it", effect)

@@ -165,9 +165,9 @@ def fit_light(linear: np.ndarray, normals: np.ndarray, weight: np.ndarray, round
     return gamma
 
 
-def light_removed(view: TexelView, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
-    """(albedo sRGB (P, 3), fitted light (3, 9), light fit residual): the photo divided by its
-    fitted SH shading, the shading scaled to the default light's mean over the fitted texels."""
+def light_removed(view: TexelView, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(albedo sRGB (P, 3), fitted light (3, 9)): the photo divided by its fitted SH shading, the
+    shading scaled to the default light's mean over the fitted texels."""
     linear = np.clip(view.colour, 0.0, 1.0) ** GAMMA
     w = view.weight * (1.0 - mask)
     gamma = fit_light(linear, view.normal, w)
@@ -178,14 +178,12 @@ def light_removed(view: TexelView, mask: np.ndarray) -> tuple[np.ndarray, np.nda
     if sel.sum() >= MIN_LIGHT_TEXELS:
         # per channel: the fitted "light" also holds the mean skin colour, which stays in the albedo
         scale = (fitted[sel] * w[sel, None]).sum(axis=0) / (default[sel] * w[sel, None]).sum(axis=0)
-        residual = float(np.sqrt(np.average(np.log(np.maximum(linear[sel], 1e-4) / fitted[sel]) ** 2,
-                                            axis=0, weights=w[sel]).mean()))
     else:
-        scale, residual = np.ones(3), float("nan")
+        scale = np.ones(3)
     gamma = gamma / scale[:, None]
     shading = np.maximum(fitted / scale, 0.15)
     albedo = np.clip(linear / shading, 0.0, 1.0) ** (1.0 / GAMMA)
-    return albedo, gamma, residual
+    return albedo, gamma
 
 
 def symmetric(albedo: np.ndarray, weight: np.ndarray, mirror: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -231,7 +229,7 @@ def photo_albedo(view: TexelView, photo_mask: np.ndarray, base_for, mirror: np.n
     h, w = photo_mask.shape
     px = np.clip(np.round(view.pixel).astype(np.int64), 0, [w - 1, h - 1])
     mask = photo_mask[px[:, 1], px[:, 0]] * (view.weight > 0)
-    albedo, light, _ = light_removed(view, mask)
+    albedo, light = light_removed(view, mask)
     lit = np.clip(view.colour, 0.0, 1.0) ** GAMMA
     fitted = np.maximum(sh_basis(view.normal) @ light.T, 1e-4)
     # light fit residual over the seen front skin, after the mean colour is taken out

@@ -36,7 +36,8 @@ from crowdgen.similarity.metric import check_reference
 from crowdgen.synthesis.edits import DEFAULT_EDITS, check_edits, edit_statistics, read_edits
 from crowdgen.synthesis.evaluator import Evaluation, FaceEvaluator
 from crowdgen.synthesis.optimizer import (MoveSampler, SynthesisConfig, block_norm_bounds, plausibility_penalty,
-                                          scalp_penalty, scalp_rows, sex_bound_attributes, sex_bound_directions,
+                                          scalp_penalty, scalp_rows, seam_operator, seam_penalty,
+                                          sex_bound_attributes, sex_bound_directions,
                                           sex_bound_penalty, should_stop, temperature)
 from crowdgen.synthesis.sensitivity import check_sensitivity, load_sensitivity
 from crowdgen.synthesis.targets import parse_impressions, parse_strength, type_needs
@@ -361,6 +362,7 @@ class _Search:
         self.theta_start = self.theta.copy()  # what a user set stays allowed
         # the skin under the hair stays where the start face has it (locked attributes included)
         self.scalp = scalp_rows(model, self.v_in)
+        self.seam = seam_operator(model) if config.seam_limit is not None else np.zeros((0, model.theta_size // 2))
         self.v_start = model.decode_geometry(self.theta) if locked else self.v_in
         self.others = np.array([k for k in range(len(IMPRESSION_TYPES)) if k not in self.type_index])
 
@@ -394,7 +396,8 @@ class _Search:
         cs = self.similarity(ev.descriptor)
         plaus = (plausibility_penalty(th, self.bound, self.block_bound, self.model.n_components)
                  + sex_bound_penalty(th, self.theta_start, self.sex_bound)
-                 + scalp_penalty(vertices, self.v_start, self.scalp, config.scalp_limit_mm))
+                 + scalp_penalty(vertices, self.v_start, self.scalp, config.scalp_limit_mm)
+                 + seam_penalty(th, self.theta_start, self.seam, config.seam_limit))
         c = float(self.w @ cp + self.lam * cs + config.plausibility_weight * plaus)
         return c, {"cp": cp, "cs": cs, "plausibility": plaus, "change": change}
 

@@ -72,6 +72,7 @@ class SynthesisConfig:
     # a target type should also rise this much (SD) more than every type not asked for; None: off
     specificity_margin: float | None = 0.75
     scalp_limit_mm: float | None = 10.0  # how far the skin under the hair may move (scalp_penalty); None: off
+    seam_limit: float | None = 3.0  # colour step (8-bit) an edit may make across region borders (seam_penalty)
 
     def __post_init__(self):
         if not 0.0 <= self.alpha <= 1.0:
@@ -184,6 +185,55 @@ def scalp_penalty(vertices: np.ndarray, start: np.ndarray, rows: np.ndarray, lim
         return 0.0
     d = float(np.linalg.norm(np.asarray(vertices)[rows] - np.asarray(start)[rows], axis=1).max()) * 100.0
     return 100.0 * max(0.0, d / limit_mm - 1.0) ** 2
+
+
+#: Share of the region-border texel pairs whose step :func:`seam_penalty` reads (the largest 2 %).
+SEAM_QUANTILE = 0.98
+
+
+def seam_operator(model) -> np.ndarray:
+    """(3·K, texture half of θ) the map from a change of θ's texture blocks to the colour step
+    (8-bit) it makes between the K pairs of atlas-adjacent texels of different regions: each
+    region's block changes its own texels only, so an edit can draw its region's border."""
+    tm = model.texel_map
+    size = tm.size
+    lookup = np.full(size * size, -1)
+    lookup[tm.flat_index] = np.arange(tm.n_texels)
+    rows, cols = np.divmod(tm.flat_index, size)
+    pairs = []
+    for dr, dc in ((0, 1), (1, 0)):
+        ok = (rows + dr < size) & (cols + dc < size)
+        q = lookup[((rows + dr) * size + cols + dc)[ok]]
+        p = np.flatnonzero(ok)
+        keep = (q >= 0) & (tm.region[p] != tm.region[np.maximum(q, 0)])
+        pairs.append(np.stack([p[keep], q[keep]], axis=1))
+    pairs = np.concatenate(pairs)
+    m = model.n_components
+    op = np.zeros((len(pairs), 3, len(REGIONS) * m))
+    for r in range(len(REGIONS)):
+        idx, _, basis, sd = model._tex_blocks[r]
+        where = np.full(tm.n_texels, -1)
+        where[idx] = np.arange(len(idx))
+        comp = (basis * sd).reshape(len(idx), 3, m)      # texel colour per unit of each coefficient
+        for side, sign in ((0, 1.0), (1, -1.0)):
+            sel = where[pairs[:, side]] >= 0
+            op[sel, :, r * m:(r + 1) * m] += sign * comp[where[pairs[sel, side]]]
+    return (op * 255.0).reshape(-1, len(REGIONS) * m)
+
+
+def seam_penalty(theta: np.ndarray, theta_start: np.ndarray, operator: np.ndarray, limit: float | None) -> float:
+    """``100 × max(0, q / limit − 1)²`` with ``q`` the :data:`SEAM_QUANTILE` of the colour steps
+    (8-bit) the texture change from ``theta_start`` makes across region borders: the scorers barely
+    see a faint border, a person does. 0 within the limit or without one."""
+    if limit is None or not len(operator):
+        return 0.0
+    half = operator.shape[1]
+    delta = np.asarray(theta)[-half:] - np.asarray(theta_start)[-half:]
+    if not np.any(delta):
+        return 0.0
+    step = np.abs(operator @ delta)
+    q = float(np.partition(step, int(SEAM_QUANTILE * (len(step) - 1)))[int(SEAM_QUANTILE * (len(step) - 1))])
+    return 100.0 * max(0.0, q / limit - 1.0) ** 2
 
 
 def block_norm_bounds(model, theta_input: np.ndarray, quantile: float = 0.99) -> np.ndarray:
