@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import hashlib
+import json
 import os
 import sys
 import time
@@ -92,7 +93,6 @@ def extract(ratings, model, n_jobs: int, limit: int | None):
     path = _cache_path(model, n)
     if path.is_file():
         with np.load(path, allow_pickle=False) as z:
-            import json  # noqa: PLC0415
             return z["albedo"], z["weight"], json.loads(str(z["records"]))
     items = [(i, str(ratings.image_paths[i]).replace("/images/", "/images512/"),
               dict(zip(ratings.attributes, ratings.values[i]))) for i in range(n)]
@@ -114,7 +114,6 @@ def extract(ratings, model, n_jobs: int, limit: int | None):
         if a is not None:
             albedo[i], weight[i] = a, w
         records.append({"id": int(ratings.stimulus[i]), **q})
-    import json  # noqa: PLC0415
     tmp = path.with_name(path.name + ".tmp.npz")
     np.savez(tmp, albedo=albedo, weight=weight, records=np.array(json.dumps(records)))
     os.replace(tmp, path)

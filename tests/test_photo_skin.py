@@ -53,8 +53,7 @@ def test_masks_eyes_open_mouth_and_background_but_keep_the_cheeks(renderer, mode
 
 def test_symmetry_fills_the_unseen_side_and_the_blend_has_no_step(model):
     tm = model.texel_map
-    skin = model.triangles[model.arrays["skin_triangle_mask"]]
-    pos = np.einsum("pk,pkd->pd", tm.bary, model.v0[skin[tm.triangle]])
+    pos = model.texel_positions
     mirror = photo_space.mirror_texels(pos, tolerance=0.05)
     seen = (pos[:, 0] > 0.05).astype(float)                         # the photo sees one side only
     albedo = np.where(seen[:, None] > 0, [0.6, 0.4, 0.3], 0.0)

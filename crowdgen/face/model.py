@@ -327,6 +327,12 @@ class FaceModel:
             uv = (uv - box[:2]) / (box[2:] - box[:2])
         return src, uv, triangles
 
+    @property
+    def texture_blocks(self) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
+        """Per region, θ's texture block: (texel index, mean (3k,), basis (3k, m), component SDs (m,));
+        shared arrays, not to be modified."""
+        return self._tex_blocks
+
     def live_components(self) -> np.ndarray:
         """(2 × regions,) how many PCA components of each θ block carry variance (geometry blocks,
         then texture blocks): a region with fewer samples than components has dead ones."""
@@ -437,6 +443,15 @@ class FaceModel:
             mean = np.median(np.asarray(texture), axis=0)
             tone = float(np.clip((mean - light) @ (dark - light) / max((dark - light) @ (dark - light), 1e-9), 0, 1))
         return Appearance.create(round(gender), round(age / 5.0) * 5.0, np.round(eth, 1) + 1e-3, round(tone, 1))
+
+    @cached_property
+    def texel_positions(self) -> np.ndarray:
+        """(P, 3) read-only: where each head texel lies on the neutral head (decimetres)."""
+        tm = self.texel_map
+        skin = self.triangles[self.triangle_part == 0]
+        pos = np.einsum("pk,pkd->pd", tm.bary, self.v0[skin[tm.triangle]])
+        pos.flags.writeable = False
+        return pos
 
     def with_photo_space(self, space: photo_space.PhotoTextureSpace) -> "FaceModel":
         """This model with another photo texture space (e.g. one fitted without some faces, for a

@@ -74,9 +74,7 @@ def fit_space(model, albedo_u8: np.ndarray, demographics: np.ndarray, m: int = 4
     """Arrays of the texture space from (N, P, 3) uint8 albedos and (N, 5) demographics
     (rated gender 0–100 / 100, age in years, African and Asian shares, skin tone); and fit statistics."""
     tm = model.texel_map
-    skin = model.triangles[model.arrays["skin_triangle_mask"]]
-    positions = np.einsum("pk,pkd->pd", tm.bary, model.v0[skin[tm.triangle]])
-    mirror = mirror_texels(positions)
+    mirror = mirror_texels(model.texel_positions)
     x = albedo_u8.astype(np.float32) / 255.0
     # symmetrised faces: what is left of the photo's light after its removal is mostly one-sided,
     # and a face's own asymmetries are small beside it

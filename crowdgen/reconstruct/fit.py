@@ -37,7 +37,7 @@ from crowdgen.face.sampling import random_face
 from crowdgen.face.topology import vertex_normals
 from crowdgen.impression import dlib_models
 from crowdgen.render import FaceRenderer
-from crowdgen.reconstruct.photo_texture import PhotoAlbedo, TexelView, not_skin, photo_albedo
+from crowdgen.reconstruct.photo_texture import PhotoAlbedo, TexelView, not_skin, photo_albedo, seen_skin
 from crowdgen.similarity.metric import load_reference
 
 #: Geometry attributes fitted by default: those that move the 68 landmarks by more than
@@ -250,8 +250,7 @@ class Reconstructor:
         self._occluders = np.flatnonzero(model.part == 1)                    # eyeballs
         self._tone_texels = np.isin(model.texel_map.region,
                                     [REGIONS.index("cheeks"), REGIONS.index("face_contour")])
-        positions = np.einsum("pk,pkd->pd", self._texel_bary, model.v0[self._texel_corners])
-        self._mirror = mirror_texels(positions, tolerance=0.05)
+        self._mirror = mirror_texels(model.texel_positions, tolerance=0.05)
         normals = vertex_normals(model.v0, skin)
         front_nz = np.einsum("pk,pk->p", self._texel_bary, normals[self._texel_corners, 2])
         self._front = (front_nz > 0.5) & (model.texel_map.region != REGIONS.index("face_contour"))
@@ -442,16 +441,10 @@ class Reconstructor:
         """(the photo's albedo on the head texels, fitted skin tone); see
         :mod:`crowdgen.reconstruct.photo_texture`."""
         view = self.texel_view(image, vertices, pose)
-        fitted = {}
-
-        def base_for(albedo, weight):
-            base, fitted["tone"] = self.tone_matched_base(macro, attrs, albedo, weight)
-            return base
-
+        seen = seen_skin(view, not_skin(image, landmarks68), self._mirror)
+        base, tone = self.tone_matched_base(macro, attrs, seen.albedo, seen.weight)
         tm = self.model.texel_map
-        result = photo_albedo(view, not_skin(image, landmarks68), base_for, self._mirror, tm.flat_index, tm.size,
-                              self._front)
-        return result, fitted["tone"]
+        return photo_albedo(view, seen, base, tm.flat_index, tm.size, self._front), tone
 
     @staticmethod
     def _to_pixels(rotated: np.ndarray, pose: Pose) -> np.ndarray:

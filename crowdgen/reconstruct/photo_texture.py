@@ -221,29 +221,42 @@ def blend_into_base(albedo: np.ndarray, weight: np.ndarray, base: np.ndarray, fl
     return feather[:, None] * albedo + (1.0 - feather[:, None]) * recoloured, feather
 
 
-def photo_albedo(view: TexelView, photo_mask: np.ndarray, base_for, mirror: np.ndarray,
-                 flat_index: np.ndarray, size: int, front: np.ndarray) -> PhotoAlbedo:
-    """The whole chain for one photo: ``photo_mask`` (H, W) from :func:`not_skin`; ``base_for(albedo,
-    weight)`` the (P, 3) albedo to blend into, given the photo's; ``front`` (P,) bool the texels of
-    the face's front (for coverage)."""
+@dataclass(frozen=True)
+class SeenSkin:
+    """The photo's albedo where it sees skin (its own side and, by symmetry, the other), before the blend."""
+
+    albedo: np.ndarray   # (P, 3) sRGB, light removed, mirrored where unseen
+    weight: np.ndarray   # (P,) how much of each texel the photo (or its mirror) shows
+    light: np.ndarray    # (3, 9) fitted SH irradiance
+    mask: np.ndarray     # (P,) how surely each texel's pixel is not skin
+
+
+def seen_skin(view: TexelView, photo_mask: np.ndarray, mirror: np.ndarray) -> SeenSkin:
+    """Masks, light removal and the symmetry fill for one photo (``photo_mask`` from :func:`not_skin`)."""
     h, w = photo_mask.shape
     px = np.clip(np.round(view.pixel).astype(np.int64), 0, [w - 1, h - 1])
     mask = photo_mask[px[:, 1], px[:, 0]] * (view.weight > 0)
     albedo, light = light_removed(view, mask)
+    albedo, weight = symmetric(albedo, view.weight * (1.0 - mask), mirror)
+    return SeenSkin(albedo, weight, light, mask)
+
+
+def photo_albedo(view: TexelView, seen: SeenSkin, base: np.ndarray, flat_index: np.ndarray, size: int,
+                 front: np.ndarray) -> PhotoAlbedo:
+    """The seen skin blended into ``base`` (P, 3), with its quality; ``front`` (P,) bool the texels
+    of the face's front (for coverage)."""
     lit = np.clip(view.colour, 0.0, 1.0) ** GAMMA
-    fitted = np.maximum(sh_basis(view.normal) @ light.T, 1e-4)
+    fitted = np.maximum(sh_basis(view.normal) @ seen.light.T, 1e-4)
     # light fit residual over the seen front skin, after the mean colour is taken out
-    sel = front & (view.weight > 0.5) & (mask < 0.5)
+    sel = front & (view.weight > 0.5) & (seen.mask < 0.5)
     log_ratio = np.log(np.maximum(lit[sel], 1e-4) / fitted[sel])
     residual = float(np.sqrt(((log_ratio - np.median(log_ratio, axis=0)) ** 2).mean())) if sel.sum() > 50 else np.inf
-    weight = view.weight * (1.0 - mask)
-    albedo, weight = symmetric(albedo, weight, mirror)
-    blended, feather = blend_into_base(albedo, weight, base_for(albedo, weight), flat_index, size)
-    seen = front & (view.weight > 0.5)
+    blended, feather = blend_into_base(seen.albedo, seen.weight, base, flat_index, size)
+    shown = front & (view.weight > 0.5)
     quality = {
         "coverage_front": float(feather[front].mean()),
         "seen_front": float(view.weight[front].mean()),
-        "masked_share": float(mask[seen].mean()) if seen.any() else 1.0,
+        "masked_share": float(seen.mask[shown].mean()) if shown.any() else 1.0,
         "light_residual": residual,
     }
-    return PhotoAlbedo(blended, feather, light, quality)
+    return PhotoAlbedo(blended, feather, seen.light, quality)

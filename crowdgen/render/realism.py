@@ -68,7 +68,7 @@ def _texel_geometry(key: int, model) -> TexelGeometry:
     tm = model.texel_map
     skin_tris = model.triangles[model.triangle_part == 0]
     corners = skin_tris[tm.triangle]
-    pos = np.einsum("pk,pkd->pd", tm.bary, model.v0[corners])
+    pos = model.texel_positions
     normals = vertex_normals(model.v0, skin_tris)
     nrm = np.einsum("pk,pkd->pd", tm.bary, normals[corners])
     nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-9)

@@ -211,7 +211,7 @@ def seam_operator(model) -> np.ndarray:
     m = model.n_components
     op = np.zeros((len(pairs), 3, len(REGIONS) * m))
     for r in range(len(REGIONS)):
-        idx, _, basis, sd = model._tex_blocks[r]
+        idx, _, basis, sd = model.texture_blocks[r]
         where = np.full(tm.n_texels, -1)
         where[idx] = np.arange(len(idx))
         comp = (basis * sd).reshape(len(idx), 3, m)      # texel colour per unit of each coefficient
