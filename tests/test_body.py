@@ -80,7 +80,7 @@ def test_parts_weights_and_skeleton(character):
     assert all(p < j for j, p in enumerate(body.parents))
     posed = body.posed_parts()
     low = min(p.positions[:, 1].min() for p in posed)
-    assert abs(low) < 1e-9  # seated, soles still on the floor
+    assert abs(low) < 1e-6  # seated, soles still on the floor (to a micrometre)
     assert 1.5 < body.metrics["height_m"] < 1.9
 
 

@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.sparse as sp
 
+from crowdgen.body.outfits import OUTFIT_NAMES, OUTFITS, Outfit, make_outfit
 from crowdgen.errors import unknown_name
 
 #: Tights pieces (labels of the refined triangles).
@@ -74,8 +75,12 @@ class Garment:
 
 @dataclass(frozen=True)
 class Clothing:
+    """What a body wears: a MakeHuman outfit (``outfit``; ``style`` is its name), or garments cut
+    from the tights and skirt helpers (``style`` one of :data:`STYLES`)."""
+
     style: str
     garments: tuple[Garment, ...] = field(default_factory=tuple)
+    outfit: Outfit | None = None
 
 
 TOP_LONG = ("torso", "sleeve", "upperarm", "lowerarm")
@@ -108,14 +113,23 @@ PALETTES = {
 }
 
 
-def make_clothing(style: str, rng: np.random.Generator, palettes: dict[str, str] | None = None) -> Clothing:
-    """A :class:`Clothing` of ``style`` with colours drawn from the palettes (seeded).
+#: Every name a recipe's ``outfit`` may take: the MakeHuman outfits, then the helper styles.
+STYLE_NAMES = OUTFIT_NAMES + tuple(STYLES)
 
-    ``palettes`` maps a garment's palette key to another palette (e.g. ``{"top": "dark"}``);
-    garments of one style key share a colour (a suit).
+
+def make_clothing(style: str, rng: np.random.Generator, palettes: dict[str, str] | None = None,
+                  outfit_palette: str | None = None) -> Clothing:
+    """A :class:`Clothing` of ``style`` (a MakeHuman outfit name or a helper style) with colours
+    drawn from the palettes (seeded).
+
+    ``palettes`` maps a helper garment's palette key to another palette (e.g. ``{"top": "dark"}``);
+    garments of one style key share a colour (a suit). ``outfit_palette`` draws an outfit's colours
+    from another kind's palettes (:data:`crowdgen.body.outfits.PALETTES`, e.g. ``"dark"``).
     """
+    if style in OUTFITS:
+        return Clothing(style, (), make_outfit(style, rng, palette=outfit_palette))
     if style not in STYLES:
-        raise unknown_name("clothing style", style, STYLES)
+        raise unknown_name("clothing style", style, OUTFIT_NAMES + tuple(STYLES))
     palettes = palettes or {}
     chosen: dict[str, tuple[float, float, float]] = {}
     garments = []
@@ -128,9 +142,10 @@ def make_clothing(style: str, rng: np.random.Generator, palettes: dict[str, str]
 
 
 def default_clothing(gender: float, rng: np.random.Generator) -> Clothing:
-    if gender < 0.5 and rng.uniform() < 0.6:
-        return make_clothing("skirt", rng)
-    return make_clothing(("casual", "tshirt")[int(rng.integers(2))], rng)
+    """A casual MakeHuman outfit for the gender, drawn from ``rng``."""
+    options = [n for n, (kind, _) in OUTFITS.items() if kind == "casual" and n.startswith("female" if gender < 0.5
+                                                                                            else "male")]
+    return make_clothing(options[int(rng.integers(len(options)))], rng)
 
 
 # ------------------------------------------------------ build-time cutting

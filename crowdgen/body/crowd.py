@@ -55,20 +55,20 @@ def body_seed(seed: int) -> int:
 
 
 def character_body(role_word: str, seed: int, macro: Macro, head_vertices: np.ndarray, albedo: np.ndarray | None,
-                   *, face_model=None, model=None, pose: str = CROWD_POSE, appearance=None):
+                   *, face_model=None, model=None, pose: str = CROWD_POSE, appearance=None, outfit: str | None = None):
     """The rigged, clothed body of one crowd character (``seed``: the character's stable
     seed) around its synthesized head; ``appearance`` (``appearance_for(input face)``)
-    gives it hair and the painted skin of its renders."""
+    gives it hair and the painted skin of its renders; ``outfit`` replaces the role's clothing."""
     return seeded_body(role_word, body_seed(seed), macro, head_vertices, albedo, face_model=face_model, model=model,
-                       pose=pose, appearance=appearance)
+                       pose=pose, appearance=appearance, outfit=outfit)
 
 
 def seeded_body(role_word: str, seed: int, macro: Macro, head_vertices: np.ndarray, albedo: np.ndarray | None,
-                *, face_model=None, model=None, pose: str = CROWD_POSE, appearance=None):
+                *, face_model=None, model=None, pose: str = CROWD_POSE, appearance=None, outfit: str | None = None):
     """:func:`character_body` given the body's own seed (``crowdgen:body:seed`` of a stage)."""
 
     role = body_role(role_word, macro.gender)
-    preset = body_preset(role, seed, gender=macro.gender, pose=pose)
+    preset = body_preset(role, seed, gender=macro.gender, pose=pose, outfit=outfit)
     params = replace(preset.body_params, muscle=None, weight=None)  # the face macro's muscle and weight
     body = build_body(macro, params, head_vertices, seed, albedo=albedo, face_model=face_model, model=model,
                       appearance=appearance)

@@ -31,6 +31,7 @@ from scipy.spatial import cKDTree
 
 from crowdgen.body import assets as body_assets
 from crowdgen.body import clothing as clothing_mod
+from crowdgen.body import outfits as outfits_mod
 from crowdgen.body import skeleton as skel_mod
 from crowdgen.body.hair import drape_on_body, hair_piece
 from crowdgen.checked_npz import load_sidecar_npz, save_sidecar_npz
@@ -445,9 +446,15 @@ def _pieces(model: BodyModel, face_model, verts: np.ndarray, head_vertices: np.n
     helper_normals = {h: vertex_normals(p, a[f"{h}_tri"], fallback=NO_NORMAL) for h, p in helper_pos.items()}
     hidden = clothing_mod.hidden_skin(a, [t for g, t in garments if g.helper == "tights"], model.n_vertices)
     hidden[model.head_index] = False
+    outfit = clothing.outfit
+    assets = [] if outfit is None else [outfits_mod.garment_asset(outfit.name), outfits_mod.garment_asset(outfit.shoes)]
+    covered = outfits_mod.hidden_body_vertices(assets, model.n_vertices)
+    covered[model.head_index] = False
 
     skin_tri = a["skin_tri"]
-    keep = ~hidden[a["skin_src"]][skin_tri].all(axis=1)
+    # a skin triangle goes when a helper garment covers all its corners, or an outfit any of them
+    # (MakeHuman's rule for its delete_verts)
+    keep = ~hidden[a["skin_src"]][skin_tri].all(axis=1) & ~covered[a["skin_src"]][skin_tri].any(axis=1)
     used, skin_tri = np.unique(skin_tri[keep], return_inverse=True)
     skin_tri = skin_tri.reshape(-1, 3)
     skin_src = a["skin_src"][used]
@@ -480,6 +487,10 @@ def _pieces(model: BodyModel, face_model, verts: np.ndarray, head_vertices: np.n
         n = helper_normals[h][src]
         pieces.append((g.name, (h, src), helper_pos[h][src] + offset * n, n, np.zeros((len(src), 2)),
                        t.reshape(-1, 3), None, g.colour))
+    for part, asset in zip(("outfit", "shoes"), assets):
+        fitted = outfits_mod.fit_garment(part, asset, outfit, verts, a["joints"], a["weights"], len(model.rig.joints))
+        pieces.append((part, fitted, fitted.positions_dm, fitted.normals, fitted.uv, fitted.triangles,
+                       fitted.texture, (1.0, 1.0, 1.0)))
 
     return pieces
 
@@ -495,7 +506,7 @@ def _skinned_parts(a: dict, pieces: list[tuple], offset_dm: np.ndarray) -> tuple
         if isinstance(src, tuple):  # a garment: rows of a helper
             h, rows = src
             src, j, w = a[f"{h}_source"][rows], a[f"{h}_joints"][rows], a[f"{h}_weights"][rows]
-        elif name == "hair":  # its own weights: blended from its anchors
+        elif hasattr(src, "joints"):  # hair or an outfit: its own weights, blended from its anchors
             src, j, w = src.sources, src.joints, src.weights
         else:
             j, w = a["joints"][src], a["weights"][src]

@@ -35,32 +35,39 @@ class RoleSpec:
     proportions: tuple[float, float]
     styles_male: tuple[str, ...]  # clothing styles drawn uniformly
     styles_female: tuple[str, ...]
-    palettes: tuple[tuple[str, str], ...] = ()  # palette overrides (e.g. dark tops)
+    palettes: tuple[tuple[str, str], ...] = ()  # helper-garment palette overrides (e.g. dark tops)
     pose: str = "rest"
+    outfit_palette: str | None = None  # outfits: another kind's palettes (e.g. "dark")
 
 
-#: The role table (ranges are MakeHuman slider values in [0, 1], ages in years).
+MALE_CASUAL = ("male_casualsuit01", "male_casualsuit02", "male_casualsuit03", "male_casualsuit04",
+               "male_casualsuit05", "male_casualsuit06")
+FEMALE_CASUAL = ("female_casualsuit01", "female_casualsuit02", "female_sportsuit01")
+
+#: The role table (ranges are MakeHuman slider values in [0, 1], ages in years). Clothing styles
+#: are MakeHuman outfits (``crowdgen.body.outfits``) or helper styles (``crowdgen.body.clothing``).
 ROLES: dict[str, RoleSpec] = {
     "man": RoleSpec(MALE, (22, 55), (0.40, 0.65), (0.40, 0.65), (0.40, 0.62), (0.50, 0.80),
-                    ("casual", "tshirt", "suit"), ("casual",)),
+                    MALE_CASUAL, FEMALE_CASUAL),
     "woman": RoleSpec(FEMALE, (22, 55), (0.30, 0.55), (0.35, 0.60), (0.44, 0.60), (0.50, 0.80),
-                      ("casual",), ("skirt", "casual", "tshirt")),
+                      MALE_CASUAL, FEMALE_CASUAL + ("female_elegantsuit01",)),
     "boy": RoleSpec(MALE, (7, 13), (0.40, 0.55), (0.35, 0.60), (0.42, 0.62), (0.45, 0.70),
-                    ("tshirt", "shorts"), ("tshirt",)),
+                    ("male_casualsuit02", "male_casualsuit04", "male_casualsuit06"), ("female_casualsuit01",)),
     "girl": RoleSpec(FEMALE, (7, 13), (0.35, 0.50), (0.35, 0.60), (0.42, 0.62), (0.45, 0.70),
-                     ("tshirt",), ("skirt", "tshirt", "shorts")),
+                     ("male_casualsuit02",), ("female_casualsuit01", "female_casualsuit02")),
     "old man": RoleSpec(MALE, (65, 85), (0.30, 0.45), (0.45, 0.70), (0.36, 0.54), (0.40, 0.60),
-                        ("casual", "suit"), ("casual",), (("top", "trousers"),)),
+                        ("male_casualsuit03", "male_casualsuit05", "male_elegantsuit01"), ("female_elegantsuit01",)),
     "old woman": RoleSpec(FEMALE, (65, 85), (0.25, 0.40), (0.45, 0.75), (0.38, 0.52), (0.40, 0.60),
-                          ("casual",), ("long-skirt", "casual")),
+                          ("male_casualsuit03",), ("female_elegantsuit01", "female_casualsuit01")),
     "boss": RoleSpec(ANY, (40, 60), (0.45, 0.60), (0.50, 0.70), (0.50, 0.62), (0.60, 0.85),
-                     ("suit",), ("suit", "skirt"), (("skirt", "suit"), ("top", "suit"))),
+                     ("male_elegantsuit01",), ("female_elegantsuit01",)),
     "guard": RoleSpec(ANY, (25, 45), (0.65, 0.90), (0.50, 0.70), (0.55, 0.68), (0.55, 0.80),
-                      ("uniform",), ("uniform",)),
+                      ("male_worksuit01",), ("male_worksuit01",)),
     "enemy": RoleSpec(ANY, (25, 50), (0.60, 0.85), (0.45, 0.70), (0.50, 0.65), (0.50, 0.75),
-                      ("casual", "tshirt"), ("casual",), (("top", "dark"), ("trousers", "dark"))),
+                      ("male_casualsuit02", "male_casualsuit04", "male_casualsuit05"), ("female_sportsuit01",),
+                      outfit_palette="dark"),
     "passer-by": RoleSpec(ANY, (18, 70), (0.30, 0.70), (0.30, 0.75), (0.38, 0.60), (0.30, 0.70),
-                          ("casual", "tshirt", "shorts"), ("casual", "tshirt", "skirt")),
+                          MALE_CASUAL, FEMALE_CASUAL),
 }
 #: Other words for the roles (matched as whole words, longest first).
 ALIASES = {
@@ -101,9 +108,11 @@ class BodyPreset:
         return replace(base or Macro(), gender=self.gender, age=self.age, muscle=self.muscle, weight=self.weight)
 
 
-def body_preset(role: str, seed: int, *, gender: float | None = None, pose: str | None = None) -> BodyPreset:
+def body_preset(role: str, seed: int, *, gender: float | None = None, pose: str | None = None,
+                outfit: str | None = None) -> BodyPreset:
     """One seeded draw of a role (a role word or alias). ``gender`` is kept for roles
-    without a fixed gender; without it those roles draw one."""
+    without a fixed gender; without it those roles draw one. ``outfit`` (an outfit or helper
+    style name) replaces the role's choice; its colours are still drawn from the seed."""
     key = ALIASES.get(role.lower().strip(), role.lower().strip())
     if key not in ROLES:
         raise unknown_name("role", role, list(ROLES) + list(ALIASES))
@@ -114,7 +123,8 @@ def body_preset(role: str, seed: int, *, gender: float | None = None, pose: str 
     draws = dict(age=years_to_age(u(spec.age_years)), muscle=u(spec.muscle), weight=u(spec.weight),
                  height=u(spec.height), proportions=u(spec.proportions))
     styles = spec.styles_male if g >= 0.5 else spec.styles_female
-    clothing: Clothing = make_clothing(styles[int(rng.integers(len(styles)))], rng, dict(spec.palettes))
+    style = styles[int(rng.integers(len(styles)))]
+    clothing: Clothing = make_clothing(outfit or style, rng, dict(spec.palettes), spec.outfit_palette)
     params = BodyParams(height=draws["height"], proportions=draws["proportions"], muscle=draws["muscle"],
                         weight=draws["weight"], clothing=clothing, pose=pose or spec.pose)
     return BodyPreset(key, g, draws["age"], draws["muscle"], draws["weight"], params)

@@ -440,7 +440,7 @@ def _assemble(staging: Path, built, specs: dict, results: dict, reports, model, 
         spec, res = specs[j.name], results[j.name]
         t_body = time.perf_counter()
         body = character_body(j.role, j.seed, spec.face.macro, res.vertices, res.texture, face_model=model,
-                              model=body_model, appearance=appearance_for(spec.face))
+                              model=body_model, appearance=appearance_for(spec.face), outfit=j.outfit)
         if res.expression:
             body = body.with_expression(res.expression, channel_deltas(model, res.expression, spec.face.macro))
         body_seconds += time.perf_counter() - t_body

@@ -38,6 +38,7 @@ class CharacterJob:
     locked: tuple[tuple[str, float], ...] = ()  # (attribute, β) pairs, sorted
     strength: str | float = "clear"  # the target level (crowdgen.impression.strength)
     expression: str = "resting"  # "resting" or "none"
+    outfit: str | None = None  # None: the body role's choice
     position: tuple[float, float, float] = (0.0, 0.0, 0.0)
     yaw: float = 0.0
     spawn: str | None = None  # spawn point name, None when placed in a region
@@ -97,8 +98,8 @@ def expand(recipe: Recipe, template=None) -> list[CharacterJob]:
                 impressions=dict(g.impressions), lam=recipe.lam if g.lam is None else g.lam,
                 max_iterations=recipe.max_iterations if g.max_iterations is None else g.max_iterations,
                 face_file=g.face, locked=g.locked, strength="clear" if g.strength is None else g.strength,
-                expression=g.expression or "resting", position=tuple(float(v) for v in position), yaw=float(yaw),
-                spawn=spawn))
+                expression=g.expression or "resting", outfit=g.outfit,
+                position=tuple(float(v) for v in position), yaw=float(yaw), spawn=spawn))
     return jobs
 
 

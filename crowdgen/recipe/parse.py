@@ -21,6 +21,7 @@ import tomllib
 from dataclasses import replace
 from pathlib import Path
 
+from crowdgen.body import clothing as clothing_mod
 from crowdgen.errors import CrowdgenError, UnknownNameError, closest_names
 from crowdgen.face import load_face_model
 from crowdgen.face.catalogue import BETA_RANGE
@@ -44,8 +45,8 @@ FILLERS = {"looking", "of"}
 _PHRASE_CHARS = re.compile(r"[A-Za-z0-9 \t,;:'\-.]*")
 _TOKEN = re.compile(r"[A-Za-z0-9.'\-]+")
 TOP_KEYS = ("name", "scene", "phrase", "lambda", "seed", "max_iterations", "variety", "group")
-GROUP_KEYS = ("name", "count", "role", "impressions", "strength", "expression", "lambda", "max_iterations",
-              "face", "locked", "spawn", "region", "spacing", "facing")
+GROUP_KEYS = ("name", "count", "role", "impressions", "strength", "expression", "outfit", "lambda",
+              "max_iterations", "face", "locked", "spawn", "region", "spacing", "facing")
 #: A phrase whose impression words all carry one kind of modifier asks for this strength.
 MODIFIER_STRENGTH = {1.5: "strong", 0.5: "subtle"}
 
@@ -399,6 +400,12 @@ def _group(loc: Locator, g: dict, k: int, base: Path | None, allow_outside: bool
     if expression is not None and expression not in EXPRESSION_MODES:
         raise loc.error(f"must be one of {', '.join(repr(m) for m in EXPRESSION_MODES)}, got {expression!r}",
                         "expression", k)
+    outfit = g.get("outfit")
+    if outfit is not None and (not isinstance(outfit, str) or outfit not in clothing_mod.STYLE_NAMES):
+        near = closest_names(str(outfit), clothing_mod.STYLE_NAMES)
+        raise loc.error(f"unknown outfit {outfit!r}", "outfit", k,
+                        hint=(f"did you mean {near[0]!r}? " if near else "")
+                        + f"outfits: {', '.join(clothing_mod.STYLE_NAMES)}")
     spawn = g.get("spawn", [])
     spawn = [spawn] if isinstance(spawn, str) else spawn
     if not isinstance(spawn, list) or not all(isinstance(s, str) for s in spawn):
@@ -421,7 +428,8 @@ def _group(loc: Locator, g: dict, k: int, base: Path | None, allow_outside: bool
     spacing = _number(loc, g.get("spacing", 0.8), "spacing", k, 0.1, 20.0)
     facing = _number(loc, g["facing"], "facing", k, -360.0, 360.0) if "facing" in g else None
     return Group(name=name, count=count, role=role, impressions=impressions, lam=lam, max_iterations=iters,
-                 face=face, locked=locked, strength=strength, expression=expression, placement=Placement(tuple(spawn), region, spacing, facing),
+                 face=face, locked=locked, strength=strength, expression=expression, outfit=outfit,
+                 placement=Placement(tuple(spawn), region, spacing, facing),
                  line=loc.groups[k] if k < len(loc.groups) else None)
 
 
@@ -513,6 +521,8 @@ def _group_data(loc: Locator, g, k: int) -> dict:
         data["strength"] = g.strength
     if g.expression is not None:
         data["expression"] = g.expression
+    if g.outfit is not None:
+        data["outfit"] = g.outfit
     if g.face is not None:
         data["face"] = os.fspath(g.face) if isinstance(g.face, os.PathLike) else g.face
     try:

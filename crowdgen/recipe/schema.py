@@ -77,6 +77,7 @@ class Group:
     locked: tuple[tuple[str, float], ...] = ()  # (attribute, β) set and kept fixed by the optimizer
     strength: str | float | None = None  # subtle, clear, strong, SDs or "p90"; None → clear
     expression: str | None = None  # "resting" or "none"; None → resting
+    outfit: str | None = None  # a MakeHuman outfit or helper style (crowdgen.body.clothing); None → the role's
     placement: Placement = field(default_factory=Placement)
     line: int | None = None  # where the group was written (for messages)
 
