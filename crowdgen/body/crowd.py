@@ -83,6 +83,8 @@ def body_custom_data(body) -> dict:
             "pose": body.params.pose, "heightM": round(float(body.metrics["height_m"]), 4)}
     if "hair" in body.metrics:
         data["hair"] = body.metrics["hair"]
+    if "pushed_back_m" in body.metrics:  # seated: how far it slid back from its spot, what still touches
+        data.update(pushedBackM=body.metrics["pushed_back_m"], penetrationM=body.metrics["penetration_m"])
     return data
 
 

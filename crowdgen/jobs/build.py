@@ -34,6 +34,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
+import numpy as np
+
 import crowdgen
 from crowdgen.body import load_body_model
 from crowdgen.body.crowd import body_custom_data, character_body, standing_point
@@ -52,6 +54,7 @@ from crowdgen.face.sampling import seed_from
 from crowdgen.fileio import prim_name
 from crowdgen.jobs.cache import ResultCache
 from crowdgen.jobs.runner import RunReport, check_n_jobs, run_jobs
+from crowdgen.jobs.seating import Seating, seat_character
 from crowdgen.jobs.spec import CharacterResult, JobSpec, job_key, model_versions, synthesis_job
 from crowdgen.jobs.variety import too_close
 from crowdgen.recipe.expand import CharacterJob, expand, input_face
@@ -154,7 +157,8 @@ def build_key(jobs, specs: dict, template, recipe, options: "BuildOptions", job_
     payload = {
         "format": 1,
         "jobs": [[j.name, job_key(specs[j.name], job_fn)] for j in jobs],
-        "layout": [[j.name, j.prim_name, j.group, j.index, j.role, list(j.position), j.yaw, j.spawn] for j in jobs],
+        "layout": [[j.name, j.prim_name, j.group, j.index, j.role, list(j.position), j.yaw, j.spawn, j.pose, j.outfit]
+                   for j in jobs],
         "template": dataclasses.asdict(dataclasses.replace(template, path=None)),
         "recipe": {"name": recipe.name, "variety": recipe.variety},
         "options": {"fmt": options.fmt, "usd_mode": options.usd_mode, "glb": options.glb, "report": options.report,
@@ -282,8 +286,10 @@ def _build_into(folder: OutputDir, recipe, template, jobs, o: BuildOptions, t0: 
     body_seconds = time.perf_counter() - body_seconds
     staging = _new_staging(out)
     try:
-        characters, entries, seconds = _assemble(staging, built, specs, results, reports, model, body_model, template)
+        characters, entries, seconds, chairs = _assemble(staging, built, specs, results, reports, model, body_model,
+                                                         template)
         body_seconds += seconds
+        template = dataclasses.replace(template, boxes=template.boxes + chairs)  # the seated characters' chairs
         stage_info = {"recipe": recipe.name, "scene": template.name, "mode": o.usd_mode}
         written = write_scene_usd(characters, staging, template=template, fmt=o.fmt, mode=o.usd_mode, model=model,
                                   custom_data=stage_info)
@@ -386,6 +392,7 @@ class BuiltCharacter:
     result: CharacterResult
     body: object  # crowdgen.body.Body
     cached: bool = False
+    seating: Seating | None = None  # a seated character's chair and where it ended up
 
     @property
     def strength(self) -> str:
@@ -426,26 +433,42 @@ class BuiltCharacter:
                 "gradable": res.theta_input is not None, "strength": self.strength}
 
     def stage_character(self, template) -> StageCharacter:
-        return StageCharacter(self.job.prim_name, list(self.body.parts), standing_point(template, self.job.position),
+        position = self.seating.position if self.seating is not None else standing_point(template, self.job.position)
+        return StageCharacter(self.job.prim_name, list(self.body.parts), position,
                               self.job.yaw, self.custom_data(), self.result.theta, body=self.body)
 
 
+def _seat(job: CharacterJob, body, template) -> Seating | None:
+    """A seated character's chair, slid back from the furniture until clear (``crowdgen.jobs.seating``)."""
+    if body.params.pose != "sit":
+        return None
+    points = np.concatenate([p.positions for p in body.posed_parts()])
+    return seat_character(job.prim_name, points, body.metrics["seat_height_m"], standing_point(template, job.position),
+                          job.yaw, template.boxes)
+
+
 def _assemble(staging: Path, built, specs: dict, results: dict, reports, model, body_model, template):
-    """Each finished character: its body, its record (``characters/<name>.json`` in ``staging``), its
-    stage character and the report's entry. Returns ``(characters, entries, seconds spent on bodies)``."""
-    characters, entries = [], []
+    """Each finished character: its body (seated on its chair where its spot is for sitting), its record
+    (``characters/<name>.json`` in ``staging``), its stage character and the report's entry. Returns
+    ``(characters, entries, seconds spent on bodies, the chairs' boxes)``."""
+    characters, entries, chairs = [], [], []
     body_seconds = 0.0
     (staging / "characters").mkdir()
     for j in built:
         spec, res = specs[j.name], results[j.name]
         t_body = time.perf_counter()
         body = character_body(j.role, j.seed, spec.face.macro, res.vertices, res.texture, face_model=model,
-                              model=body_model, appearance=appearance_for(spec.face), outfit=j.outfit)
+                              model=body_model, appearance=appearance_for(spec.face), outfit=j.outfit, pose=j.pose)
         if res.expression:
             body = body.with_expression(res.expression, channel_deltas(model, res.expression, spec.face.macro))
+        seating = _seat(j, body, template)
+        if seating is not None:
+            body.metrics.update(pushed_back_m=seating.pushed_m, penetration_m=seating.penetration_m)
+            chairs.extend(seating.chair)
         body_seconds += time.perf_counter() - t_body
-        character = BuiltCharacter(j, spec, res, body, cached=any(j.name in r.cached for r in reports))
+        character = BuiltCharacter(j, spec, res, body, cached=any(j.name in r.cached for r in reports),
+                                   seating=seating)
         (staging / "characters" / f"{j.prim_name}.json").write_text(json.dumps(character.record(), indent=1) + "\n")
         characters.append(character.stage_character(template))
         entries.append(character.report_entry())
-    return characters, entries, body_seconds
+    return characters, entries, body_seconds, tuple(chairs)

@@ -42,6 +42,7 @@ class CharacterJob:
     position: tuple[float, float, float] = (0.0, 0.0, 0.0)
     yaw: float = 0.0
     spawn: str | None = None  # spawn point name, None when placed in a region
+    pose: str = "idle"  # the body's pose: what its spawn point is for ("sit" at a desk), else standing
 
     @property
     def prim_name(self) -> str:
@@ -99,7 +100,8 @@ def expand(recipe: Recipe, template=None) -> list[CharacterJob]:
                 max_iterations=recipe.max_iterations if g.max_iterations is None else g.max_iterations,
                 face_file=g.face, locked=g.locked, strength="clear" if g.strength is None else g.strength,
                 expression=g.expression or "resting", outfit=g.outfit,
-                position=tuple(float(v) for v in position), yaw=float(yaw), spawn=spawn))
+                position=tuple(float(v) for v in position), yaw=float(yaw), spawn=spawn,
+                pose=template.spawn(spawn).pose if spawn is not None and template is not None else "idle"))
     return jobs
 
 

@@ -2,7 +2,8 @@
 
 A template is data: ``[[box]]`` tables (name, center, size in metres, colour in
 sRGB, yaw in degrees) and ``[[spawn]]`` tables (name, position on the floor,
-facing = yaw in degrees, 0 faces +Z where the stage camera stands), plus an
+facing = yaw in degrees, 0 faces +Z where the stage camera stands, and what the spot is
+for: ``activity = "stand"`` (the default) or ``"sit"``, at a desk), plus an
 optional ``[region]`` (x/z rectangle) for characters without a spawn point.
 Templates are found by name in the project's ``scenes/`` folder, or by path.
 """
@@ -32,11 +33,20 @@ class Box:
     yaw: float = 0.0
 
 
+#: What a spawn point is for, and the body pose a character placed there takes.
+ACTIVITY_POSES = {"stand": "idle", "sit": "sit"}
+
+
 @dataclass(frozen=True)
 class Spawn:
     name: str
     position: tuple[float, float, float]
     facing: float = 0.0
+    activity: str = "stand"  # one of ACTIVITY_POSES: a desk's spawn point is for sitting
+
+    @property
+    def pose(self) -> str:
+        return ACTIVITY_POSES[self.activity]
 
 
 @dataclass(frozen=True)
@@ -114,8 +124,11 @@ def parse_scene(data: dict, name: str, where: str, path: Path | None = None) -> 
         w = f"{where} spawn[{i}]"
         if not isinstance(s, dict):
             raise CrowdgenError("each [[spawn]] must be a table", where=w)
+        activity = s.get("activity", "stand")
+        if activity not in ACTIVITY_POSES:
+            raise unknown_name("spawn activity", str(activity), ACTIVITY_POSES, where=f"{w}.activity")
         spawns.append(Spawn(_name(s.get("name"), "spawn name", w), _vec(s.get("position"), 3, "position", w),
-                            float(_vec([s.get("facing", 0.0)], 1, "facing", w)[0])))
+                            float(_vec([s.get("facing", 0.0)], 1, "facing", w)[0]), activity))
     if len(boxes) > MAX_BOXES or len(spawns) > MAX_SPAWNS:
         raise CrowdgenError(f"a scene holds at most {MAX_BOXES} boxes and {MAX_SPAWNS} spawn points", where=where)
     for kind, items in (("box", boxes), ("spawn point", spawns)):
