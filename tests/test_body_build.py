@@ -306,8 +306,9 @@ def test_gltf_skins_validate(builds):
     from crowdgen.export import validate_glb
 
     for path in (builds[0] / "scene.glb", builds[0] / "glb" / f"{NAMES[2]}.glb"):
-        report = validate_glb(path)
-        assert report["numErrors"] == 0 and report["numWarnings"] == 0, report["messages"][:5]
+        report = validate_glb(path)  # skinned parts nest under their character's node: the validator's one note
+        assert report["numErrors"] == 0, report["messages"][:5]
+        assert {m["code"] for m in report["messages"]} <= {"NODE_SKINNED_MESH_NON_ROOT"}, report["messages"][:5]
 
 
 def test_bodies_follow_role_and_floor():

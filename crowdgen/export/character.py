@@ -11,6 +11,9 @@ import numpy as np
 from crowdgen.body.model import posed_bounds
 from crowdgen.mesh.part import MeshPart
 
+#: Name of the metadata dictionary: USD customData ``crowdgen`` on the character prim, glTF
+#: ``extras.crowdgen`` on the character's node.
+METADATA_KEY = "crowdgen"
 #: A head-only character Xform sits this far above its spawn point: the hm08 head is
 #: modelled at 0.58–0.85 m above the origin, the body's feet about 0.86 m below it.
 #: (A character with a body stands on its spawn point: its soles are at y = 0.)
@@ -74,3 +77,30 @@ def look_at(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
     m = np.eye(4)
     m[:3, 0], m[:3, 1], m[:3, 2], m[:3, 3] = right, up, back, eye
     return m
+
+
+def character_metadata(data: dict | None) -> dict:
+    """The ``crowdgen`` metadata dictionary of a character (or stage) as plain values: the one
+    form both formats store (USD customData ``crowdgen``, glTF ``extras.crowdgen``), so they hold
+    the same keys and values. Keys given as ``"crowdgen:seed"`` or ``"seed"`` both become ``seed``;
+    dictionaries are sorted by key (equal input gives equal bytes)."""
+    if not data:
+        return {}
+    return plain_value({(k[len(METADATA_KEY) + 1:] if k.startswith(METADATA_KEY + ":") else k): v
+                        for k, v in data.items()})
+
+
+def plain_value(value):
+    """``value`` as plain Python: dicts (str keys, sorted), lists, bool, int, float (a NaN or
+    infinity as its string, which JSON cannot hold), anything else as its string."""
+    if isinstance(value, dict):
+        return {str(k): plain_value(value[k]) for k in sorted(value, key=str)}
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    if isinstance(value, (int, np.integer)):
+        return int(value)
+    if isinstance(value, (float, np.floating)):
+        return float(value) if math.isfinite(value) else str(float(value))
+    if isinstance(value, (list, tuple, np.ndarray)):
+        return [plain_value(v) for v in value]
+    return str(value)

@@ -11,8 +11,8 @@ from PIL import Image
 from trimesh.visual.material import PBRMaterial
 from trimesh.visual.texture import TextureVisuals
 
-from crowdgen.export.character import box_matrix, box_mesh
-from crowdgen.export.gltf_skin import GltfBuilder, body_gltf
+from crowdgen.export.character import METADATA_KEY, box_matrix, box_mesh, character_metadata
+from crowdgen.export.gltf_skin import GltfBuilder
 from crowdgen.export.gltf_skin import glb_bytes as pack
 from crowdgen.fileio import write_atomic
 from crowdgen.mesh.part import ROUGHNESS, MeshPart, part_name, srgb_to_linear
@@ -100,27 +100,46 @@ def box_part(size) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return uniq[:, :3], uniq[:, 3:], inverse.reshape(-1, 3)
 
 
+def character_extras(ch) -> dict | None:
+    """The glTF ``extras`` of a character's node: ``{"crowdgen": metadata}``, the same dictionary
+    as the USD customData of its prim (:func:`~crowdgen.export.character.character_metadata` of
+    ``ch.custom_data``), or None when it has none."""
+    metadata = character_metadata(ch.custom_data)
+    return {METADATA_KEY: metadata} if metadata else None
+
+
+def add_character(builder: GltfBuilder, ch, transform: np.ndarray | None = None) -> int:
+    """A stage character in ``builder``: a node named ``ch.name`` (placed by ``transform``; its
+    extras the character's metadata) holding its root joint and skinned part nodes, or its head
+    parts. Returns the node's index."""
+    node = builder.add_node(ch.name, transform, character_extras(ch))
+    if ch.body is not None:
+        builder.add_body(ch.body, ch.name, parent=node)
+    else:
+        for part in ch.parts:
+            builder.add_mesh(part_name(part, ch.name), part.positions, part.normals, part.triangles,
+                             part.base_colour, uv=part.uv, texture=part.texture, parent=node)
+    return node
+
+
 def character_glb_bytes(ch) -> bytes:
-    """``glb/<name>.glb`` of a stage character: its skinned body (or its head parts)."""
-    if ch.body is None:
-        return glb_bytes(ch.parts, ch.name)
-    return pack(*body_gltf(ch.body, ch.name))
+    """``glb/<name>.glb`` of a stage character: one root node ``<name>`` (at the origin, its extras
+    the character's metadata) with its skinned body (or its head parts) under it."""
+    builder = GltfBuilder()
+    add_character(builder, ch)
+    return pack(*builder.document(ch.name, generator="crowdgen"))
 
 
 def scene_glb_bytes(characters, template=None) -> bytes:
     """``scene.glb``: the template's boxes (flat-shaded, one PBR colour each) and every
-    character at its place (the stage's transforms), bodies with their skins."""
+    character at its place (the stage's transforms) as a node ``<name>`` holding its parts and
+    skeleton, its extras the character's metadata; identical textures stored once."""
     builder = GltfBuilder()
     for box in getattr(template, "boxes", ()):
         positions, normals, tris = box_part(box.size)
         builder.add_mesh(box.name, positions, normals, tris, box.colour, box_matrix(box.center, box.yaw))
     for ch in characters:
-        if ch.body is not None:
-            builder.add_body(ch.body, ch.name, ch.matrix)
-        else:
-            for part in ch.parts:
-                builder.add_mesh(part_name(part, ch.name), part.positions, part.normals, part.triangles,
-                                 part.base_colour, ch.matrix, part.uv, part.texture)
+        add_character(builder, ch, ch.matrix)
     return pack(*builder.document(getattr(template, "name", None) or "scene", generator="crowdgen"))
 
 

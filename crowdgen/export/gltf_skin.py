@@ -1,16 +1,17 @@
 """A rigged body as binary glTF 2.0 (.glb) with a skin, written directly with numpy.
 
 Layout: one node per joint (TRS of the body's pose; the skin's
-``inverseBindMatrices`` hold the rest pose), one root-level node per part
-(``{prefix}_{part}``) with its mesh and the skin ``{prefix}_rig``; in a scene
-(:class:`GltfBuilder` with several bodies) a node ``{prefix}`` above each root
-joint places the character. Each primitive has
+``inverseBindMatrices`` hold the rest pose), one node per part (``{prefix}_{part}``)
+with its mesh and the skin ``{prefix}_rig``, at the scene root or, for a crowd
+character (:class:`GltfBuilder` with a ``parent``), under the character's node,
+which places it and carries its metadata. Each primitive has
 POSITION, NORMAL, JOINTS_0 (unsigned byte/short), WEIGHTS_0 (float, rows sum
 to 1) and, for textured parts, TEXCOORD_0 and an embedded PNG (sampled clamped to
 the edge, or repeating where the UVs run outside [0, 1]: the hair).
 """
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import struct
@@ -84,9 +85,11 @@ class GltfBuilder:
     """A glTF document assembled from skinned bodies and plain meshes (one binary buffer).
 
     A body adds one node per joint (pose TRS; the skin's ``inverseBindMatrices`` hold the
-    rest pose) and one root-level node per part with its mesh and the skin (skinned mesh
-    nodes stay at the root: glTF ignores their parents' transforms). A placement
-    ``transform`` becomes a node ``{prefix}`` above the body's root joint.
+    rest pose) and one node per part with its mesh and the skin. Nodes go at the scene root,
+    or under ``parent`` (a node of :meth:`add_node`: a character's node, whose transform moves
+    the skinned parts through their root joint; glTF ignores a skinned mesh node's own and its
+    parents' transforms). Byte-identical images are stored once and shared by every material
+    that shows them.
     """
 
     def __init__(self):
@@ -99,6 +102,27 @@ class GltfBuilder:
         self.images: list[dict] = []
         self.samplers: list[dict] = []
         self.skins: list[dict] = []
+        self._image_of: dict[str, int] = {}  # SHA-256 of the PNG bytes → image index
+
+    def _attach(self, index: int, parent: int | None) -> None:
+        """Node ``index`` at the scene root (``parent`` None) or as the last child of ``parent``."""
+        if parent is None:
+            self.scene_nodes.append(index)
+        else:
+            self.nodes[parent].setdefault("children", []).append(index)
+
+    def add_node(self, name: str, transform: np.ndarray | None = None, extras: dict | None = None,
+                 parent: int | None = None) -> int:
+        """A named node (``transform``: a rigid 4×4, column vectors; ``extras``: its glTF extras)
+        with no mesh, to hold other nodes; returns its index."""
+        node = {"name": name}
+        if transform is not None:
+            node.update(_trs(transform))
+        if extras:
+            node["extras"] = extras
+        self.nodes.append(node)
+        self._attach(len(self.nodes) - 1, parent)
+        return len(self.nodes) - 1
 
     def _sampler(self, repeat: bool) -> int:
         """The sampler index (linear, mipmapped) clamping to the edge or repeating, added on first use."""
@@ -108,14 +132,26 @@ class GltfBuilder:
             self.samplers.append(sampler)
         return self.samplers.index(sampler)
 
+    def _texture(self, image: np.ndarray, name: str, repeat: bool) -> int:
+        """The texture index of ``image`` read through the clamping or repeating sampler. Its PNG
+        is stored once per content (the image named after the first material using it), and a
+        texture once per image and sampler."""
+        data = png_bytes(image)
+        digest = hashlib.sha256(data).hexdigest()
+        if digest not in self._image_of:
+            self.images.append({"bufferView": self.buf.view(data), "mimeType": "image/png", "name": name})
+            self._image_of[digest] = len(self.images) - 1
+        texture = {"sampler": self._sampler(repeat), "source": self._image_of[digest]}
+        if texture not in self.textures:
+            self.textures.append(texture)
+        return self.textures.index(texture)
+
     def _material(self, name: str, colour, texture: np.ndarray | None = None, repeat: bool = False) -> int:
         material = {"name": name, "pbrMetallicRoughness": {
             "baseColorFactor": np.append(srgb_to_linear(colour), 1.0).tolist(),
             "metallicFactor": 0.0, "roughnessFactor": ROUGHNESS}}
         if texture is not None:
-            self.images.append({"bufferView": self.buf.view(png_bytes(texture)), "mimeType": "image/png", "name": name})
-            self.textures.append({"sampler": self._sampler(repeat), "source": len(self.images) - 1})
-            material["pbrMetallicRoughness"]["baseColorTexture"] = {"index": len(self.textures) - 1}
+            material["pbrMetallicRoughness"]["baseColorTexture"] = {"index": self._texture(texture, name, repeat)}
         self.materials.append(material)
         return len(self.materials) - 1
 
@@ -143,8 +179,8 @@ class GltfBuilder:
                                                               bounds=True)} for t in targets]
         return primitive
 
-    def add_body(self, body, name_prefix: str | None = None, transform: np.ndarray | None = None) -> None:
-        """A skinned body; ``transform`` (4×4, column vectors) places it."""
+    def add_body(self, body, name_prefix: str | None = None, parent: int | None = None) -> None:
+        """A skinned body: its joint tree and part nodes at the scene root or under ``parent``."""
         skin = body.gltf_skin()
         n_joints = len(skin["joints"])
         base = len(self.nodes)
@@ -158,11 +194,8 @@ class GltfBuilder:
                 node["children"] = children[j]
             self.nodes.append(node)
         roots = children[-1]
-        if transform is not None:
-            self.nodes.append({"name": name_prefix or "body", "children": roots, **_trs(transform)})
-            self.scene_nodes.append(len(self.nodes) - 1)
-        else:
-            self.scene_nodes += roots
+        for root in roots:
+            self._attach(root, parent)
         ibm = np.swapaxes(skin["inverse_bind"], 1, 2).reshape(n_joints, 16).astype(np.float32)  # column-major
         self.skins.append({"name": f"{name_prefix or 'body'}_rig", "joints": list(range(base, base + n_joints)),
                            "skeleton": roots[0], "inverseBindMatrices": self.buf.accessor(ibm, _FLOAT)})
@@ -180,13 +213,15 @@ class GltfBuilder:
                 mesh["extras"] = {"targetNames": [n for n, _ in body.expression]}
             self.meshes.append(mesh)
             self.nodes.append({"name": name, "mesh": len(self.meshes) - 1, "skin": len(self.skins) - 1})
-            self.scene_nodes.append(len(self.nodes) - 1)
+            self._attach(len(self.nodes) - 1, parent)
 
     def add_mesh(self, name: str, positions, normals, triangles, colour, transform: np.ndarray | None = None,
                  uv: np.ndarray | None = None, texture: np.ndarray | None = None,
-                 targets: np.ndarray | None = None, target_names=(), target_weights=()) -> None:
+                 targets: np.ndarray | None = None, target_names=(), target_weights=(),
+                 parent: int | None = None) -> None:
         """A plain (unskinned) mesh with one colour, or a texture read through ``uv``; ``targets``
-        (T, k, 3) are named morph targets (``target_names``) at ``target_weights``."""
+        (T, k, 3) are named morph targets (``target_names``) at ``target_weights``; the node goes
+        at the scene root or under ``parent``."""
         wraps = texture is not None and uv is not None and len(uv) > 0 and bool(
             np.min(uv) < -1e-6 or np.max(uv) > 1.0 + 1e-6)  # hair strands repeat around the head
         primitive = self._primitive(positions, normals, triangles, self._material(name, colour, texture, wraps),
@@ -200,7 +235,7 @@ class GltfBuilder:
         if transform is not None:
             node.update(_trs(transform))
         self.nodes.append(node)
-        self.scene_nodes.append(len(self.nodes) - 1)
+        self._attach(len(self.nodes) - 1, parent)
 
     def document(self, scene_name: str = "scene", generator: str = "crowdgen.body") -> tuple[dict, bytes]:
         doc = {"asset": {"version": "2.0", "generator": generator}, "scene": 0,

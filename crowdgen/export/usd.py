@@ -36,7 +36,7 @@ from crowdgen.mesh.part import MeshPart, srgb_to_linear
 
 #: Keys of the ``crowdgen`` customData dictionary on a character prim (stable).
 CUSTOM_DATA_KEYS = ("impressions", "seed", "scores", "identityDistance", "lambda", "theta",
-                    "group", "role", "iterations", "body")
+                    "group", "role", "iterations", "body", "reached", "strength", "levels", "expression")
 HEAD_ASSET_STEM = "head"
 BODY_ASSET_STEM = "body"
 #: Parts whose looks a crowd shares (one look per distinct texture: the eyes of one iris colour);
@@ -130,7 +130,7 @@ def _shared_looks(characters: Sequence[StageCharacter]):
                 stem = f"shared_{part.name}" + (f"_{n + 1}" if n else "")
                 rel = None
                 if part.texture is not None:
-                    rel = f"{TEXTURE_DIR}/{stem}.png"
+                    rel = f"./{TEXTURE_DIR}/{stem}.png"  # relative to the stage, as every texture
                     files[rel] = png_bytes(part.texture)
                 seen[key] = stem
                 looks[stem] = (part.name, rel, part.base_colour)

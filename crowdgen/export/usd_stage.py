@@ -17,6 +17,7 @@ import numpy as np
 from pxr import Gf, Kind, Sdf, Usd, UsdGeom, UsdShade, UsdSkel, UsdUtils, Vt
 
 from crowdgen.errors import CrowdgenError, unknown_name
+from crowdgen.export.character import METADATA_KEY, character_metadata
 from crowdgen.fileio import png_bytes
 from crowdgen.mesh.part import ROUGHNESS, MeshPart, srgb_to_linear, texture_wraps
 
@@ -116,25 +117,10 @@ def bind_material(prim, material) -> None:
 
 def set_custom_data(prim, data: dict | None) -> None:
     """Store ``data`` as the ``crowdgen`` customData dictionary (keys given as
-    ``"crowdgen:seed"`` or ``"seed"`` both land at keypath ``crowdgen:seed``)."""
+    ``"crowdgen:seed"`` or ``"seed"`` both land at keypath ``crowdgen:seed``), in the plain form
+    of :func:`~crowdgen.export.character.character_metadata` that glTF extras hold too."""
     if data:
-        plain = {(k[len("crowdgen:"):] if k.startswith("crowdgen:") else k): v for k, v in data.items()}
-        prim.SetCustomDataByKey("crowdgen", _usd_value(plain))
-
-
-def _usd_value(value):
-    """Plain Python values for customData (numpy scalars → float/int, dicts sorted)."""
-    if isinstance(value, dict):
-        return {str(k): _usd_value(value[k]) for k in sorted(value)}
-    if isinstance(value, (bool, np.bool_)):
-        return bool(value)
-    if isinstance(value, (int, np.integer)):
-        return int(value)
-    if isinstance(value, (float, np.floating)):
-        return float(value)
-    if isinstance(value, (list, tuple)):
-        return [_usd_value(v) for v in value]
-    return str(value)
+        prim.SetCustomDataByKey(METADATA_KEY, character_metadata(data))
 
 
 def texture_files(parts: Sequence[MeshPart], name: str, shared: dict[str, str] | None = None,
