@@ -50,7 +50,8 @@ def bodies(builds, model):
         seed = stage.GetPrimAtPath(f"/World/Characters/{name}").GetCustomDataByKey("crowdgen:body:seed")
         face = Face.from_dict(record["face"])
         body = seeded_body(record["role"], seed, face.macro, head, model.decode_texture(theta), face_model=model,
-                           appearance=appearance_for(face))  # dressed as its renders: hair, painted skin
+                           appearance=appearance_for(face), pose=record["pose"],
+                           outfit=record["outfit"])  # dressed as its renders: hair, painted skin
         out[name] = (record, head, body)
     return out
 
@@ -77,7 +78,7 @@ def test_stage_layout_names_and_custom_data(builds, bodies):
         meshes = sorted(c.GetName() for c in prim.GetChildren() if c.GetTypeName() == "Mesh")
         assert meshes == sorted(f"{name}_{p.name}" for p in body.parts)  # named for Blender's merge
         assert {"skin", "eyes", "teeth"} <= {p.name for p in body.parts} and len(body.parts) >= 5  # clothed
-        # standing on its spawn point, facing its way
+        # on its place (a seated one slid back from its desk), facing its way
         x, y, z = record["position"]
         translate = prim.GetAttribute("xformOp:translate").Get()
         assert tuple(translate) == pytest.approx((x, y, z))

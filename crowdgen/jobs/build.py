@@ -393,6 +393,7 @@ class BuiltCharacter:
     body: object  # crowdgen.body.Body
     cached: bool = False
     seating: Seating | None = None  # a seated character's chair and where it ended up
+    template: object = None  # the scene template it stands in (its floor)
 
     @property
     def strength(self) -> str:
@@ -404,7 +405,8 @@ class BuiltCharacter:
         return {"format": "crowdgen.character/1", "name": job.name, "group": job.group, "index": job.index,
                 "role": job.role, "seed": spec.seed, "impressions": dict(job.impressions), "lambda": job.lam,
                 "max_iterations": spec.max_iterations, "locked": dict(job.locked), "face": spec.face.to_dict(),
-                "position": list(job.position), "yaw": job.yaw, "spawn": job.spawn,
+                "position": list(self.position), "yaw": job.yaw, "spawn": job.spawn, "pose": job.pose,
+                "outfit": job.outfit,
                 "scores_before": result.scores_before, "scores_after": result.scores_after,
                 "identity_distance": result.identity_distance, "iterations": result.iterations,
                 "cost_trace": result.cost_trace, "theta": [float(x) for x in result.theta],
@@ -432,9 +434,14 @@ class BuiltCharacter:
                 "levels": res.outcome.get("levels", {}), "reached": res.reached,
                 "gradable": res.theta_input is not None, "strength": self.strength}
 
-    def stage_character(self, template) -> StageCharacter:
-        position = self.seating.position if self.seating is not None else standing_point(template, self.job.position)
-        return StageCharacter(self.job.prim_name, list(self.body.parts), position,
+    @property
+    def position(self) -> tuple[float, float, float]:
+        """Where the character stands or sits: its spot (on the floor under it), or where its chair
+        slid back to."""
+        return self.seating.position if self.seating is not None else standing_point(self.template, self.job.position)
+
+    def stage_character(self) -> StageCharacter:
+        return StageCharacter(self.job.prim_name, list(self.body.parts), self.position,
                               self.job.yaw, self.custom_data(), self.result.theta, body=self.body)
 
 
@@ -467,8 +474,8 @@ def _assemble(staging: Path, built, specs: dict, results: dict, reports, model, 
             chairs.extend(seating.chair)
         body_seconds += time.perf_counter() - t_body
         character = BuiltCharacter(j, spec, res, body, cached=any(j.name in r.cached for r in reports),
-                                   seating=seating)
+                                   seating=seating, template=template)
         (staging / "characters" / f"{j.prim_name}.json").write_text(json.dumps(character.record(), indent=1) + "\n")
-        characters.append(character.stage_character(template))
+        characters.append(character.stage_character())
         entries.append(character.report_entry())
     return characters, entries, body_seconds, tuple(chairs)
