@@ -16,11 +16,24 @@ def read_glb(data: bytes):
     doc = json.loads(data[20:20 + n_json])
     binary = data[28 + n_json:]
 
+    def read(view_index, component, count):
+        return np.frombuffer(binary, COMPONENT_TYPES[component], count, doc["bufferViews"][view_index]["byteOffset"])
+
     def accessor(i):
+        """The accessor's values, a sparse one expanded (zeros where it stores none)."""
         acc = doc["accessors"][i]
-        view = doc["bufferViews"][acc["bufferView"]]
-        raw = np.frombuffer(binary, COMPONENT_TYPES[acc["componentType"]], acc["count"] * WIDTHS[acc["type"]],
-                            view["byteOffset"])
-        return raw.reshape(acc["count"], -1)
+        width = WIDTHS[acc["type"]]
+        dtype = COMPONENT_TYPES[acc["componentType"]]
+        if "bufferView" in acc:
+            out = read(acc["bufferView"], acc["componentType"], acc["count"] * width).reshape(acc["count"], -1)
+        else:
+            out = np.zeros((acc["count"], width), dtype)
+        if "sparse" in acc:
+            sparse = acc["sparse"]
+            rows = read(sparse["indices"]["bufferView"], sparse["indices"]["componentType"], sparse["count"])
+            values = read(sparse["values"]["bufferView"], acc["componentType"], sparse["count"] * width)
+            out = out.copy()
+            out[rows.astype(np.int64)] = values.reshape(-1, width)
+        return out
 
     return doc, accessor

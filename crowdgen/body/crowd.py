@@ -25,7 +25,9 @@ import numpy as np
 
 from crowdgen.body.model import build_body
 from crowdgen.body.presets import ALIASES, ROLES, body_preset, role_from_text
+from crowdgen.face.expressions import channel_deltas
 from crowdgen.face.macro import Macro
+from crowdgen.face.rig import ARKIT_SHAPES, arkit_deltas
 from crowdgen.face.sampling import seed_from
 
 #: The standing pose of crowd characters (arms relaxed at the sides).
@@ -74,6 +76,16 @@ def seeded_body(role_word: str, seed: int, macro: Macro, head_vertices: np.ndarr
                       appearance=appearance)
     body.metrics.update(role=role, seed=int(seed))
     return body
+
+
+def with_face_rig(body, face_model, macro: Macro, head_vertices: np.ndarray, resting: dict[str, float] | None = None):
+    """The body with its face's blend shapes: the resting expression's channels at their weights
+    (``resting``, channel → weight; ``crowdgen.face.expressions``) and the 52 ARKit shapes of its
+    own face at 0 (``crowdgen.face.rig``), exported as named morph targets / BlendShapes."""
+    resting = dict(resting or {})
+    offsets = np.concatenate([channel_deltas(face_model, resting, macro),
+                              arkit_deltas(face_model, macro, head_vertices)])
+    return body.with_expression({**resting, **dict.fromkeys(ARKIT_SHAPES, 0.0)}, offsets)
 
 
 def body_custom_data(body) -> dict:

@@ -76,6 +76,20 @@ class _Buffer:
         self.accessors.append(acc)
         return len(self.accessors) - 1
 
+    def sparse_vec3(self, array: np.ndarray) -> int:
+        """A FLOAT VEC3 accessor of (n, 3) ``array`` stored sparsely (only its non-zero rows): a morph
+        target moves a few hundred of a body part's thousands of vertices."""
+        array = np.ascontiguousarray(array, dtype=np.float32)
+        rows = np.flatnonzero(np.abs(array).max(axis=1) > 0).astype(np.uint32)
+        acc = {"componentType": _FLOAT, "count": int(len(array)), "type": "VEC3",
+               "min": array.min(axis=0).tolist(), "max": array.max(axis=0).tolist()}
+        if len(rows):
+            acc["sparse"] = {"count": int(len(rows)),
+                             "indices": {"bufferView": self.view(rows.tobytes()), "componentType": _UINT},
+                             "values": {"bufferView": self.view(array[rows].tobytes())}}
+        self.accessors.append(acc)
+        return len(self.accessors) - 1
+
     def bytes(self) -> bytes:
         data = b"".join(self.chunks)
         return data + b"\0" * ((-len(data)) % 4)
@@ -175,8 +189,7 @@ class GltfBuilder:
                      "indices": buf.accessor(indices, _USHORT if indices.dtype == np.uint16 else _UINT,
                                              _ELEMENT_ARRAY_BUFFER)}
         if targets is not None and len(targets):
-            primitive["targets"] = [{"POSITION": buf.accessor(np.asarray(t, np.float32), _FLOAT, _ARRAY_BUFFER,
-                                                              bounds=True)} for t in targets]
+            primitive["targets"] = [{"POSITION": buf.sparse_vec3(t)} for t in targets]
         return primitive
 
     def add_body(self, body, name_prefix: str | None = None, parent: int | None = None) -> None:
@@ -208,7 +221,7 @@ class GltfBuilder:
             primitive = self._primitive(part.positions, part.normals, part.triangles, material,
                                         part.uv if textured else None, joints, weights, targets if moved else None)
             mesh = {"name": name, "primitives": [primitive]}
-            if moved:  # the resting expression: named morph targets at their weights, for an animator to zero
+            if moved:  # the face rig and resting expression: named morph targets at their weights
                 mesh["weights"] = [w for _, w in body.expression]
                 mesh["extras"] = {"targetNames": [n for n, _ in body.expression]}
             self.meshes.append(mesh)

@@ -27,6 +27,7 @@ from crowdgen.body.model import posed_bounds
 from crowdgen.body.skeleton import quaternions
 from crowdgen.errors import CrowdgenError
 from crowdgen.export.usd_stage import define_material, metric_stage
+from crowdgen.face.rig import ARKIT_SHAPES
 from crowdgen.fileio import png_bytes, write_atomic
 from crowdgen.mesh.part import texture_wraps
 
@@ -178,8 +179,9 @@ def _skinned_mesh(stage, path: str, part, joints: np.ndarray, weights: np.ndarra
 
 
 def expression_shape_name(channel: str) -> str:
-    """The BlendShape prim / token name of a resting-expression channel (``expr_brows_down``)."""
-    return "expr_" + channel.replace("-", "_")
+    """The BlendShape prim / token name of a face channel: an ARKit shape keeps its name
+    (``eyeBlinkLeft``), a resting-expression channel becomes ``expr_brows_down``."""
+    return channel if channel in ARKIT_SHAPES else "expr_" + channel.replace("-", "_")
 
 
 def sparse_blend_shapes(stage, mesh, binding, names: list[str], offsets: np.ndarray) -> list[str]:

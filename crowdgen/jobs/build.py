@@ -38,7 +38,7 @@ import numpy as np
 
 import crowdgen
 from crowdgen.body import load_body_model
-from crowdgen.body.crowd import body_custom_data, character_body, standing_point
+from crowdgen.body.crowd import body_custom_data, character_body, standing_point, with_face_rig
 from crowdgen.body.model import default_model_path as body_model_path
 from crowdgen.datacheck import warn_unusable
 from crowdgen.errors import CrowdgenError, unknown_name
@@ -48,7 +48,6 @@ from crowdgen.export.outdir import OutputDir, claim_output_dir, seal_manifest
 from crowdgen.export.usd import write_scene_usd
 from crowdgen.export.usd_stage import MODES, check_format
 from crowdgen.face import load_face_model
-from crowdgen.face.expressions import channel_deltas
 from crowdgen.face.model import appearance_for
 from crowdgen.face.sampling import seed_from
 from crowdgen.fileio import prim_name
@@ -466,8 +465,7 @@ def _assemble(staging: Path, built, specs: dict, results: dict, reports, model, 
         t_body = time.perf_counter()
         body = character_body(j.role, j.seed, spec.face.macro, res.vertices, res.texture, face_model=model,
                               model=body_model, appearance=appearance_for(spec.face), outfit=j.outfit, pose=j.pose)
-        if res.expression:
-            body = body.with_expression(res.expression, channel_deltas(model, res.expression, spec.face.macro))
+        body = with_face_rig(body, model, spec.face.macro, res.vertices, res.expression)
         seating = _seat(j, body, template)
         if seating is not None:
             body.metrics.update(pushed_back_m=seating.pushed_m, penetration_m=seating.penetration_m)
