@@ -233,7 +233,7 @@ def test_every_glb_of_a_build_passes_the_khronos_validator(builds):
     _need(validator_available(), "the Khronos glTF validator (tools/gltf-validator)")
     out = builds["usda"].parent
     files = sorted(out.glob("glb/*.glb")) + [out / "scene.glb"]
-    assert len(files) == len(CHARACTERS) + 1
+    assert len(files) == 3 * len(CHARACTERS) + 1  # each character at LOD0, LOD1 and LOD2
     for glb in files:
         report = validate_glb(glb)
         assert report["numErrors"] == 0, (glb.name, report["messages"][:5])

@@ -75,3 +75,24 @@ def test_decimate_is_deterministic_and_small_meshes_pass_through():
     assert np.linalg.norm(pos[a[2]] - a[0], axis=1).max() < 0.3  # each stands for a LOD0 vertex within an edge
     same = decimate(pos, np.asarray(sphere.faces), 10_000)
     assert np.array_equal(same[1], sphere.faces) and np.array_equal(same[2], np.arange(len(pos)))
+
+
+def test_usd_lod_variant_set(body):
+    from pxr import Usd, UsdGeom
+
+    from crowdgen.export.usd_skel import LOD_VARIANT_SET, write_body_usd
+
+    body, levels = body
+    stage = Usd.Stage.CreateInMemory()
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+    write_body_usd(stage, "/C", body, name="c", lods=tuple(levels[k] for k in sorted(levels)))
+    prim = stage.GetPrimAtPath("/C")
+    variants = prim.GetVariantSets().GetVariantSet(LOD_VARIANT_SET)
+    assert variants.GetVariantNames() == ["LOD0", "LOD1", "LOD2"] and variants.GetVariantSelection() == "LOD0"
+    for level, budget in ((0, None), *LOD_BUDGETS.items()):
+        variants.SetVariantSelection(f"LOD{level}")
+        meshes = [UsdGeom.Mesh(c) for c in prim.GetChildren() if c.GetTypeName() == "Mesh"]
+        suffix = "" if level == 0 else f"_lod{level}"
+        assert meshes and all(m.GetPrim().GetName().endswith(suffix) for m in meshes)
+        triangles = sum(len(m.GetFaceVertexCountsAttr().Get()) for m in meshes)
+        assert triangles <= (budget or 10**9) and (level > 0 or triangles > 40_000)

@@ -31,6 +31,7 @@ class StageCharacter:
     custom_data: dict = field(default_factory=dict)
     theta: np.ndarray | None = None  # needed in blend-shape mode
     body: object | None = None  # a crowdgen.body.Body; then ``parts`` are the body's parts
+    lods: tuple = ()  # the body at levels of detail 1, 2, … (crowdgen.body.lod), same skeleton
 
     @property
     def matrix(self) -> np.ndarray:

@@ -229,4 +229,4 @@ def _author_body(stage, root: str, ch: StageCharacter, textures: dict[str, str],
     (``<name>_skel``, ``<name>_pose``, ``<name>_<part>`` meshes, ``Looks/<name>_<part>_mat``)."""
     UsdGeom.Scope.Define(stage, f"{root}/Looks")
     write_body_usd(stage, root, ch.body, {p: str(m.GetPath()) for p, m in shared_materials.items()}, textures,
-                   name=ch.name, time_samples=True)
+                   name=ch.name, time_samples=True, lods=ch.lods)

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
-from typing import Mapping
+from typing import Mapping, Sequence
 
 import numpy as np
 from pxr import Gf, Sdf, UsdGeom, UsdShade, UsdSkel, Vt
@@ -92,6 +92,10 @@ def write_skeleton(stage, path: str, body, *, skel_name: str = "Skel", anim_name
     return skel
 
 
+#: The variant set holding a character's levels of detail.
+LOD_VARIANT_SET = "LOD"
+
+
 def prim_names(name: str | None) -> dict[str, str]:
     """Child prim names of a body at a SkelRoot: ``Skel``, ``Pose``, ``<part>``,
     ``Looks/<part>`` for a standalone body; ``<name>_skel``, ``<name>_pose``,
@@ -106,7 +110,7 @@ def prim_names(name: str | None) -> dict[str, str]:
 def write_body_usd(stage, prim_path: str, body, material_paths: Mapping[str, str] | None = None,
                    texture_paths: Mapping[str, str] | None = None, *, name: str | None = None,
                    blend_shapes: tuple[list[str], np.ndarray] | None = None, extent_body=None,
-                   skel_name: str | None = None, time_samples: bool = False):
+                   skel_name: str | None = None, time_samples: bool = False, lods: Sequence = ()):
     """Author ``body`` at ``prim_path`` (see the module docstring); returns the SkelRoot.
 
     ``material_paths`` maps part names to existing Material prims to bind (shared
@@ -116,7 +120,9 @@ def write_body_usd(stage, prim_path: str, body, material_paths: Mapping[str, str
     ``blend_shapes`` (names, weights) go on the SkelAnimation; ``extent_body`` (default
     ``body``) gives the SkelRoot's extentsHint; ``skel_name`` overrides the Skeleton's
     name (a skeleton that a referenced asset defines); ``time_samples`` authors the pose at
-    time 0 as well (:func:`write_skeleton`: what Blender reads). Caller sets the stage's up axis (Y)
+    time 0 as well (:func:`write_skeleton`: what Blender reads); ``lods`` (bodies of the same
+    skeleton, ``crowdgen.body.lod``) put the meshes in a ``LOD`` variant set, ``LOD0`` (``body``,
+    selected) to ``LODn``, their meshes named ``<part>_lod<k>``. Caller sets the stage's up axis (Y)
     and metersPerUnit (1).
     """
     material_paths = dict(material_paths or {})
@@ -132,25 +138,46 @@ def write_body_usd(stage, prim_path: str, body, material_paths: Mapping[str, str
                         np.concatenate([np.asarray(shape_weights, dtype=np.float64), [w for _, w in expression]]))
     skel = write_skeleton(stage, prim_path, body, skel_name=names["skel"], anim_name=names["anim"],
                           blend_shapes=blend_shapes, time_samples=time_samples)
-    for part, joints, weights in zip(body.parts, body.joints, body.weights):
-        mesh = _skinned_mesh(stage, f"{prim_path}/{names['mesh'].format(part=part.name)}", part, joints, weights,
-                             skel, texture_paths.get(part.name) if part.texture is not None else None)
-        if expression:
-            binding = UsdSkel.BindingAPI(mesh.GetPrim())
-            sparse_blend_shapes(stage, mesh, binding, [n for n, _ in expression], body.expression_targets(part.name))
+    # materials once per part name, shared by the part at every level of detail
+    for part in body.parts:
         if part.name in material_paths:
-            material = UsdShade.Material(stage.GetPrimAtPath(material_paths[part.name]))
-            if not material:
+            if not UsdShade.Material(stage.GetPrimAtPath(material_paths[part.name])):
                 raise CrowdgenError(f"no Material prim at {material_paths[part.name]}")
-        else:
-            material = define_material(stage, f"{prim_path}/{names['material'].format(part=part.name)}",
-                                       texture_paths.get(part.name) if part.texture is not None else None,
-                                       part.base_colour, "repeat" if texture_wraps(part) else "clamp")
-        UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim()).Bind(material)
+            continue
+        path = f"{prim_path}/{names['material'].format(part=part.name)}"
+        define_material(stage, path, texture_paths.get(part.name) if part.texture is not None else None,
+                        part.base_colour, "repeat" if texture_wraps(part) else "clamp")
+        material_paths[part.name] = path
+    levels = (body, *lods)
+    if not lods:
+        _author_parts(stage, prim_path, body, names["mesh"], skel, expression, material_paths, texture_paths)
+    else:  # a LOD variant set: LOD0 (selected) … LODn, each the body's meshes at that level
+        variants = root.GetPrim().GetVariantSets().AddVariantSet(LOD_VARIANT_SET)
+        for level, lod in enumerate(levels):
+            variants.AddVariant(f"LOD{level}")
+            variants.SetVariantSelection(f"LOD{level}")
+            with variants.GetVariantEditContext():
+                pattern = names["mesh"] + ("" if level == 0 else f"_lod{level}")
+                _author_parts(stage, prim_path, lod, pattern, skel, expression, material_paths, texture_paths)
+        variants.SetVariantSelection("LOD0")
     lo, hi = posed_bounds(extent_body or body)
     UsdGeom.ModelAPI(root.GetPrim()).SetExtentsHint(Vt.Vec3fArray([Gf.Vec3f(*map(float, lo)),
                                                                     Gf.Vec3f(*map(float, hi))]))
     return root
+
+
+def _author_parts(stage, prim_path: str, body, pattern: str, skel, expression, material_paths: dict,
+                  texture_paths: dict) -> None:
+    """The body's parts as skinned meshes ``<prim>/<pattern.format(part)>``, with the face's blend
+    shapes on the parts that carry head vertices, bound to their part's material."""
+    for part, joints, weights in zip(body.parts, body.joints, body.weights):
+        mesh = _skinned_mesh(stage, f"{prim_path}/{pattern.format(part=part.name)}", part, joints, weights,
+                             skel, texture_paths.get(part.name) if part.texture is not None else None)
+        if expression:
+            binding = UsdSkel.BindingAPI(mesh.GetPrim())
+            sparse_blend_shapes(stage, mesh, binding, [n for n, _ in expression], body.expression_targets(part.name))
+        material = UsdShade.Material(stage.GetPrimAtPath(material_paths[part.name]))
+        UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim()).Bind(material)
 
 
 def _skinned_mesh(stage, path: str, part, joints: np.ndarray, weights: np.ndarray, skel, texture: str | None):

@@ -39,6 +39,7 @@ import numpy as np
 import crowdgen
 from crowdgen.body import load_body_model
 from crowdgen.body.crowd import body_custom_data, character_body, standing_point, with_face_rig
+from crowdgen.body.lod import LOD_BUDGETS, lod_body
 from crowdgen.body.model import default_model_path as body_model_path
 from crowdgen.datacheck import warn_unusable
 from crowdgen.errors import CrowdgenError, unknown_name
@@ -296,6 +297,9 @@ def _build_into(folder: OutputDir, recipe, template, jobs, o: BuildOptions, t0: 
         if o.glb:
             for ch in characters:
                 write_character_glb(ch, staging / "glb" / f"{ch.name}.glb")
+                for level, lod in enumerate(ch.lods, 1):  # one file per level of detail
+                    write_character_glb(dataclasses.replace(ch, parts=list(lod.parts), body=lod, lods=()),
+                                        staging / "glb" / f"{ch.name}_lod{level}.glb")
             (staging / "scene.glb").write_bytes(scene_glb_bytes(characters, template))
         export_seconds = time.perf_counter() - t0 - run_seconds
         report = reports[0]
@@ -393,6 +397,7 @@ class BuiltCharacter:
     cached: bool = False
     seating: Seating | None = None  # a seated character's chair and where it ended up
     template: object = None  # the scene template it stands in (its floor)
+    lods: tuple = ()  # the body at levels of detail 1, 2 (crowdgen.body.lod)
 
     @property
     def strength(self) -> str:
@@ -441,7 +446,7 @@ class BuiltCharacter:
 
     def stage_character(self) -> StageCharacter:
         return StageCharacter(self.job.prim_name, list(self.body.parts), self.position,
-                              self.job.yaw, self.custom_data(), self.result.theta, body=self.body)
+                              self.job.yaw, self.custom_data(), self.result.theta, body=self.body, lods=self.lods)
 
 
 def _seat(job: CharacterJob, body, template) -> Seating | None:
@@ -466,13 +471,14 @@ def _assemble(staging: Path, built, specs: dict, results: dict, reports, model, 
         body = character_body(j.role, j.seed, spec.face.macro, res.vertices, res.texture, face_model=model,
                               model=body_model, appearance=appearance_for(spec.face), outfit=j.outfit, pose=j.pose)
         body = with_face_rig(body, model, spec.face.macro, res.vertices, res.expression)
+        lods = tuple(lod_body(body, level) for level in LOD_BUDGETS)
         seating = _seat(j, body, template)
         if seating is not None:
             body.metrics.update(pushed_back_m=seating.pushed_m, penetration_m=seating.penetration_m)
             chairs.extend(seating.chair)
         body_seconds += time.perf_counter() - t_body
         character = BuiltCharacter(j, spec, res, body, cached=any(j.name in r.cached for r in reports),
-                                   seating=seating, template=template)
+                                   seating=seating, template=template, lods=lods)
         (staging / "characters" / f"{j.prim_name}.json").write_text(json.dumps(character.record(), indent=1) + "\n")
         characters.append(character.stage_character())
         entries.append(character.report_entry())
