@@ -1,4 +1,5 @@
-"""Body build speed (issue 7 target: ≤ 1 s per character after the one-time cache).
+"""Body build speed (issue 7 target: ≤ 1 s per character after the one-time cache; issue 19: body,
+clothes, LODs and facial rig ≤ 1.5 s per character).
 
 Usage: .venv/bin/python benchmarks/bench_body.py [n_characters] [n_crowd]
 
@@ -24,6 +25,8 @@ import numpy as np
 
 def main(n: int = 20) -> None:
     from crowdgen.body import ROLES, body_preset, build_body, load_body_model
+    from crowdgen.body.crowd import with_face_rig
+    from crowdgen.body.lod import LOD_BUDGETS, lod_body
     from crowdgen.body.model import default_model_path, load_model_file
     from crowdgen.export.gltf_skin import body_gltf, glb_bytes
     from crowdgen.export.usd_skel import write_body_usd
@@ -61,6 +64,16 @@ def main(n: int = 20) -> None:
                                  appearance=appearance))
         times.append(time.perf_counter() - t)
         styles.append(appearance.hair)
+    lod_times, rig_times, lod_tris = [], [], []
+    for (macro, _, head, *_), b in zip(inputs, bodies):
+        t = time.perf_counter()
+        levels = [lod_body(b, level) for level in LOD_BUDGETS]
+        lod_times.append(time.perf_counter() - t)
+        lod_tris.append([lv.metrics["triangles"] for lv in levels])
+        t = time.perf_counter()
+        with_face_rig(b, face_model, macro, head)
+        rig_times.append(time.perf_counter() - t)
+    total = np.array(times) + np.array(lod_times) + np.array(rig_times)
     t = time.perf_counter()
     sizes = [len(glb_bytes(*body_gltf(b))) for b in bodies]
     glb_s = (time.perf_counter() - t) / n
@@ -87,6 +100,10 @@ def main(n: int = 20) -> None:
         ("build_body per character, dressed (mean)", float(np.mean(times)), "s", "≤ 1"),
         ("build_body per character, dressed (max)", float(np.max(times)), "s", "≤ 1"),
         ("… dressing added per character (mean)", float(np.mean(times) - np.mean(bare)), "s", ""),
+        ("LOD1 + LOD2 per character (mean)", float(np.mean(lod_times)), "s", ""),
+        ("facial rig, 52 ARKit shapes per character (mean)", float(np.mean(rig_times)), "s", ""),
+        ("body + clothes + LODs + rig per character (mean)", float(np.mean(total)), "s", "≤ 1.5"),
+        ("body + clothes + LODs + rig per character (max)", float(np.max(total)), "s", "≤ 1.5"),
         ("glTF bytes per character (skin + PNG textures)", glb_s, "s", ""),
         ("UsdSkel authoring per character (in memory)", usd_s, "s", ""),
         ("usdc export per character", usdc_s, "s", ""),
@@ -97,6 +114,10 @@ def main(n: int = 20) -> None:
     print(f"{n} characters ({len(roles)} roles; rest/idle/sit): {verts:.0f} vertices, {tris:.0f} triangles, "
           f"{len(bodies[0].joint_names)} joints each; .glb {np.mean(sizes) / 1e6:.2f} MB each; "
           f"usdc {usdc_mb / n:.2f} MB each; hair styles {dict(zip(*np.unique(styles, return_counts=True)))}")
+    lod_tris = np.array(lod_tris)
+    outfits = dict(zip(*np.unique([b.clothing.style for b in bodies], return_counts=True)))
+    print(f"LOD triangles: LOD1 max {lod_tris[:, 0].max()} (budget {LOD_BUDGETS[1]}), LOD2 max {lod_tris[:, 1].max()} "
+          f"(budget {LOD_BUDGETS[2]}); outfits {outfits}")
 
 
 def _forget_dressing() -> None:
