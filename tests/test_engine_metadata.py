@@ -152,12 +152,14 @@ def test_identical_images_are_stored_once(crowd, scene):
     sources = {doc["textures"][m["pbrMetallicRoughness"]["baseColorTexture"]["index"]]["source"]
                for m in eyes.values()}
     assert len(sources) == 1  # the three characters' plain eyes are one PNG
-    textured = [part.texture for ch in chars for part in ch.parts if part.texture is not None]
+    textured = [image for ch in chars for part in ch.parts if part.texture is not None
+                for image in (part.texture_rgba(), part.normal_map) if image is not None]  # normal maps too
     distinct = {hashlib.sha256(png_bytes(t)).hexdigest() for t in textured}
     assert len(doc["images"]) == len(distinct) <= len(textured) - 2  # one image per distinct PNG
     assert len({im["bufferView"] for im in doc["images"]}) == len(doc["images"])
-    used = {doc["textures"][m["pbrMetallicRoughness"]["baseColorTexture"]["index"]]["source"]
-            for m in doc["materials"] if "baseColorTexture" in m["pbrMetallicRoughness"]}
+    slots = [m["pbrMetallicRoughness"].get("baseColorTexture") for m in doc["materials"]]
+    slots += [m.get("normalTexture") for m in doc["materials"]]
+    used = {doc["textures"][slot["index"]]["source"] for slot in slots if slot is not None}
     assert used == set(range(len(doc["images"])))  # none left unreferenced
 
 

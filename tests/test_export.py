@@ -112,7 +112,7 @@ def test_glb_loads_with_three_textured_meshes(exported):
         np.testing.assert_allclose(mesh.vertices, part.positions, atol=1e-6)  # float32 in the file
         np.testing.assert_allclose(np.linalg.norm(mesh.vertex_normals, axis=1), 1.0, atol=1e-5)
         material = mesh.visual.material
-        assert material.metallicFactor == 0.0 and material.roughnessFactor == pytest.approx(0.6)
+        assert material.metallicFactor == 0.0 and material.roughnessFactor == pytest.approx(part.roughness)
         texture = material.baseColorTexture
         if part.texture is None:
             assert texture is None

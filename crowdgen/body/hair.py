@@ -46,6 +46,7 @@ class HairPiece:
     uv: np.ndarray  # (k, 2), strands repeat around the head (u in [0, 4])
     triangles: np.ndarray  # (t, 3)
     texture: np.ndarray  # (H, W, 3) uint8
+    alpha: np.ndarray | None  # (H, W) uint8 strand coverage (exports only)
     joints: np.ndarray  # (k, 4) rig joint indices
     weights: np.ndarray  # (k, 4) float32, rows sum to 1
     style: str
@@ -144,5 +145,6 @@ def hair_piece(face_model, body_model, head_vertices: np.ndarray, appearance) ->
     strongest = rows[np.arange(len(rows)), hair.anchor_weight.argmax(axis=1)]
     twice = lambda x: np.concatenate([x, x])  # noqa: E731 - the two sides of each sheet
     return HairPiece(sources=twice(strongest).astype(np.int64), positions_dm=positions, normals=normals, uv=uv,
-                     triangles=triangles, texture=hair.texture, joints=twice(joints), weights=twice(weights),
+                     triangles=triangles, texture=hair.texture, alpha=hair.alpha, joints=twice(joints),
+                     weights=twice(weights),
                      style=hair.style)

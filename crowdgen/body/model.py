@@ -45,6 +45,7 @@ from crowdgen.face.macro import Macro
 from crowdgen.face.model import load_face_model
 from crowdgen.face.topology import vertex_normals
 from crowdgen.mesh.face import realistic_albedo
+from crowdgen.mesh.maps import detail_normal_map
 from crowdgen.mesh.part import METRES_PER_UNIT, NO_NORMAL, MeshPart, frozen_array
 from crowdgen.render import realism
 from crowdgen.render.renderer import TEETH_COLOUR
@@ -517,6 +518,19 @@ def _skinned_parts(a: dict, pieces: list[tuple], offset_dm: np.ndarray) -> tuple
     return parts, sources, joints, weights
 
 
+def _with_material_maps(parts: list[MeshPart], hair) -> list[MeshPart]:
+    """The exporters' maps: the hair's strand coverage (an alpha mask) and the skin's detail as a
+    normal map (``crowdgen.mesh.maps``)."""
+    out = []
+    for part in parts:
+        if part.name == "hair" and hair is not None and hair.alpha is not None:
+            part = replace(part, alpha=frozen_array(hair.alpha, np.uint8))
+        elif part.name == "skin" and part.texture is not None:
+            part = replace(part, normal_map=frozen_array(detail_normal_map(part.texture), np.uint8))
+        out.append(part)
+    return out
+
+
 def _posed_skeleton(model: BodyModel, verts: np.ndarray, offset_dm: np.ndarray, parts, joints, weights,
                     body_params: BodyParams):
     """The skeleton fitted to the body, in its pose with the soles back on the ground, with the posed
@@ -594,6 +608,7 @@ def build_body(macro: Macro, body_params: BodyParams, head_vertices: np.ndarray,
         pieces.append(("hair", hair, hair.positions_dm, hair.normals, hair.uv, hair.triangles, hair.texture,
                        (1.0, 1.0, 1.0)))
     parts, sources, joints, weights = _skinned_parts(a, pieces, offset_dm)
+    parts = _with_material_maps(parts, hair)
     skeleton, posed_y, low = _posed_skeleton(model, verts, offset_dm, parts, joints, weights, body_params)
     metrics = _metrics(parts, joints, skeleton, posed_y, low, body_params, appearance)
     body = Body(parts=tuple(parts), sources=tuple(sources), joints=tuple(joints), weights=tuple(weights),

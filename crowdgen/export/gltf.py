@@ -15,7 +15,7 @@ from crowdgen.export.character import METADATA_KEY, box_matrix, box_mesh, charac
 from crowdgen.export.gltf_skin import GltfBuilder
 from crowdgen.export.gltf_skin import glb_bytes as pack
 from crowdgen.fileio import write_atomic
-from crowdgen.mesh.part import ROUGHNESS, MeshPart, part_name, srgb_to_linear
+from crowdgen.mesh.part import MeshPart, part_name, srgb_to_linear
 
 _ARRAY_BUFFER, _ELEMENT_ARRAY_BUFFER = 34962, 34963
 
@@ -39,7 +39,7 @@ def part_mesh(part: MeshPart, name: str) -> trimesh.Trimesh:
         baseColorFactor=colour,
         baseColorTexture=None if part.texture is None else Image.fromarray(np.ascontiguousarray(part.texture)),
         metallicFactor=0.0,
-        roughnessFactor=ROUGHNESS,
+        roughnessFactor=part.roughness,
         doubleSided=False,
     )
     # UVs only where a texture reads them (an unread TEXCOORD_0 is just weight)
@@ -77,7 +77,7 @@ def expression_glb_bytes(parts: Sequence[MeshPart], name_prefix: str | None, tar
     for part in parts:
         builder.add_mesh(part_name(part, name_prefix), part.positions, part.normals, part.triangles, part.base_colour,
                          uv=part.uv if part.texture is not None else None, texture=part.texture,
-                         targets=targets.get(part.name), target_names=names, target_weights=weights)
+                         targets=targets.get(part.name), target_names=names, target_weights=weights, part=part)
     return pack(*builder.document(name_prefix or "face", generator="crowdgen"))
 
 
@@ -118,7 +118,7 @@ def add_character(builder: GltfBuilder, ch, transform: np.ndarray | None = None)
     else:
         for part in ch.parts:
             builder.add_mesh(part_name(part, ch.name), part.positions, part.normals, part.triangles,
-                             part.base_colour, uv=part.uv, texture=part.texture, parent=node)
+                             part.base_colour, uv=part.uv, texture=part.texture, parent=node, part=part)
     return node
 
 

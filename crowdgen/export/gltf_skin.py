@@ -21,6 +21,7 @@ import numpy as np
 
 from crowdgen.body.skeleton import quaternions
 from crowdgen.fileio import png_bytes, write_atomic
+from crowdgen.mesh.maps import vertex_tangents
 from crowdgen.mesh.part import ROUGHNESS, part_name, srgb_to_linear, texture_wraps
 
 _FLOAT, _UBYTE, _USHORT, _UINT = 5126, 5121, 5123, 5125
@@ -39,6 +40,16 @@ def normalised_weights(weights: np.ndarray) -> np.ndarray:
     w[rows, top] = (1.0 - rest).astype(np.float32)
     return w
 
+
+def _tangents(part) -> np.ndarray | None:
+    """TANGENT of a part whose material has a normal map (else none)."""
+    if part.normal_map is None or part.texture is None:
+        return None
+    return vertex_tangents(part.positions, part.normals, part.uv, part.triangles)
+
+
+#: Alpha below this cuts a textured part out (glTF alphaMode MASK, USD opacityThreshold).
+ALPHA_CUTOFF = 0.5
 
 class _Buffer:
     """Accumulates bufferViews/accessors into one binary chunk."""
@@ -160,18 +171,30 @@ class GltfBuilder:
             self.textures.append(texture)
         return self.textures.index(texture)
 
-    def _material(self, name: str, colour, texture: np.ndarray | None = None, repeat: bool = False) -> int:
+    def _material(self, name: str, colour, texture: np.ndarray | None = None, repeat: bool = False,
+                  normal_map: np.ndarray | None = None, roughness: float = ROUGHNESS) -> int:
+        """A metallic-roughness material; an RGBA ``texture`` is cut out by its alpha (MASK at 0.5:
+        hair strand cards), ``normal_map`` a tangent-space normal texture."""
         material = {"name": name, "pbrMetallicRoughness": {
             "baseColorFactor": np.append(srgb_to_linear(colour), 1.0).tolist(),
-            "metallicFactor": 0.0, "roughnessFactor": ROUGHNESS}}
+            "metallicFactor": 0.0, "roughnessFactor": float(roughness)}}
         if texture is not None:
             material["pbrMetallicRoughness"]["baseColorTexture"] = {"index": self._texture(texture, name, repeat)}
+            if texture.ndim == 3 and texture.shape[2] == 4:
+                material.update(alphaMode="MASK", alphaCutoff=ALPHA_CUTOFF)
+        if normal_map is not None:
+            material["normalTexture"] = {"index": self._texture(normal_map, f"{name}_normal", repeat)}
         self.materials.append(material)
         return len(self.materials) - 1
 
+    def _part_material(self, name: str, part) -> int:
+        return self._material(name, part.base_colour, part.texture_rgba(), texture_wraps(part), part.normal_map,
+                              part.roughness)
+
     def _primitive(self, positions, normals, triangles, material: int, uv=None, joints=None, weights=None,
-                   targets=None) -> dict:
-        """One primitive; ``targets`` (T, k, 3) are morph-target position offsets."""
+                   targets=None, tangents=None) -> dict:
+        """One primitive; ``targets`` (T, k, 3) are morph-target position offsets, ``tangents`` (k, 4)
+        the TANGENT attribute of a normal-mapped material."""
         buf = self.buf
         attributes = {
             "POSITION": buf.accessor(np.asarray(positions, np.float32), _FLOAT, _ARRAY_BUFFER, bounds=True),
@@ -180,6 +203,8 @@ class GltfBuilder:
         if uv is not None:
             flipped = np.column_stack([uv[:, 0], 1.0 - uv[:, 1]]).astype(np.float32)  # glTF v runs down
             attributes["TEXCOORD_0"] = buf.accessor(flipped, _FLOAT, _ARRAY_BUFFER)
+        if tangents is not None:
+            attributes["TANGENT"] = buf.accessor(np.asarray(tangents, np.float32), _FLOAT, _ARRAY_BUFFER)
         if joints is not None:
             jtype, jdtype = (_UBYTE, np.uint8) if joints.max(initial=0) < 256 else (_USHORT, np.uint16)
             attributes["JOINTS_0"] = buf.accessor(joints.astype(jdtype), jtype, _ARRAY_BUFFER)
@@ -215,11 +240,12 @@ class GltfBuilder:
         for part, joints, weights in zip(body.parts, body.joints, body.weights):
             name = part_name(part, name_prefix)
             textured = part.texture is not None
-            material = self._material(name, part.base_colour, part.texture, texture_wraps(part))
+            material = self._part_material(name, part)
             targets = body.expression_targets(part.name)
             moved = bool(np.abs(targets).max(initial=0.0) > 0)
             primitive = self._primitive(part.positions, part.normals, part.triangles, material,
-                                        part.uv if textured else None, joints, weights, targets if moved else None)
+                                        part.uv if textured else None, joints, weights, targets if moved else None,
+                                        _tangents(part))
             mesh = {"name": name, "primitives": [primitive]}
             if moved:  # the face rig and resting expression: named morph targets at their weights
                 mesh["weights"] = [w for _, w in body.expression]
@@ -231,14 +257,19 @@ class GltfBuilder:
     def add_mesh(self, name: str, positions, normals, triangles, colour, transform: np.ndarray | None = None,
                  uv: np.ndarray | None = None, texture: np.ndarray | None = None,
                  targets: np.ndarray | None = None, target_names=(), target_weights=(),
-                 parent: int | None = None) -> None:
+                 parent: int | None = None, part=None) -> None:
         """A plain (unskinned) mesh with one colour, or a texture read through ``uv``; ``targets``
         (T, k, 3) are named morph targets (``target_names``) at ``target_weights``; the node goes
-        at the scene root or under ``parent``."""
-        wraps = texture is not None and uv is not None and len(uv) > 0 and bool(
-            np.min(uv) < -1e-6 or np.max(uv) > 1.0 + 1e-6)  # hair strands repeat around the head
-        primitive = self._primitive(positions, normals, triangles, self._material(name, colour, texture, wraps),
-                                    uv if texture is not None else None, targets=targets)
+        at the scene root or under ``parent``. ``part`` (a MeshPart) gives the material its maps
+        and roughness."""
+        if part is not None:
+            material = self._part_material(name, part)
+        else:
+            wraps = texture is not None and uv is not None and len(uv) > 0 and bool(
+                np.min(uv) < -1e-6 or np.max(uv) > 1.0 + 1e-6)  # hair strands repeat around the head
+            material = self._material(name, colour, texture, wraps)
+        primitive = self._primitive(positions, normals, triangles, material, uv if texture is not None else None,
+                                    targets=targets, tangents=None if part is None else _tangents(part))
         mesh = {"name": name, "primitives": [primitive]}
         if targets is not None and len(targets):
             mesh["weights"] = [float(w) for w in target_weights]

@@ -26,10 +26,9 @@ from pxr import Gf, Sdf, UsdGeom, UsdShade, UsdSkel, Vt
 from crowdgen.body.model import posed_bounds
 from crowdgen.body.skeleton import quaternions
 from crowdgen.errors import CrowdgenError
-from crowdgen.export.usd_stage import define_material, metric_stage
+from crowdgen.export.usd_stage import define_part_material, metric_stage, normal_key
 from crowdgen.face.rig import ARKIT_SHAPES
 from crowdgen.fileio import png_bytes, write_atomic
-from crowdgen.mesh.part import texture_wraps
 
 
 def _matrices(m: np.ndarray):
@@ -145,8 +144,7 @@ def write_body_usd(stage, prim_path: str, body, material_paths: Mapping[str, str
                 raise CrowdgenError(f"no Material prim at {material_paths[part.name]}")
             continue
         path = f"{prim_path}/{names['material'].format(part=part.name)}"
-        define_material(stage, path, texture_paths.get(part.name) if part.texture is not None else None,
-                        part.base_colour, "repeat" if texture_wraps(part) else "clamp")
+        define_part_material(stage, path, part, texture_paths)
         material_paths[part.name] = path
     levels = (body, *lods)
     if not lods:
@@ -263,8 +261,12 @@ def write_character_usd(path: str | os.PathLike, body, *, name: str = "Character
     for part in body.parts:
         if part.texture is not None:
             file = path.with_name(f"{path.stem}_{part.name}.png")
-            write_atomic(file, png_bytes(part.texture))
+            write_atomic(file, png_bytes(part.texture_rgba()))
             textures[part.name] = f"./{file.name}"
+            if part.normal_map is not None:
+                normal = path.with_name(f"{path.stem}_{part.name}_normal.png")
+                write_atomic(normal, png_bytes(part.normal_map))
+                textures[normal_key(part.name)] = f"./{normal.name}"
     stage = metric_stage()
     root = write_body_usd(stage, f"/{name}", body, texture_paths=textures, time_samples=True)
     stage.SetDefaultPrim(root.GetPrim())

@@ -81,13 +81,16 @@ def define_mesh(stage, path: str, points: np.ndarray, triangles: np.ndarray, uv:
     return mesh
 
 
-def define_material(stage, path: str, texture: str | None, colour: Sequence[float], wrap: str = "clamp"):
+def define_material(stage, path: str, texture: str | None, colour: Sequence[float], wrap: str = "clamp", *,
+                    alpha: bool = False, normal_map: str | None = None, roughness: float = ROUGHNESS):
     """UsdPreviewSurface, its diffuse colour from a UsdUVTexture of ``texture`` when given
-    (``wrap``: the texture's wrapS/wrapT, ``clamp`` or ``repeat``)."""
+    (``wrap``: the texture's wrapS/wrapT, ``clamp`` or ``repeat``); ``alpha``: the texture's alpha
+    is the opacity, cut out below 0.5 (hair strand cards); ``normal_map`` a tangent-space normal
+    texture (raw, mapped from [0, 1] to [−1, 1])."""
     material = UsdShade.Material.Define(stage, path)
     surface = UsdShade.Shader.Define(stage, f"{path}/Surface")
     surface.CreateIdAttr("UsdPreviewSurface")
-    surface.CreateInput("roughness", Sdf.ValueTypeNames.Float).Set(ROUGHNESS)
+    surface.CreateInput("roughness", Sdf.ValueTypeNames.Float).Set(float(roughness))
     surface.CreateInput("metallic", Sdf.ValueTypeNames.Float).Set(0.0)
     diffuse = surface.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f)
     if texture is None:
@@ -106,9 +109,40 @@ def define_material(stage, path: str, texture: str | None, colour: Sequence[floa
         image.CreateInput("st", Sdf.ValueTypeNames.Float2).ConnectToSource(reader.ConnectableAPI(), "result")
         image.CreateOutput("rgb", Sdf.ValueTypeNames.Float3)
         diffuse.ConnectToSource(image.ConnectableAPI(), "rgb")
+        if alpha:
+            image.CreateOutput("a", Sdf.ValueTypeNames.Float)
+            surface.CreateInput("opacity", Sdf.ValueTypeNames.Float).ConnectToSource(image.ConnectableAPI(), "a")
+            surface.CreateInput("opacityThreshold", Sdf.ValueTypeNames.Float).Set(0.5)
+        if normal_map is not None:
+            bump = UsdShade.Shader.Define(stage, f"{path}/NormalTexture")
+            bump.CreateIdAttr("UsdUVTexture")
+            bump.CreateInput("file", Sdf.ValueTypeNames.Asset).Set(Sdf.AssetPath(normal_map))
+            bump.CreateInput("sourceColorSpace", Sdf.ValueTypeNames.Token).Set("raw")
+            bump.CreateInput("wrapS", Sdf.ValueTypeNames.Token).Set(wrap)
+            bump.CreateInput("wrapT", Sdf.ValueTypeNames.Token).Set(wrap)
+            bump.CreateInput("scale", Sdf.ValueTypeNames.Float4).Set(Gf.Vec4f(2.0, 2.0, 2.0, 1.0))
+            bump.CreateInput("bias", Sdf.ValueTypeNames.Float4).Set(Gf.Vec4f(-1.0, -1.0, -1.0, 0.0))
+            bump.CreateInput("st", Sdf.ValueTypeNames.Float2).ConnectToSource(reader.ConnectableAPI(), "result")
+            bump.CreateOutput("rgb", Sdf.ValueTypeNames.Float3)
+            surface.CreateInput("normal", Sdf.ValueTypeNames.Normal3f).ConnectToSource(bump.ConnectableAPI(), "rgb")
     surface.CreateOutput("surface", Sdf.ValueTypeNames.Token)
     material.CreateSurfaceOutput().ConnectToSource(surface.ConnectableAPI(), "surface")
     return material
+
+
+def define_part_material(stage, path: str, part: MeshPart, texture_paths: dict[str, str]):
+    """:func:`define_material` of a part: its texture and normal map (paths of :func:`texture_files`),
+    alpha and roughness."""
+    texture = texture_paths.get(part.name) if part.texture is not None else None
+    return define_material(stage, path, texture, part.base_colour, "repeat" if texture_wraps(part) else "clamp",
+                           alpha=texture is not None and part.alpha is not None,
+                           normal_map=texture_paths.get(normal_key(part.name)) if texture is not None else None,
+                           roughness=part.roughness)
+
+
+def normal_key(part: str) -> str:
+    """The key of a part's normal map among :func:`texture_files`' paths."""
+    return f"{part}#normal"
 
 
 def bind_material(prim, material) -> None:
@@ -136,7 +170,10 @@ def texture_files(parts: Sequence[MeshPart], name: str, shared: dict[str, str] |
             continue
         rel = f"./{folder}/{name}_{part.name}.png" if folder else f"./{name}_{part.name}.png"
         paths[part.name] = rel
-        files[rel] = png_bytes(part.texture)
+        files[rel] = png_bytes(part.texture_rgba())
+        if part.normal_map is not None:
+            paths[normal_key(part.name)] = rel.replace(".png", "_normal.png")
+            files[paths[normal_key(part.name)]] = png_bytes(part.normal_map)
     return paths, files
 
 
@@ -149,8 +186,7 @@ def author_character_meshes(stage, root: str, name: str, parts: Sequence[MeshPar
                             part.normals)
         material = (materials or {}).get(part.name)
         if material is None:
-            material = define_material(stage, f"{root}/Looks/{name}_{part.name}_mat", textures.get(part.name),
-                                        part.base_colour, "repeat" if texture_wraps(part) else "clamp")
+            material = define_part_material(stage, f"{root}/Looks/{name}_{part.name}_mat", part, textures)
         bind_material(mesh.GetPrim(), material)
 
 

@@ -259,6 +259,7 @@ class HairMesh:
     offset: np.ndarray  # (N, 3)
     texture: np.ndarray  # (H, W, 3) uint8
     colour: tuple[float, float, float]
+    alpha: np.ndarray | None = None  # (H, W) uint8 strand coverage, for exported strand cards
 
     def place(self, vertices: np.ndarray) -> np.ndarray:
         """(N, 3) hair vertices on a head with these (n, 3) vertices."""
@@ -313,6 +314,17 @@ def _hair_texture(colour, seed: int, curly: bool = False) -> np.ndarray:
     strands = np.clip(fine - 1.2, 0, None) * 0.35
     img = base[None, None] * shade[..., None] + (lighter - base)[None, None] * strands[..., None]
     return (np.clip(img, 0, 1) * 255 + 0.5).astype(np.uint8)
+
+
+def _hair_alpha(seed: int) -> np.ndarray:
+    """(H, W) uint8 coverage of :func:`_hair_texture`'s strands: the same fine strand field, open
+    (0) in the darkest gaps between strands, so exported hair sheets read as strand cards under an
+    alpha mask (cut-off 0.5: about an eighth of the sheet open). Renders do not use it."""
+    rng = np.random.default_rng(seed + 101)
+    h, w = TEXTURE_SHAPE
+    fine = ndimage.gaussian_filter(rng.standard_normal((h, w)), (6.0, 0.6), mode="wrap")
+    fine /= fine.std() + 1e-9
+    return (np.clip((fine + 1.45) / 0.5, 0, 1) * 255 + 0.5).astype(np.uint8)
 
 
 def _push_out(points: np.ndarray, rig: HeadRig, model, clearance: float, rounds: int = 4) -> np.ndarray:
@@ -370,7 +382,8 @@ def _build_cached(key: int, model, style: str, seed: int, colour: tuple) -> Hair
     triangles = _grid_triangles(len(columns), col_len, start)
     idx, w, off = _anchor(positions, rig, model)
     texture = _hair_texture(colour, seed)
-    return HairMesh(style, positions, triangles, uv.astype(np.float32), tangent, idx, w, off, texture, colour)
+    return HairMesh(style, positions, triangles, uv.astype(np.float32), tangent, idx, w, off, texture, colour,
+                    _hair_alpha(seed))
 
 
 def _scalp(rig, spec, rng):

@@ -153,5 +153,6 @@ def hair_part(model, vertices: np.ndarray, appearance) -> MeshPart | None:
         return None
     hair, positions, normals, uv, triangles = sheets
     return MeshPart(name="hair", positions=frozen_array(positions * METRES_PER_UNIT), normals=frozen_array(normals),
-                    uv=frozen_array(uv), triangles=frozen_array(triangles, np.int64), texture=frozen_array(hair.texture, np.uint8),
-                    base_colour=(1.0, 1.0, 1.0))
+                    uv=frozen_array(uv), triangles=frozen_array(triangles, np.int64),
+                    texture=frozen_array(hair.texture, np.uint8), base_colour=(1.0, 1.0, 1.0),
+                    alpha=None if hair.alpha is None else frozen_array(hair.alpha, np.uint8))

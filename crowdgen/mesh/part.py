@@ -13,8 +13,9 @@ import numpy as np
 METRES_PER_UNIT = 0.1
 #: The normal of a vertex that no triangle gives a direction (readers and validators reject zero normals).
 NO_NORMAL = (0.0, 0.0, 1.0)
-#: Roughness of every exported material (skin, eyes, teeth, hair, garments): glTF, USD and OBJ alike.
+#: Roughness of an exported material (glTF, USD and OBJ alike): per part, else :data:`ROUGHNESS`.
 ROUGHNESS = 0.6
+PART_ROUGHNESS = {"skin": 0.55, "eyes": 0.1, "teeth": 0.35, "hair": 0.45, "outfit": 0.85, "shoes": 0.45}
 
 
 @dataclass(frozen=True, eq=False)
@@ -28,6 +29,20 @@ class MeshPart:
     triangles: np.ndarray  # (t, 3) int64 indices into positions, counter-clockwise seen from outside
     texture: np.ndarray | None  # (H, W, 3) uint8 sRGB base-colour image, or None
     base_colour: tuple[float, float, float]  # sRGB in [0, 1]; multiplies the texture
+    # for exporters (renders read neither): the texture's coverage (H, W) uint8, exported as its alpha
+    # with an alpha mask (hair strands), and a tangent-space normal map (H', W', 3) uint8 (+Y = +v)
+    alpha: np.ndarray | None = None
+    normal_map: np.ndarray | None = None
+
+    @property
+    def roughness(self) -> float:
+        return PART_ROUGHNESS.get(self.name, ROUGHNESS)
+
+    def texture_rgba(self) -> np.ndarray | None:
+        """The base-colour image as exported: RGB, or RGBA with the part's coverage."""
+        if self.texture is None or self.alpha is None:
+            return self.texture
+        return np.dstack([self.texture, self.alpha])
 
     @property
     def n_vertices(self) -> int:
