@@ -155,7 +155,8 @@ def test_blender_imports_the_mesh_stage_with_every_character_named(builds, fmt, 
             mesh = by_name[f"{name}_{part}"]
             assert mesh["materials"] == [f"{name}_{part}_mat"] and mesh["uv_layers"] == 1, mesh
             material = next(m for m in got["materials"] if m["name"] == f"{name}_{part}_mat")
-            assert material["images"] == [f"{name}_{part}.png"]
+            normal = [f"{name}_{part}_normal.png"] if part == "skin" else []  # the skin's detail normal map
+            assert sorted(material["images"]) == sorted([f"{name}_{part}.png", *normal])
     assert f"{CHARACTERS[1]}_hair" in by_name  # the smart woman's styles (long, bob) have geometry
     # posed as UsdSkel poses them (the pose is time-sampled: Blender ignores default-only joint
     # transforms and left the arms in the rest pose, up to 0.45 m off)
@@ -237,3 +238,37 @@ def test_every_glb_of_a_build_passes_the_khronos_validator(builds):
     for glb in files:
         report = validate_glb(glb)
         assert report["numErrors"] == 0, (glb.name, report["messages"][:5])
+
+
+ENGINE_SCRIPT = ROOT / "scripts" / "blender_engine_check.py"
+ENGINE_MARKER = "CROWDGEN-BLENDER-ENGINE "
+
+
+@pytest.mark.parametrize("stage", ["scene.glb", "scene.usda"])
+def test_blender_plays_the_idle_and_drives_the_facial_rig(builds, stage, tmp_path):
+    """Imported into Blender, every character's armature carries its idle loop (the skin moves over
+    a second of it), its skin the ARKit shape keys (jawOpen opens the jaw; the blinks are animated),
+    and the scene renders (scripts/blender_engine_check.py)."""
+    _need(BLENDER_PYTHON.exists(), f"Blender's Python ({BLENDER_PYTHON})")
+    path = builds["usda"].parent / stage
+    picture = tmp_path / "frame.png"
+    done = subprocess.run([str(BLENDER_PYTHON), str(ENGINE_SCRIPT), str(path), "--render", str(picture)],
+                          capture_output=True, text=True, timeout=300)
+    lines = [line for line in done.stdout.splitlines() if line.startswith(ENGINE_MARKER)]
+    assert done.returncode == 0 and lines, done.stdout[-2000:] + done.stderr[-2000:]
+    got = json.loads(lines[-1][len(ENGINE_MARKER):])
+    armatures = got["armatures"]
+    assert len(armatures) == len(CHARACTERS)
+    for arm in armatures:
+        assert arm["action"] is not None and arm["action_frames"][1] - arm["action_frames"][0] >= 60, arm["name"]
+        assert 0.002 < max(arm["max_move"]) < 0.1, arm  # breathing, sway and head: millimetres to centimetres
+    skins = [m for m in got["meshes"] if "_skin" in m["name"]]
+    assert len(skins) == len(CHARACTERS)
+    for m in skins:
+        assert m["has_arkit"] and m["n_keys"] >= 44, m["name"]  # (eye-look shapes move only the eyes)
+        assert 0.01 < m["jaw_open_move"] < 0.08, m
+        assert {"eyeBlinkLeft", "eyeBlinkRight"} <= set(m["animated"])
+    from PIL import Image
+
+    with Image.open(picture) as im:
+        assert im.size == (960, 540) and len(set(im.convert("L").getdata())) > 50  # a picture, not a blank

@@ -25,9 +25,12 @@ from crowdgen.body.bvh import Bvh, read_bvh
 from crowdgen.errors import AssetError, CrowdgenError, ValueRangeError, check_seed, unknown_name
 from crowdgen.mesh.part import MeshPart, frozen_array
 
-#: MakeHuman's CC0 poses (``makehuman-assets``), beside the checkout: ``../shared/assets/makehuman_cc0``.
-POSES_DIR = Path(__file__).resolve().parents[2].parent / "shared" / "assets" / "makehuman_cc0" / "poses"
+#: MakeHuman's 15 CC0 poses (``makehuman-assets``), shipped with the package (``crowdgen/data/poses``).
+POSES_DIR = Path(__file__).resolve().parents[1] / "data" / "poses"
 BLINK_SHAPES = ("eyeBlinkLeft", "eyeBlinkRight")
+#: The poses every crowd character carries as extra clips (``crowdgen build``): the standing
+#: ones that read well, a run and a fighting stance (docs/animation.md).
+CROWD_CLIPS = ("standing02", "standing03", "standing05", "run01", "fight01")
 
 
 # ------------------------------------------------------------------ clips
@@ -415,7 +418,7 @@ def _poses_folder(folder) -> Path:
     path = Path(folder) if folder is not None else POSES_DIR
     if not path.is_dir():
         raise AssetError("the BVH pose folder is missing", where=str(path),
-                         hint="pass folder=… (MakeHuman's CC0 poses live in ../shared/assets/makehuman_cc0/poses)")
+                         hint="pass folder=… (MakeHuman's CC0 poses ship in crowdgen/data/poses)")
     return path
 
 

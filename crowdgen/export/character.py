@@ -32,6 +32,7 @@ class StageCharacter:
     theta: np.ndarray | None = None  # needed in blend-shape mode
     body: object | None = None  # a crowdgen.body.Body; then ``parts`` are the body's parts
     lods: tuple = ()  # the body at levels of detail 1, 2, … (crowdgen.body.lod), same skeleton
+    clips: tuple = ()  # animations of its skeleton (crowdgen.body.animation.Clip); the first, its idle, plays
 
     @property
     def matrix(self) -> np.ndarray:

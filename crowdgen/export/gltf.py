@@ -114,7 +114,7 @@ def add_character(builder: GltfBuilder, ch, transform: np.ndarray | None = None)
     parts. Returns the node's index."""
     node = builder.add_node(ch.name, transform, character_extras(ch))
     if ch.body is not None:
-        builder.add_body(ch.body, ch.name, parent=node)
+        builder.add_body(ch.body, ch.name, parent=node, clips=ch.clips)
     else:
         for part in ch.parts:
             builder.add_mesh(part_name(part, ch.name), part.positions, part.normals, part.triangles,

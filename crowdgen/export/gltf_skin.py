@@ -21,6 +21,7 @@ import numpy as np
 
 from crowdgen.body.skeleton import quaternions
 from crowdgen.fileio import png_bytes, write_atomic
+from crowdgen.errors import CrowdgenError
 from crowdgen.mesh.maps import vertex_tangents
 from crowdgen.mesh.part import ROUGHNESS, part_name, srgb_to_linear, texture_wraps
 
@@ -127,6 +128,7 @@ class GltfBuilder:
         self.images: list[dict] = []
         self.samplers: list[dict] = []
         self.skins: list[dict] = []
+        self.animations: list[dict] = []
         self._image_of: dict[str, int] = {}  # SHA-256 of the PNG bytes → image index
 
     def _attach(self, index: int, parent: int | None) -> None:
@@ -217,11 +219,14 @@ class GltfBuilder:
             primitive["targets"] = [{"POSITION": buf.sparse_vec3(t)} for t in targets]
         return primitive
 
-    def add_body(self, body, name_prefix: str | None = None, parent: int | None = None) -> None:
-        """A skinned body: its joint tree and part nodes at the scene root or under ``parent``."""
+    def add_body(self, body, name_prefix: str | None = None, parent: int | None = None, clips=()) -> None:
+        """A skinned body: its joint tree and part nodes at the scene root or under ``parent``;
+        ``clips`` (``crowdgen.body.animation.Clip`` of its skeleton) join the animations named after
+        them (one ``idle`` for a whole crowd, so importers that play one animation play everyone's)."""
         skin = body.gltf_skin()
         n_joints = len(skin["joints"])
         base = len(self.nodes)
+        morphed: list[int] = []
         children: dict[int, list[int]] = {}
         for j, p in enumerate(skin["parents"]):
             children.setdefault(p, []).append(base + j)
@@ -253,6 +258,44 @@ class GltfBuilder:
             self.meshes.append(mesh)
             self.nodes.append({"name": name, "mesh": len(self.meshes) - 1, "skin": len(self.skins) - 1})
             self._attach(len(self.nodes) - 1, parent)
+            if moved:
+                morphed.append(len(self.nodes) - 1)
+        for clip in clips:
+            self.add_clip(clip.name, clip, base, body, morphed)
+
+    def add_clip(self, name: str, clip, joint_base: int, body, morph_nodes=()) -> None:
+        """A body's clip in the animation ``name`` (made on first use): a rotation channel per joint
+        (nodes ``joint_base + j``), a translation channel per joint that moves, and, where the clip
+        has blend-shape weights, a weights channel per morphed part (every target at its resting
+        weight but the clip's)."""
+        if list(clip.joints) != list(body.joint_names):
+            raise CrowdgenError(f"clip {clip.name!r} is for another skeleton")
+        buf = self.buf
+        times = buf.accessor(clip.times, _FLOAT, bounds=True)
+        animation = next((a for a in self.animations if a["name"] == name), None)
+        if animation is None:
+            animation = {"name": name, "samplers": [], "channels": []}
+            self.animations.append(animation)
+        samplers, channels = animation["samplers"], animation["channels"]
+
+        def channel(node: int, path: str, values: np.ndarray) -> None:
+            samplers.append({"input": times, "output": buf.accessor(np.asarray(values, np.float32), _FLOAT),
+                             "interpolation": "LINEAR"})
+            channels.append({"sampler": len(samplers) - 1, "target": {"node": node, "path": path}})
+
+        for j in range(len(clip.joints)):
+            channel(joint_base + j, "rotation", clip.rotations[:, j])
+            moves = np.ptp(clip.translations[:, j], axis=0).max() > 1e-7
+            if moves or clip.n_frames == 1:
+                channel(joint_base + j, "translation", clip.translations[:, j])
+        if clip.morph_weights:
+            names = [n for n, _ in body.expression]
+            weights = np.tile(np.array([w for _, w in body.expression], np.float32), (clip.n_frames, 1))
+            for shape, track in clip.morph_weights.items():
+                if shape in names:
+                    weights[:, names.index(shape)] = track
+            for node in morph_nodes:
+                channel(node, "weights", weights.reshape(-1))  # frame-major: all targets of frame 0, …
 
     def add_mesh(self, name: str, positions, normals, triangles, colour, transform: np.ndarray | None = None,
                  uv: np.ndarray | None = None, texture: np.ndarray | None = None,
@@ -290,6 +333,8 @@ class GltfBuilder:
             doc["skins"] = self.skins
         if self.images:
             doc.update(images=self.images, textures=self.textures, samplers=self.samplers)
+        if self.animations:
+            doc["animations"] = self.animations
         binary = self.buf.bytes()
         doc["buffers"] = [{"byteLength": len(binary)}]
         return doc, binary

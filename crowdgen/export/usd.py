@@ -27,7 +27,7 @@ from crowdgen.errors import CrowdgenError, unknown_name
 from crowdgen.export.character import StageCharacter, box_matrix, box_mesh, look_at
 from crowdgen.export.obj import check_stem
 from crowdgen.export.usd_assets import BodyAsset, HeadAsset, blend_shape_scales
-from crowdgen.export.usd_skel import write_body_usd
+from crowdgen.export.usd_skel import LOOP_START, write_body_usd
 from crowdgen.export.usd_stage import (MODES, TEXTURE_DIR, author_character_meshes, bind_material, check_format,
                                        define_material, define_mesh, gf_matrix, new_stage, save_stage, set_custom_data,
                                        texture_files)
@@ -181,9 +181,12 @@ def write_scene_usd(characters: Sequence[StageCharacter], out_dir: str | os.Path
             _author_character(stage, ch, with_body, asset, asset_path, texture_paths[ch.name], shared_materials)
             m = ch.matrix
             points.append(ch.bounds() @ m[:3, :3].T + m[:3, 3])
-        if asset is not None or with_body:  # poses and weights are sampled at time 0
+        if asset is not None or with_body:  # poses and weights are sampled at time 0, loops after it
+            loops = [c.clips[0] for c in characters if c.clips and asset is None]
             stage.SetStartTimeCode(0)
-            stage.SetEndTimeCode(0)
+            stage.SetEndTimeCode(max((LOOP_START + c.n_frames - 1 for c in loops), default=0))
+            if loops:
+                stage.SetTimeCodesPerSecond(loops[0].fps)
         _author_camera(stage, np.concatenate(points) if points else np.zeros((1, 3)))
         return stage
 
@@ -229,4 +232,4 @@ def _author_body(stage, root: str, ch: StageCharacter, textures: dict[str, str],
     (``<name>_skel``, ``<name>_pose``, ``<name>_<part>`` meshes, ``Looks/<name>_<part>_mat``)."""
     UsdGeom.Scope.Define(stage, f"{root}/Looks")
     write_body_usd(stage, root, ch.body, {p: str(m.GetPath()) for p, m in shared_materials.items()}, textures,
-                   name=ch.name, time_samples=True, lods=ch.lods)
+                   name=ch.name, time_samples=True, lods=ch.lods, clips=ch.clips)

@@ -91,6 +91,44 @@ def write_skeleton(stage, path: str, body, *, skel_name: str = "Skel", anim_name
     return skel
 
 
+#: The bound animation's loop runs from this time code on; time 0 holds the built pose, so bakers,
+#: validators and a stage opened at its start see the character exactly as built.
+LOOP_START = 1.0
+
+
+def author_loop(anim, clip, blend_shapes: tuple[list[str], np.ndarray] | None, skel_joints: list[str]) -> None:
+    """The loop ``clip`` (``crowdgen.body.animation``) as time samples of a SkelAnimation from
+    :data:`LOOP_START` on (frame k at ``LOOP_START + k``; the stage's timeCodesPerSecond is the clip's
+    fps): joint rotations and translations, and the blend-shape weights with the clip's tracks
+    (blinks) over the resting ones."""
+    if not anim.GetJointsAttr().HasAuthoredValue():  # a rest-pose body: its joints are animated from here
+        anim.CreateJointsAttr(skel_joints)
+    translations, rotations = anim.CreateTranslationsAttr(), anim.CreateRotationsAttr()
+    for k in range(clip.n_frames):
+        translations.Set(Vt.Vec3fArray.FromNumpy(clip.translations[k]), LOOP_START + k)
+        rotations.Set(Vt.QuatfArray.FromNumpy(clip.rotations[k]), LOOP_START + k)
+    anim.CreateScalesAttr().Set(Vt.Vec3hArray.FromNumpy(np.ones((len(clip.joints), 3), np.float16)), LOOP_START)
+    if blend_shapes is not None and clip.morph_weights:
+        names, weights = blend_shapes
+        frames = np.tile(check_blend_shape_weights(weights), (clip.n_frames, 1))
+        for shape, track in clip.morph_weights.items():
+            if shape in names:
+                frames[:, list(names).index(shape)] = track
+        for k in range(clip.n_frames):
+            anim.GetBlendShapeWeightsAttr().Set(Vt.FloatArray.FromNumpy(frames[k]), LOOP_START + k)
+
+
+def author_clip(stage, path: str, skel_joints: list[str], clip) -> None:
+    """A clip as its own SkelAnimation at ``path`` (not bound: a DCC or engine binds it to play it),
+    frame k at time k."""
+    anim = UsdSkel.Animation.Define(stage, path)
+    anim.CreateJointsAttr(skel_joints)
+    for k in range(clip.n_frames):
+        anim.CreateTranslationsAttr().Set(Vt.Vec3fArray.FromNumpy(clip.translations[k]), float(k))
+        anim.CreateRotationsAttr().Set(Vt.QuatfArray.FromNumpy(clip.rotations[k]), float(k))
+    anim.CreateScalesAttr().Set(Vt.Vec3hArray.FromNumpy(np.ones((len(skel_joints), 3), np.float16)))
+
+
 #: The variant set holding a character's levels of detail.
 LOD_VARIANT_SET = "LOD"
 
@@ -109,7 +147,8 @@ def prim_names(name: str | None) -> dict[str, str]:
 def write_body_usd(stage, prim_path: str, body, material_paths: Mapping[str, str] | None = None,
                    texture_paths: Mapping[str, str] | None = None, *, name: str | None = None,
                    blend_shapes: tuple[list[str], np.ndarray] | None = None, extent_body=None,
-                   skel_name: str | None = None, time_samples: bool = False, lods: Sequence = ()):
+                   skel_name: str | None = None, time_samples: bool = False, lods: Sequence = (),
+                   clips: Sequence = ()):
     """Author ``body`` at ``prim_path`` (see the module docstring); returns the SkelRoot.
 
     ``material_paths`` maps part names to existing Material prims to bind (shared
@@ -121,8 +160,10 @@ def write_body_usd(stage, prim_path: str, body, material_paths: Mapping[str, str
     name (a skeleton that a referenced asset defines); ``time_samples`` authors the pose at
     time 0 as well (:func:`write_skeleton`: what Blender reads); ``lods`` (bodies of the same
     skeleton, ``crowdgen.body.lod``) put the meshes in a ``LOD`` variant set, ``LOD0`` (``body``,
-    selected) to ``LODn``, their meshes named ``<part>_lod<k>``. Caller sets the stage's up axis (Y)
-    and metersPerUnit (1).
+    selected) to ``LODn``, their meshes named ``<part>_lod<k>``; ``clips`` (of the body's skeleton):
+    the first, a loop (its idle), plays on the bound animation from :data:`LOOP_START` (time 0 holds
+    the pose), the others are SkelAnimations ``<anim>_<clip>`` beside it. Caller sets the stage's up
+    axis (Y), metersPerUnit (1) and, with clips, timeCodesPerSecond and the end time.
     """
     material_paths = dict(material_paths or {})
     texture_paths = dict(texture_paths or {})
@@ -137,6 +178,13 @@ def write_body_usd(stage, prim_path: str, body, material_paths: Mapping[str, str
                         np.concatenate([np.asarray(shape_weights, dtype=np.float64), [w for _, w in expression]]))
     skel = write_skeleton(stage, prim_path, body, skel_name=names["skel"], anim_name=names["anim"],
                           blend_shapes=blend_shapes, time_samples=time_samples)
+    if clips:
+        anim_path = f"{prim_path}/{names['anim']}"
+        anim = UsdSkel.Animation.Define(stage, anim_path)  # the bound one (made here for a rest pose)
+        UsdSkel.BindingAPI.Apply(skel.GetPrim()).CreateAnimationSourceRel().SetTargets([anim.GetPath()])
+        author_loop(anim, clips[0], blend_shapes, body.skeleton.path_names())
+        for clip in clips[1:]:
+            author_clip(stage, f"{anim_path}_{clip.name}", body.skeleton.path_names(), clip)
     # materials once per part name, shared by the part at every level of detail
     for part in body.parts:
         if part.name in material_paths:

@@ -38,6 +38,7 @@ import numpy as np
 
 import crowdgen
 from crowdgen.body import load_body_model
+from crowdgen.body.animation import CROWD_CLIPS, bvh_clip, idle_clip
 from crowdgen.body.crowd import body_custom_data, character_body, standing_point, with_face_rig
 from crowdgen.body.lod import LOD_BUDGETS, lod_body
 from crowdgen.body.model import default_model_path as body_model_path
@@ -398,6 +399,7 @@ class BuiltCharacter:
     seating: Seating | None = None  # a seated character's chair and where it ended up
     template: object = None  # the scene template it stands in (its floor)
     lods: tuple = ()  # the body at levels of detail 1, 2 (crowdgen.body.lod)
+    clips: tuple = ()  # its idle loop, then the crowd's extra clips (crowdgen.body.animation)
 
     @property
     def strength(self) -> str:
@@ -446,7 +448,8 @@ class BuiltCharacter:
 
     def stage_character(self) -> StageCharacter:
         return StageCharacter(self.job.prim_name, list(self.body.parts), self.position,
-                              self.job.yaw, self.custom_data(), self.result.theta, body=self.body, lods=self.lods)
+                              self.job.yaw, self.custom_data(), self.result.theta, body=self.body, lods=self.lods,
+                              clips=self.clips)
 
 
 def _seat(job: CharacterJob, body, template) -> Seating | None:
@@ -472,13 +475,14 @@ def _assemble(staging: Path, built, specs: dict, results: dict, reports, model, 
                               model=body_model, appearance=appearance_for(spec.face), outfit=j.outfit, pose=j.pose)
         body = with_face_rig(body, model, spec.face.macro, res.vertices, res.expression)
         lods = tuple(lod_body(body, level) for level in LOD_BUDGETS)
+        clips = (idle_clip(body, j.seed), *(bvh_clip(body, name) for name in CROWD_CLIPS))
         seating = _seat(j, body, template)
         if seating is not None:
             body.metrics.update(pushed_back_m=seating.pushed_m, penetration_m=seating.penetration_m)
             chairs.extend(seating.chair)
         body_seconds += time.perf_counter() - t_body
         character = BuiltCharacter(j, spec, res, body, cached=any(j.name in r.cached for r in reports),
-                                   seating=seating, template=template, lods=lods)
+                                   seating=seating, template=template, lods=lods, clips=clips)
         (staging / "characters" / f"{j.prim_name}.json").write_text(json.dumps(character.record(), indent=1) + "\n")
         characters.append(character.stage_character())
         entries.append(character.report_entry())
