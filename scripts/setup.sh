@@ -8,9 +8,10 @@ cd "$(dirname "$0")/.."
 
 log() { printf '[setup] %s\n' "$*" >&2; }
 
-# --- system packages: OSMesa (CPU rendering), EGL (GPU rendering), node for the glTF validator
+# --- system packages: OSMesa (CPU rendering), EGL (GPU rendering), node for the glTF validator,
+# Godot 3 and a virtual X server to check that an engine imports the .glb files (tests/test_dcc.py)
 missing=()
-for pkg in libosmesa6 libegl1 libegl-mesa0; do
+for pkg in libosmesa6 libegl1 libegl-mesa0 godot3 xvfb xauth; do
   dpkg -s "$pkg" >/dev/null 2>&1 || missing+=("$pkg")
 done
 command -v node >/dev/null 2>&1 || missing+=(nodejs npm)

@@ -272,3 +272,28 @@ def test_blender_plays_the_idle_and_drives_the_facial_rig(builds, stage, tmp_pat
 
     with Image.open(picture) as im:
         assert im.size == (960, 540) and len(set(im.convert("L").getdata())) > 50  # a picture, not a blank
+
+
+def test_godot_imports_a_character(builds, tmp_path):
+    """Godot 3 (Debian's godot3, headless under xvfb-run) imports a character's .glb: its skeleton,
+    its idle and pose animations, the ARKit blend shapes on its head parts, clothes without."""
+    import shutil
+
+    _need(shutil.which("godot3") is not None and shutil.which("xvfb-run") is not None, "godot3 and xvfb-run")
+    project = tmp_path / "godot"
+    project.mkdir()
+    (project / "project.godot").write_text('config_version=4\n\n[application]\nconfig/name="crowdgen-check"\n')
+    shutil.copy(builds["usda"].parent / "glb" / f"{CHARACTERS[0]}.glb", project / "character.glb")
+    shutil.copy(ROOT / "scripts" / "godot" / "check.gd", project / "check.gd")
+    env = {**os.environ, "HOME": str(tmp_path)}
+    subprocess.run(["xvfb-run", "-a", "godot3", "--path", str(project), "-e", "--quit"], capture_output=True,
+                   text=True, timeout=300, env=env)  # the editor imports, then may abort on exit
+    done = subprocess.run(["xvfb-run", "-a", "godot3", "--path", str(project), "-s", "check.gd"],
+                          capture_output=True, text=True, timeout=300, env=env)
+    lines = [line for line in done.stdout.splitlines() if line.startswith("GODOT-JSON ")]
+    assert lines, done.stdout[-2000:] + done.stderr[-2000:]
+    got = json.loads(lines[-1][len("GODOT-JSON "):])
+    assert got["loaded"] and got["bones"] >= 53
+    assert "idle" in got["animations"] and len(got["animations"]) >= 2
+    shapes = {m["name"]: m["blend_shapes"] for m in got["meshes"]}
+    assert shapes[f"{CHARACTERS[0]}_skin"] >= 52 and shapes[f"{CHARACTERS[0]}_outfit"] == 0
