@@ -68,7 +68,7 @@ def test_idle_clip_shapes_and_dtypes(standing, standing_idle):
     clip = standing_idle
     n_joints = len(standing.skeleton.joints)
     assert clip.n_frames == 121 and clip.fps == 30.0 and clip.duration == pytest.approx(4.0) and clip.loop
-    assert clip.joints == standing.skeleton.joints and n_joints == 53
+    assert clip.joints == standing.skeleton.joints and n_joints == 56  # the rig's 53 + jaw, eye_l, eye_r
     assert clip.rotations.shape == (121, n_joints, 4) and clip.rotations.dtype == np.float32
     assert clip.translations.shape == (121, n_joints, 3) and clip.translations.dtype == np.float32
     assert clip.times.shape == (121,) and clip.times[-1] == pytest.approx(4.0)

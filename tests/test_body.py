@@ -76,7 +76,7 @@ def test_parts_weights_and_skeleton(character):
         np.testing.assert_allclose(w.sum(axis=1), 1.0, atol=1e-6)
         assert (w >= 0).all() and j.max() < len(body.joint_names)
         np.testing.assert_allclose(np.linalg.norm(part.normals, axis=1), 1.0, atol=1e-6)
-    assert len(body.joint_names) == 53 and body.parents[0] == -1
+    assert len(body.joint_names) == 56 and body.parents[0] == -1  # the rig's 53 + jaw, eye_l, eye_r
     assert all(p < j for j, p in enumerate(body.parents))
     posed = body.posed_parts()
     low = min(p.positions[:, 1].min() for p in posed)

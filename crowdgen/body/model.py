@@ -14,7 +14,8 @@ one character in a few tens of milliseconds:
    of the body: a translation of everything, plus the seam ring's remainder
    faded out over the neck (1 dm), so the neck meets the head ring exactly;
 3. garments from the tights/skirt helpers, the skeleton fitted to the shaped
-   mesh, per-vertex skin weights, and a pose; the soles stand on y = 0.
+   mesh (with jaw and eye joints on the head: ``crowdgen.body.face_joints``),
+   per-vertex skin weights, and a pose; the soles stand on y = 0.
 """
 from __future__ import annotations
 
@@ -31,6 +32,7 @@ from scipy.spatial import cKDTree
 
 from crowdgen.body import assets as body_assets
 from crowdgen.body import clothing as clothing_mod
+from crowdgen.body import face_joints
 from crowdgen.body import outfits as outfits_mod
 from crowdgen.body import skeleton as skel_mod
 from crowdgen.body.hair import drape_on_body, hair_piece
@@ -531,12 +533,31 @@ def _with_material_maps(parts: list[MeshPart], hair) -> list[MeshPart]:
     return out
 
 
-def _posed_skeleton(model: BodyModel, verts: np.ndarray, offset_dm: np.ndarray, parts, joints, weights,
-                    body_params: BodyParams):
-    """The skeleton fitted to the body, in its pose with the soles back on the ground, with the posed
+def _rest_skeleton(model: BodyModel, face_model, verts: np.ndarray, head_vertices: np.ndarray,
+                   offset_dm: np.ndarray) -> skel_mod.Skeleton:
+    """The rig fitted to the body with the jaw and eye joints on its head (``crowdgen.body.face_joints``)."""
+    skeleton = skel_mod.fit_skeleton(model.rig, (verts + offset_dm) * METRES_PER_UNIT)
+    return face_joints.face_skeleton(skeleton, face_model, head_vertices, offset_dm)
+
+
+def _with_face_weights(model: BodyModel, face_model, head_vertices: np.ndarray, parts, sources, joints, weights,
+                       joint_names) -> tuple[list, list]:
+    """The skin's, eyes' and teeth's weights with the face joints' share (``face_joints.face_weights``)."""
+    rows = np.full(model.n_vertices, -1, dtype=np.int64)
+    rows[model.head_index] = np.arange(len(model.head_index))
+    joints, weights = list(joints), list(weights)
+    for k, part in enumerate(parts):
+        if part.name in ("skin", "eyes", "teeth"):
+            j, w = face_joints.face_weights(face_model, rows[sources[k]], joints[k], weights[k], joint_names,
+                                            head_vertices)
+            joints[k], weights[k] = frozen_array(j), frozen_array(w, np.float32)
+    return joints, weights
+
+
+def _posed_skeleton(skeleton: skel_mod.Skeleton, parts, joints, weights, body_params: BodyParams):
+    """The rest ``skeleton`` in the body's pose with the soles back on the ground, with the posed
     heights of every part's points and how far the pose had dropped the soles (None, 0 at rest)."""
     posed_y, low = None, 0.0
-    skeleton = skel_mod.fit_skeleton(model.rig, (verts + offset_dm) * METRES_PER_UNIT)
     if body_params.pose != "rest":
         local = skel_mod.pose_locals(skeleton, body_params.pose)
         posed = replace(skeleton, local=local)
@@ -609,7 +630,10 @@ def build_body(macro: Macro, body_params: BodyParams, head_vertices: np.ndarray,
                        (1.0, 1.0, 1.0)))
     parts, sources, joints, weights = _skinned_parts(a, pieces, offset_dm)
     parts = _with_material_maps(parts, hair)
-    skeleton, posed_y, low = _posed_skeleton(model, verts, offset_dm, parts, joints, weights, body_params)
+    skeleton = _rest_skeleton(model, face_model, verts, head_vertices, offset_dm)
+    joints, weights = _with_face_weights(model, face_model, head_vertices, parts, sources, joints, weights,
+                                         skeleton.joints)
+    skeleton, posed_y, low = _posed_skeleton(skeleton, parts, joints, weights, body_params)
     metrics = _metrics(parts, joints, skeleton, posed_y, low, body_params, appearance)
     body = Body(parts=tuple(parts), sources=tuple(sources), joints=tuple(joints), weights=tuple(weights),
                 skeleton=skeleton, vertices_dm=frozen_array(verts), head_index=model.head_index,

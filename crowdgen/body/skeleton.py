@@ -1,7 +1,8 @@
 """A game-engine skeleton fitted to a shaped body, poses and linear blend skinning.
 
 Joints come from MakeHuman's ``game_engine`` rig (53 joints, Unreal-style
-names: ``pelvis``, ``spine_01`` … ``hand_l``, ``ball_r``). A joint sits at the
+names: ``pelvis``, ``spine_01`` … ``hand_l``, ``ball_r``; a body appends ``jaw``,
+``eye_l`` and ``eye_r`` under ``head``, :mod:`crowdgen.body.face_joints`). A joint sits at the
 mean of its ``joint-*`` cube vertices of the shaped mesh; its orientation is
 Blender's bone frame (Y along the bone toward the tail, X/Z set by the rig's
 roll), carried into the body frame (metres, Y up, +Z forward). Matrices are

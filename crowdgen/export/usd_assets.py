@@ -11,6 +11,7 @@ from typing import Sequence
 import numpy as np
 from pxr import Gf, Kind, Usd, UsdGeom, UsdShade, UsdSkel, Vt
 
+from crowdgen.body.face_joints import face_weights
 from crowdgen.body.model import BodyParams, build_body, load_body_model
 from crowdgen.errors import CrowdgenError
 from crowdgen.export.character import StageCharacter
@@ -212,7 +213,10 @@ class BodyAsset:
         self.reference = build_body(Macro(), BodyParams(), self.head.mean_dm, 0, face_model=model, model=body_model)
         a = body_model.arrays
         rows = {p: body_model.head_index[src] for p, src in self.head.sources.items()}
-        self.influences = {p: (a["joints"][r], a["weights"][r]) for p, r in rows.items()}
+        # the rig's weights of the head vertices, with the jaw's and eyes' share (as every body has)
+        self.influences = {p: face_weights(model, self.head.sources[p], a["joints"][r], a["weights"][r],
+                                           self.reference.joint_names, self.head.mean_dm)
+                           for p, r in rows.items()}
 
     @staticmethod
     def head_bind(body) -> np.ndarray:

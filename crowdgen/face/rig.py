@@ -65,6 +65,23 @@ def _rotation(axis: str, degrees: float) -> np.ndarray:
     return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
 
 
+def jaw_mask(model, vertices: np.ndarray | None = None) -> np.ndarray:
+    """(n,) the soft jaw region of a head (``vertices``, default the model's neutral head): the
+    jaw and chin regions' falloffs and the lower lip, faded out toward the mouth line (0 from
+    0.05 dm above it), and the teeth below the mouth line (the lower row)."""
+    v = model.v0 if vertices is None else np.asarray(vertices, dtype=np.float64)
+    a = model.arrays
+    y = v[:, 1]
+    mouth_y = float(v[a["mouth_corner_vertices"].astype(np.int64), 1].mean())
+    lower = 1.0 - _smooth(0.5 + (y - mouth_y) / (2 * LIP_BLEND_DM))
+    falloff = a["falloff"].astype(np.float64)
+    region = {name: falloff[:, i] for i, name in enumerate(REGIONS)}
+    mouth = region["mouth"] * (model.part == 0)
+    below_mouth = _smooth((mouth_y + 0.05 - y) / 0.25)
+    jaw = np.maximum(np.maximum(region["jaw"], region["chin"]), mouth * lower) * below_mouth
+    return np.where(model.part == 2, lower, jaw)  # the lower teeth go with the jaw
+
+
 def arkit_deltas(model, macro: Macro, vertices: np.ndarray | None = None) -> np.ndarray:
     """(52, n, 3) offsets of :data:`ARKIT_SHAPES` at weight 1 for a face of this macro (its
     ethnicity mix picks the unit variants); ``vertices`` (n, 3), the face's own head, places the
@@ -88,9 +105,7 @@ def arkit_deltas(model, macro: Macro, vertices: np.ndarray | None = None) -> np.
     region = {name: falloff[:, i][:, None] for i, name in enumerate(REGIONS)}
     on_skin = (model.part == 0)[:, None]
     mouth = region["mouth"] * on_skin
-    below_mouth = _smooth((mouth_y + 0.05 - y) / 0.25)[:, None]
-    jaw = np.maximum(np.maximum(region["jaw"], region["chin"]), mouth * lower) * below_mouth
-    jaw = np.where((model.part == 2)[:, None], lower, jaw)  # the lower teeth go with the jaw
+    jaw = jaw_mask(model, v)[:, None]
 
     shapes: dict[str, np.ndarray] = {}
     for side, mask, unit_side in (("Left", left, "left"), ("Right", right, "right")):
