@@ -42,7 +42,7 @@ class RoleSpec:
 
 MALE_CASUAL = ("male_casualsuit01", "male_casualsuit02", "male_casualsuit03", "male_casualsuit04",
                "male_casualsuit05", "male_casualsuit06")
-FEMALE_CASUAL = ("female_casualsuit01", "female_casualsuit02", "female_sportsuit01")
+FEMALE_CASUAL = ("female_casualsuit01", "female_casualsuit02")  # the sport suit's crop top: enemies only
 
 #: The role table (ranges are MakeHuman slider values in [0, 1], ages in years). Clothing styles
 #: are MakeHuman outfits (``crowdgen.body.outfits``) or helper styles (``crowdgen.body.clothing``).
