@@ -9,9 +9,10 @@ vertices' rig weights (blended, the 4 largest kept), and hides the body vertices
 
 The meshes and fitting data come from ``crowdgen/data/outfits.npz`` (CC0; built by
 ``scripts/import_makehuman_outfits.py`` from ``../shared/assets/makehuman_cc0``). That copy
-has no images, so the fabric is painted here in the garments' own UVs: each connected piece of
-a garment (jacket, shirt, trousers, tie …) gets a colour of its outfit's palette for its kind
-(outer, inner, lower, shoes) drawn from the character's seed, on a woven, slightly mottled cloth.
+has no images, so the fabric is painted here in the garments' own UVs: each UV island of a
+garment (a panel of the jacket, shirt front, trouser leg, tie …) gets the colour of its kind
+(outer, inner, lower, shoes: :func:`piece_kinds`), drawn from its outfit's palettes with the
+character's seed, on a woven, slightly mottled cloth.
 """
 from __future__ import annotations
 
@@ -135,7 +136,7 @@ class GarmentAsset:
     uv: np.ndarray  # (k, 2)
     triangles: np.ndarray  # (t, 3) into render vertices
     mesh_triangles: np.ndarray  # (t, 3) into garment vertices (normals are welded over these)
-    piece_kind: np.ndarray  # (t,) index into PIECE_KINDS of each triangle's connected piece
+    piece_kind: np.ndarray  # (t,) index into PIECE_KINDS of each triangle (by its UV island)
     texel_flat: np.ndarray  # texels its UV triangles cover (texture size below), and each one's
     texel_kind: np.ndarray  # piece kind
     texel_pad: tuple[np.ndarray, np.ndarray]  # padding texels and the covered texel each copies
