@@ -271,7 +271,7 @@ def test_blender_plays_the_idle_and_drives_the_facial_rig(builds, stage, tmp_pat
     from PIL import Image
 
     with Image.open(picture) as im:
-        assert im.size == (960, 540) and len(set(im.convert("L").getdata())) > 50  # a picture, not a blank
+        assert im.size == (960, 540) and len(np.unique(np.asarray(im.convert("L")))) > 50  # a picture, not a blank
 
 
 def test_godot_imports_a_character(builds, tmp_path):
