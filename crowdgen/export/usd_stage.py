@@ -100,34 +100,34 @@ def define_material(stage, path: str, texture: str | None, colour: Sequence[floa
         reader.CreateIdAttr("UsdPrimvarReader_float2")
         reader.CreateInput("varname", Sdf.ValueTypeNames.String).Set("st")
         reader.CreateOutput("result", Sdf.ValueTypeNames.Float2)
-        image = UsdShade.Shader.Define(stage, f"{path}/Texture")
-        image.CreateIdAttr("UsdUVTexture")
-        image.CreateInput("file", Sdf.ValueTypeNames.Asset).Set(Sdf.AssetPath(texture))
-        image.CreateInput("sourceColorSpace", Sdf.ValueTypeNames.Token).Set("sRGB")
-        image.CreateInput("wrapS", Sdf.ValueTypeNames.Token).Set(wrap)
-        image.CreateInput("wrapT", Sdf.ValueTypeNames.Token).Set(wrap)
-        image.CreateInput("st", Sdf.ValueTypeNames.Float2).ConnectToSource(reader.ConnectableAPI(), "result")
-        image.CreateOutput("rgb", Sdf.ValueTypeNames.Float3)
+        image = _uv_texture(stage, f"{path}/Texture", texture, "sRGB", wrap, reader)
         diffuse.ConnectToSource(image.ConnectableAPI(), "rgb")
         if alpha:
             image.CreateOutput("a", Sdf.ValueTypeNames.Float)
             surface.CreateInput("opacity", Sdf.ValueTypeNames.Float).ConnectToSource(image.ConnectableAPI(), "a")
             surface.CreateInput("opacityThreshold", Sdf.ValueTypeNames.Float).Set(0.5)
         if normal_map is not None:
-            bump = UsdShade.Shader.Define(stage, f"{path}/NormalTexture")
-            bump.CreateIdAttr("UsdUVTexture")
-            bump.CreateInput("file", Sdf.ValueTypeNames.Asset).Set(Sdf.AssetPath(normal_map))
-            bump.CreateInput("sourceColorSpace", Sdf.ValueTypeNames.Token).Set("raw")
-            bump.CreateInput("wrapS", Sdf.ValueTypeNames.Token).Set(wrap)
-            bump.CreateInput("wrapT", Sdf.ValueTypeNames.Token).Set(wrap)
+            bump = _uv_texture(stage, f"{path}/NormalTexture", normal_map, "raw", wrap, reader)
             bump.CreateInput("scale", Sdf.ValueTypeNames.Float4).Set(Gf.Vec4f(2.0, 2.0, 2.0, 1.0))
             bump.CreateInput("bias", Sdf.ValueTypeNames.Float4).Set(Gf.Vec4f(-1.0, -1.0, -1.0, 0.0))
-            bump.CreateInput("st", Sdf.ValueTypeNames.Float2).ConnectToSource(reader.ConnectableAPI(), "result")
-            bump.CreateOutput("rgb", Sdf.ValueTypeNames.Float3)
             surface.CreateInput("normal", Sdf.ValueTypeNames.Normal3f).ConnectToSource(bump.ConnectableAPI(), "rgb")
     surface.CreateOutput("surface", Sdf.ValueTypeNames.Token)
     material.CreateSurfaceOutput().ConnectToSource(surface.ConnectableAPI(), "surface")
     return material
+
+
+def _uv_texture(stage, path: str, file: str, colour_space: str, wrap: str, reader):
+    """A UsdUVTexture at ``path`` reading ``file`` (``colour_space`` sRGB or raw) through the
+    material's ``st`` reader, with its ``rgb`` output."""
+    image = UsdShade.Shader.Define(stage, path)
+    image.CreateIdAttr("UsdUVTexture")
+    image.CreateInput("file", Sdf.ValueTypeNames.Asset).Set(Sdf.AssetPath(file))
+    image.CreateInput("sourceColorSpace", Sdf.ValueTypeNames.Token).Set(colour_space)
+    image.CreateInput("wrapS", Sdf.ValueTypeNames.Token).Set(wrap)
+    image.CreateInput("wrapT", Sdf.ValueTypeNames.Token).Set(wrap)
+    image.CreateInput("st", Sdf.ValueTypeNames.Float2).ConnectToSource(reader.ConnectableAPI(), "result")
+    image.CreateOutput("rgb", Sdf.ValueTypeNames.Float3)
+    return image
 
 
 def define_part_material(stage, path: str, part: MeshPart, texture_paths: dict[str, str]):
