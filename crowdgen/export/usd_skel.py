@@ -26,9 +26,9 @@ from pxr import Gf, Sdf, UsdGeom, UsdShade, UsdSkel, Vt
 from crowdgen.body.model import posed_bounds
 from crowdgen.body.skeleton import quaternions
 from crowdgen.errors import CrowdgenError
-from crowdgen.export.usd_stage import define_part_material, metric_stage, normal_key
+from crowdgen.export.usd_stage import define_part_material, metric_stage, texture_files
 from crowdgen.face.rig import ARKIT_SHAPES
-from crowdgen.fileio import png_bytes, write_atomic
+from crowdgen.fileio import write_atomic
 
 
 def _matrices(m: np.ndarray):
@@ -305,16 +305,9 @@ def write_character_usd(path: str | os.PathLike, body, *, name: str = "Character
     if path.suffix not in (".usda", ".usdc", ".usd"):
         raise CrowdgenError(f"USD file must end in .usda, .usdc or .usd, got {path.name!r}")
     path.parent.mkdir(parents=True, exist_ok=True)
-    textures = {}
-    for part in body.parts:
-        if part.texture is not None:
-            file = path.with_name(f"{path.stem}_{part.name}.png")
-            write_atomic(file, png_bytes(part.texture_rgba()))
-            textures[part.name] = f"./{file.name}"
-            if part.normal_map is not None:
-                normal = path.with_name(f"{path.stem}_{part.name}_normal.png")
-                write_atomic(normal, png_bytes(part.normal_map))
-                textures[normal_key(part.name)] = f"./{normal.name}"
+    textures, files = texture_files(body.parts, path.stem, folder="")  # ./<stem>_<part>.png beside the stage
+    for rel, data in files.items():
+        write_atomic(path.parent / Path(rel).name, data)
     stage = metric_stage()
     root = write_body_usd(stage, f"/{name}", body, texture_paths=textures, time_samples=True)
     stage.SetDefaultPrim(root.GetPrim())
