@@ -23,6 +23,7 @@ import numpy as np
 from crowdgen.body import skeleton as skel_mod
 from crowdgen.body.bvh import Bvh, read_bvh
 from crowdgen.errors import AssetError, CrowdgenError, ValueRangeError, check_seed, unknown_name
+from crowdgen.face.texture import smoothstep
 from crowdgen.mesh.part import MeshPart, frozen_array
 
 #: MakeHuman's 15 CC0 poses (``makehuman-assets``), shipped with the package (``crowdgen/data/poses``).
@@ -168,10 +169,6 @@ BLINK_CLOSE_S, BLINK_HOLD_S, BLINK_OPEN_S = 0.05, 0.02, 0.08  # 150 ms in all
 _AXIS = {"x": np.array([1.0, 0, 0]), "y": np.array([0, 1.0, 0]), "z": np.array([0, 0, 1.0])}
 
 
-def _smoothstep(x: np.ndarray) -> np.ndarray:
-    x = np.clip(x, 0.0, 1.0)
-    return x * x * (3 - 2 * x)
-
 
 def blink_track(n_frames: int, fps: float, rng: np.random.Generator) -> np.ndarray:
     """(F,) periodic blink weights over a loop of ``(F − 1) / fps`` s: closed (1) at blink peaks
@@ -192,8 +189,8 @@ def blink_track(n_frames: int, fps: float, rng: np.random.Generator) -> np.ndarr
     peaks = np.round((rng.uniform(0, period) + np.cumsum(gaps) - gaps[0]) * fps) / fps
     dt = (t[:, None] - peaks[None, :] + period / 2) % period - period / 2  # periodic distance to each peak
     h = BLINK_HOLD_S / 2
-    closing = _smoothstep((dt + h + BLINK_CLOSE_S) / BLINK_CLOSE_S)
-    opening = 1.0 - _smoothstep((dt - h) / BLINK_OPEN_S)
+    closing = smoothstep((dt + h + BLINK_CLOSE_S) / BLINK_CLOSE_S)
+    opening = 1.0 - smoothstep((dt - h) / BLINK_OPEN_S)
     return np.where(dt < -h, closing, np.where(dt > h, opening, 1.0)).max(axis=1)
 
 
@@ -537,10 +534,10 @@ def _feet_to_floor(body, bvh: Bvh, local: np.ndarray, g: np.ndarray, posed: np.n
         sub = [foot] + [j for j in range(len(bvh.joints)) if _descends(bvh.parents, j, foot)]
         foot_h = np.minimum(posed[:, sub, 2].min(axis=1), np.where(has_end[sub], ends[:, sub, 2], np.inf).min(axis=1))
         lo, hi = FOOT_CONTACT_M
-        contact = 1.0 - _smoothstep(((foot_h + track[:, 2] - floor) * scale - lo) / (hi - lo))
+        contact = 1.0 - smoothstep(((foot_h + track[:, 2] - floor) * scale - lo) / (hi - lo))
         gap = np.maximum(_sole_heights(body, local, side), 0.0)
         lo, hi = FOOT_LIFT_MAX_M
-        pull = gap * contact * (1.0 - _smoothstep((gap - lo) / (hi - lo)))  # fades in and out, no pops
+        pull = gap * contact * (1.0 - smoothstep((gap - lo) / (hi - lo)))  # fades in and out, no pops
         frames = pull > 1e-5
         if frames.any():
             fo = leg[2]

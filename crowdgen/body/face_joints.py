@@ -50,6 +50,7 @@ from crowdgen.body import assets as body_assets
 from crowdgen.body import skeleton as skel_mod
 from crowdgen.face import assets as face_assets
 from crowdgen.face.rig import jaw_mask
+from crowdgen.face.texture import smoothstep
 from crowdgen.mesh.part import METRES_PER_UNIT
 
 #: Appended to the rig in this order, each a child of :data:`FACE_PARENT`.
@@ -73,10 +74,6 @@ NECK_FADE_DM = 0.4
 #: to four influences, and a fifth would not fit).
 HEAD_BLEND = (0.65, 0.95)
 
-
-def _smooth(t: np.ndarray) -> np.ndarray:
-    t = np.clip(t, 0.0, 1.0)
-    return t * t * (3 - 2 * t)
 
 
 @lru_cache(maxsize=2)
@@ -113,7 +110,7 @@ class FaceRigging:
         above the line through the head's own mouth corners (:data:`ABOVE_MOUTH_DM`)."""
         v = self.v0 if head_vertices is None else np.asarray(head_vertices, dtype=np.float64)
         mouth_y = float(v[self.mouth_corners, 1].mean())
-        fade = _smooth((mouth_y + ABOVE_MOUTH_DM - v[:, 1]) / ABOVE_MOUTH_DM)
+        fade = smoothstep((mouth_y + ABOVE_MOUTH_DM - v[:, 1]) / ABOVE_MOUTH_DM)
         return np.where(self.skin, self.jaw * fade, self.jaw)
 
 
@@ -145,7 +142,7 @@ def face_rigging(face_model) -> FaceRigging:
     uniq, count = np.unique(edges, axis=0, return_counts=True)
     seam = np.unique(uniq[count == 1])
     to_seam, _ = cKDTree(v0[seam]).query(v0)
-    jaw = np.where(skin, jaw * _smooth(to_seam / NECK_FADE_DM), jaw)
+    jaw = np.where(skin, jaw * smoothstep(to_seam / NECK_FADE_DM), jaw)
     jaw = np.where(part == 2, np.round(fraction[base_index]), jaw)  # teeth: the lower row only, wholly
     jaw[part == 1] = 0.0
     eyes = tuple(np.asarray(a[f"eye_{side}_vertices"], dtype=np.int64) for side in ("left", "right"))
@@ -205,7 +202,7 @@ def face_weights(face_model, head_rows: np.ndarray, joints: np.ndarray, weights:
     on = head_rows >= 0
     share = np.zeros(len(head_rows))
     share[on] = jaw_share[head_rows[on]]
-    share *= _smooth((np.where(is_head, weights, 0.0).sum(axis=1) - lo) / (hi - lo))
+    share *= smoothstep((np.where(is_head, weights, 0.0).sum(axis=1) - lo) / (hi - lo))
     target = np.full(len(head_rows), jaw)
     for rows, eye in zip(r.eye_rows, (eye_l, eye_r)):
         hit = np.isin(head_rows, rows)

@@ -31,6 +31,7 @@ from scipy.spatial import cKDTree
 
 from crowdgen.errors import unknown_name
 from crowdgen.face.derived import cached_arrays
+from crowdgen.face.texture import smoothstep
 from crowdgen.face.topology import vertex_normals
 
 #: Hair styles a character can have ("auto" picks one from gender, age and a seed).
@@ -266,10 +267,6 @@ class HairMesh:
         return np.einsum("nk,nkd->nd", self.anchor_weight, vertices[self.anchor_index]) + self.offset
 
 
-def _smoothstep(x):
-    x = np.clip(x, 0.0, 1.0)
-    return x * x * (3 - 2 * x)
-
 
 def _thickness(spec: HairSpec, phi: np.ndarray, theta: np.ndarray) -> np.ndarray:
     p, t = np.radians(phi), np.radians(theta)
@@ -282,7 +279,7 @@ def _thickness(spec: HairSpec, phi: np.ndarray, theta: np.ndarray) -> np.ndarray
     thick = (spec.top * w + spec.side * side + spec.back * back + spec.front * front) / total
     if spec.part:
         gap = np.abs(((phi - spec.part) + 180) % 360 - 180)
-        groove = np.exp(-0.5 * (gap / 4.0) ** 2) * _smoothstep((theta - 8.0) / 10.0) * _smoothstep((70 - theta) / 20)
+        groove = np.exp(-0.5 * (gap / 4.0) ** 2) * smoothstep((theta - 8.0) / 10.0) * smoothstep((70 - theta) / 20)
         swept = 1.0 + 0.25 * np.tanh((phi - spec.part) / 25.0) * np.sign(-spec.part)
         thick = thick * swept * (1 - 0.55 * groove)
     return thick
@@ -428,14 +425,14 @@ def _column(rig, spec, j: int, ph: float, radius, hull, theta_end: float, curtai
     d = _directions(np.full_like(th, ph), th)
     r_raw = np.interp(th, theta, radius[j])
     r_hull = np.interp(th, theta, hull[j])
-    edge = 1.0 - _smoothstep((fr - 0.55) / 0.45) if not curtain else np.ones_like(fr)
+    edge = 1.0 - smoothstep((fr - 0.55) / 0.45) if not curtain else np.ones_like(fr)
     r_base = r_raw + (r_hull - r_raw) * edge
     thick = _thickness(spec, np.full_like(th, ph), th) * (1.0 + 0.12 * clump[:N_CAP])
     # every column meets at the crown: blend to one crown thickness there (no spike)
-    crown = _smoothstep(th / 18.0)
+    crown = smoothstep(th / 18.0)
     thick = spec.top * (1 - crown) + thick * crown
     if not curtain:
-        thick = thick * (0.04 + 0.96 * _smoothstep((1.0 - fr) / 0.35))
+        thick = thick * (0.04 + 0.96 * smoothstep((1.0 - fr) / 0.35))
     pts = rig.centre + d * (r_base + thick)[:, None]
     arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
     if curtain:
@@ -445,7 +442,7 @@ def _column(rig, spec, j: int, ph: float, radius, hull, theta_end: float, curtai
         s = np.linspace(0.0, 1.0, N_CURTAIN + 1)[1:]
         drop = (start[1] - bottom) * s
         flare = 0.05 * s + (0.03 * np.sin(np.pi * s) if spec.curtain == "bob" else 0.02 * s)
-        tuck = (-0.06 * _smoothstep((s - 0.8) / 0.2)) if spec.curtain == "bob" else 0.0
+        tuck = (-0.06 * smoothstep((s - 0.8) / 0.2)) if spec.curtain == "bob" else 0.0
         cpts = start + np.outer(-drop, [0, 1, 0]) + np.outer(flare + tuck, out)
         pts = np.concatenate([pts, cpts])
         arc = np.concatenate([arc, arc[-1] + np.cumsum(np.linalg.norm(np.diff(pts[N_CAP - 1:], axis=0), axis=1))])
@@ -483,10 +480,10 @@ def scalp_overlay(model, style: str, seed: int, colour, texel_pos: np.ndarray) -
     y = texel_pos[:, 1]
     # fine hairs a few millimetres beyond the edge of the cap, fading out
     band = 0.03 if spec.geometry else 0.02
-    alpha = _smoothstep((y - y_h + 1.6 * band) / (1.6 * band))
+    alpha = smoothstep((y - y_h + 1.6 * band) / (1.6 * band))
     if spec.crown_only:  # a horseshoe: sides behind the temples and the back only
-        alpha = alpha * _smoothstep((crown_limit_y(rig, phi) - y) / 0.06)
-        alpha = alpha * _smoothstep((np.abs(phi) - 66.0) / 8.0)
+        alpha = alpha * smoothstep((crown_limit_y(rig, phi) - y) / 0.06)
+        alpha = alpha * smoothstep((np.abs(phi) - 66.0) / 8.0)
     stipple = np.random.default_rng(seed + 3).uniform(0.0, 1.0, len(y))
     density = 0.92 if spec.geometry else (0.55 if style == "buzz" else 0.35)
     return np.clip(alpha * density * (0.75 + 0.25 * stipple), 0.0, 1.0)

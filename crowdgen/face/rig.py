@@ -26,6 +26,7 @@ import numpy as np
 from crowdgen.face.expressions import expression_delta
 from crowdgen.face.macro import Macro
 from crowdgen.face.regions import REGIONS
+from crowdgen.face.texture import smoothstep
 from crowdgen.face.topology import vertex_normals
 
 #: ARKit's 52 blend shapes, in Apple's order.
@@ -52,10 +53,6 @@ CHEEK_PUFF_DM = 0.06
 CHEEK_RAISE_DM = 0.03
 
 
-def _smooth(t: np.ndarray) -> np.ndarray:
-    t = np.clip(t, 0.0, 1.0)
-    return t * t * (3 - 2 * t)
-
 
 def _rotation(axis: str, degrees: float) -> np.ndarray:
     a = np.radians(degrees)
@@ -73,11 +70,11 @@ def jaw_mask(model, vertices: np.ndarray | None = None) -> np.ndarray:
     a = model.arrays
     y = v[:, 1]
     mouth_y = float(v[a["mouth_corner_vertices"].astype(np.int64), 1].mean())
-    lower = 1.0 - _smooth(0.5 + (y - mouth_y) / (2 * LIP_BLEND_DM))
+    lower = 1.0 - smoothstep(0.5 + (y - mouth_y) / (2 * LIP_BLEND_DM))
     falloff = a["falloff"].astype(np.float64)
     region = {name: falloff[:, i] for i, name in enumerate(REGIONS)}
     mouth = region["mouth"] * (model.part == 0)
-    below_mouth = _smooth((mouth_y + 0.05 - y) / 0.25)
+    below_mouth = smoothstep((mouth_y + 0.05 - y) / 0.25)
     jaw = np.maximum(np.maximum(region["jaw"], region["chin"]), mouth * lower) * below_mouth
     return np.where(model.part == 2, lower, jaw)  # the lower teeth go with the jaw
 
@@ -96,10 +93,10 @@ def arkit_deltas(model, macro: Macro, vertices: np.ndarray | None = None) -> np.
         return unit[name]
 
     x, y = v[:, 0], v[:, 1]
-    left = _smooth(0.5 + x / (2 * MIDLINE_BLEND_DM))[:, None]
+    left = smoothstep(0.5 + x / (2 * MIDLINE_BLEND_DM))[:, None]
     right = 1.0 - left
     mouth_y = float(v[a["mouth_corner_vertices"].astype(np.int64), 1].mean())
-    upper = _smooth(0.5 + (y - mouth_y) / (2 * LIP_BLEND_DM))[:, None]
+    upper = smoothstep(0.5 + (y - mouth_y) / (2 * LIP_BLEND_DM))[:, None]
     lower = 1.0 - upper
     falloff = a["falloff"].astype(np.float64)
     region = {name: falloff[:, i][:, None] for i, name in enumerate(REGIONS)}
@@ -122,7 +119,7 @@ def arkit_deltas(model, macro: Macro, vertices: np.ndarray | None = None) -> np.
         shapes[f"mouthPress{side}"] = mask * u("mouth-compression")
         shapes[f"mouthLowerDown{side}"] = mask * lower * u("mouth-depression-retraction")
         shapes[f"mouthUpperUp{side}"] = mask * u("mouth-upward-retraction")
-        below_eye = _smooth((float(a["anchor_eyes"][0, 1]) - y) / 0.2)[:, None]
+        below_eye = smoothstep((float(a["anchor_eyes"][0, 1]) - y) / 0.2)[:, None]
         cheek_raise = mask * region["cheeks"] * on_skin * np.array([0.0, CHEEK_RAISE_DM, 0.0])
         shapes[f"cheekSquint{side}"] = 0.6 * below_eye * u(f"eye-{unit_side}-slit") + cheek_raise
         # eyeballs: turn about the eye's centre (left eye +x: "in" turns it toward −x)

@@ -177,7 +177,8 @@ def _gauss(d2: np.ndarray, sigma: float) -> np.ndarray:
     return np.exp(-0.5 * d2 / sigma**2)
 
 
-def _smoothstep(x: np.ndarray) -> np.ndarray:
+def smoothstep(x: np.ndarray) -> np.ndarray:
+    """3x² − 2x³ of x clipped to [0, 1]: a soft 0 → 1 ramp."""
     x = np.clip(x, 0.0, 1.0)
     return x * x * (3 - 2 * x)
 
@@ -206,7 +207,7 @@ def layer_fields(
     er = anchors.eye_radius
     eye_y = anchors.eye_centre[0, 1]
     eye_x = abs(anchors.eye_centre[0, 0])
-    front = _smoothstep((normal_z - 0.1) / 0.5)
+    front = smoothstep((normal_z - 0.1) / 0.5)
     rows, cols = uv_pixel[:, 0], uv_pixel[:, 1]
 
     def noise(sigma: float, seed: int) -> np.ndarray:
@@ -217,23 +218,23 @@ def layer_fields(
 
     # Eyebrow band under the brow hairs: the shared centre line, thick inside, thin outside.
     t = (ax - BROW_INNER_X) / (BROW_OUTER_X - BROW_INNER_X)  # 0 at the inner end, 1 at the outer end
-    along = _smoothstep((t + 0.04) / 0.1) * _smoothstep((1.02 - t) / 0.2)
+    along = smoothstep((t + 0.04) / 0.1) * smoothstep((1.02 - t) / 0.2)
     centre_y = eye_y + brow_centre_y(t)
     half_thick = 0.045 - 0.025 * np.clip(t, 0, 1)
     across = np.abs(y - centre_y) / half_thick
     hairs = 0.75 + 0.25 * np.clip(noise(0.7, 11), -2, 2) / 2
-    brow_core = along * _smoothstep((1.15 - across) / 0.5) * front
-    brow_wide = along * _smoothstep((1.8 - across) / 0.6) * front
+    brow_core = along * smoothstep((1.15 - across) / 0.5) * front
+    brow_wide = along * smoothstep((1.8 - across) / 0.6) * front
 
     lips = lip_field
     mouth_y = anchors.mouth_centre[1]
     mw = anchors.mouth_half_width
     stubble = np.clip(0.8 + 0.2 * noise(0.5, 23), 0, 1.2)
-    below_nose = _smoothstep((anchors.nose_tip[1] - 0.25 * er - y) / (0.5 * er))
-    moustache = below_nose * _smoothstep((y - mouth_y) / (0.25 * er)) * (1 - lip_field)
-    lower_face = _smoothstep((mouth_y - 0.2 * er - y) / (0.6 * er)) * (1 - lip_field)
+    below_nose = smoothstep((anchors.nose_tip[1] - 0.25 * er - y) / (0.5 * er))
+    moustache = below_nose * smoothstep((y - mouth_y) / (0.25 * er)) * (1 - lip_field)
+    lower_face = smoothstep((mouth_y - 0.2 * er - y) / (0.6 * er)) * (1 - lip_field)
     beard = lower_face
-    jaw = _smoothstep((mouth_y + 0.8 * er - y) / (1.0 * er))
+    jaw = smoothstep((mouth_y + 0.8 * er - y) / (1.0 * er))
 
     eye_dy = y - eye_y
     eye_dx = ax - eye_x
@@ -247,8 +248,8 @@ def layer_fields(
     nasolabial_line = ax - (mw * 1.05 + 0.55 * (y - mouth_y))
     nasolabial = (
         _gauss(nasolabial_line**2, 0.22 * er)
-        * _smoothstep((y - mouth_y + 0.4 * er) / (0.5 * er))
-        * _smoothstep((anchors.nose_tip[1] - y) / (0.5 * er))
+        * smoothstep((y - mouth_y + 0.4 * er) / (0.5 * er))
+        * smoothstep((anchors.nose_tip[1] - y) / (0.5 * er))
     )
 
     tip = anchors.nose_tip
@@ -259,16 +260,16 @@ def layer_fields(
     lines = (0.5 + 0.5 * np.cos(2 * np.pi * (y - forehead_y0) / (0.55 * er))) * (0.7 + 0.3 * noise(3.0, 41))
     forehead = (
         lines ** 3
-        * _smoothstep((y - forehead_y0) / (0.4 * er))
-        * _smoothstep((forehead_y0 + 3.0 * er - y) / (0.6 * er))
-        * _smoothstep((2.6 * er - ax) / (0.8 * er))
+        * smoothstep((y - forehead_y0) / (0.4 * er))
+        * smoothstep((forehead_y0 + 3.0 * er - y) / (0.6 * er))
+        * smoothstep((2.6 * er - ax) / (0.8 * er))
         * front
     )
     temples = (
         _gauss((ax - (eye_x + 2.6 * er)) ** 2 + (y - (eye_y + 1.2 * er)) ** 2, 1.3 * er)
     )
     chin_shadow = _gauss(x**2 + (y - anchors.chin_bottom[1] - 0.6 * er) ** 2, 1.0 * er)
-    jaw_shadow = _smoothstep((mouth_y - y) / (1.5 * er)) * _smoothstep((1 - normal_z) / 0.6)
+    jaw_shadow = smoothstep((mouth_y - y) / (1.5 * er)) * smoothstep((1 - normal_z) / 0.6)
 
     fields = {
         "brow-darkness": brow_core * hairs,
@@ -371,8 +372,8 @@ def eye_texture(tri_uv: np.ndarray, tri_positions: np.ndarray, centres: np.ndarr
     angle = np.degrees(np.arccos(np.clip(direction[:, 2], -1, 1)))
     sclera = np.array([0.93, 0.90, 0.86])
     iris = np.array(IRIS_COLOUR)
-    ring = _smoothstep((angle - 24.0) / 3.0)  # iris edge (limbal ring) ~ 6 mm on a 12 mm eyeball
-    pupil = _smoothstep((11.0 - angle) / 2.0)
+    ring = smoothstep((angle - 24.0) / 3.0)  # iris edge (limbal ring) ~ 6 mm on a 12 mm eyeball
+    pupil = smoothstep((11.0 - angle) / 2.0)
     rng = np.random.default_rng(3)
     fibres = 1.0 + 0.18 * np.sin(np.radians(np.degrees(np.arctan2(direction[:, 1], direction[:, 0])) * 9)) * rng.uniform(0.6, 1.0, len(angle))
     colour = (iris[None] * fibres[:, None]) * (1 - ring[:, None]) + sclera[None] * ring[:, None]

@@ -34,7 +34,7 @@ from crowdgen.face import hair as hair_mod
 from crowdgen.face.derived import cached_arrays
 from crowdgen.face.model import Appearance
 from crowdgen.face.regions import REGIONS
-from crowdgen.face.texture import rasterize_uv, smooth_noise
+from crowdgen.face.texture import rasterize_uv, smooth_noise, smoothstep
 from crowdgen.face.topology import vertex_normals
 from crowdgen.render import gl_fixes
 
@@ -48,10 +48,6 @@ FINE_LINE_DEPTH = 0.12
 #: Direction of the key light implied by the default SH light (x right, y up, z to the viewer).
 KEY_LIGHT = np.array([0.06, 0.47, 0.88]) / np.linalg.norm([0.06, 0.47, 0.88])
 
-
-def _smoothstep(x):
-    x = np.clip(x, 0.0, 1.0)
-    return x * x * (3 - 2 * x)
 
 
 # --------------------------------------------------------------- texel geometry
@@ -143,7 +139,7 @@ def _fold(points: np.ndarray, line: np.ndarray, width: float, outward: float) ->
     the side, in the polyline's left/right sense) and a faint highlight on the bulge above
     it, tapered at both ends."""
     d, side, along = _polyline_distance(points, line)
-    taper = _smoothstep(along / 0.2) * _smoothstep((1.0 - along) / 0.3)
+    taper = smoothstep(along / 0.2) * smoothstep((1.0 - along) / 0.3)
     crease = np.exp(-0.5 * (d / width) ** 2)
     under = np.exp(-0.5 * (d / (3.5 * width)) ** 2) * (side != outward)
     bulge = np.exp(-0.5 * ((d - 3.5 * width) / (2.0 * width)) ** 2) * (side == outward)
@@ -193,14 +189,14 @@ def _age_fields(model, pos: np.ndarray, front: np.ndarray) -> dict:
     folds = folds - 0.12 * jowl
     brow_y = p[17:27, 1].max()
     fy = pos[:, 1] - (brow_y + 0.8 * u)
-    forehead = ((0.5 + 0.5 * np.cos(2 * np.pi * fy / (0.75 * u))) ** 8 * _smoothstep(fy / (0.6 * u))
-                * _smoothstep((3.6 * u - fy) / (1.2 * u)) * _smoothstep((3.2 * u - xy[:, 0]) / (1.2 * u)))
+    forehead = ((0.5 + 0.5 * np.cos(2 * np.pi * fy / (0.75 * u))) ** 8 * smoothstep(fy / (0.6 * u))
+                * smoothstep((3.6 * u - fy) / (1.2 * u)) * smoothstep((3.2 * u - xy[:, 0]) / (1.2 * u)))
     frown = (np.exp(-0.5 * ((xy[:, 0] - 0.35 * u) / (0.08 * u)) ** 2)
              * np.exp(-0.5 * ((pos[:, 1] - (p[21, 1] - 0.1 * u)) / (0.6 * u)) ** 2))
     upper_lip = p[51, 1]
     lip_lines = ((0.5 + 0.5 * np.cos(2 * np.pi * xy[:, 0] / (0.28 * u))) ** 6
                  * np.exp(-0.5 * ((pos[:, 1] - (upper_lip + 0.35 * u)) / (0.3 * u)) ** 2)
-                 * _smoothstep((corner[0] - xy[:, 0]) / (0.5 * u)))
+                 * smoothstep((corner[0] - xy[:, 0]) / (0.5 * u)))
     return {"folds": folds * front, "forehead": -forehead * front, "frown": -frown * front, "lips": -lip_lines * front}
 
 
@@ -218,16 +214,16 @@ def _static_fields(key: int, model) -> dict:
     crow = np.exp(-0.5 * ((dx - 0.24) / 0.07) ** 2) * (0.5 + 0.5 * np.cos(np.arctan2(dy, dx + 0.05) * 9.0)) ** 4
     crow *= np.exp(-0.5 * (dy / 0.09) ** 2) * (dx > 0.12)
     under = np.exp(-0.5 * ((dy + 0.155) / 0.014) ** 2) * np.exp(-0.5 * ((dx + 0.01) / 0.13) ** 2)
-    neck = (0.5 + 0.5 * np.cos((y - 6.0) / 0.09 * 2 * np.pi)) ** 6 * _smoothstep((6.05 - y) / 0.2) * (z > 0.2)
+    neck = (0.5 + 0.5 * np.cos((y - 6.0) / 0.09 * 2 * np.pi)) ** 6 * smoothstep((6.05 - y) / 0.2) * (z > 0.2)
     upper, lower = _lid_margins(key, model)
     return {
         "pores": _field(size, 0.55, 71, geo), "mottle": _field(size, 3.0, 72, geo),
         "blotch": _field(size, 9.0, 73, geo), "spots": _field(size, 0.9, 74, geo),
-        "front": _smoothstep(geo.normal[:, 2] / 0.6), "fine_lines": _fine_lines(size, geo),
+        "front": smoothstep(geo.normal[:, 2] / 0.6), "fine_lines": _fine_lines(size, geo),
         "crow": crow, "under": under, "neck": neck,
         "lid_upper": cKDTree(upper).query(pos)[0], "lid_lower": cKDTree(lower).query(pos)[0],
         "lash_span": (ax > eye_x - 0.22) & (ax < eye_x + 0.26),
-        **_age_fields(model, pos, _smoothstep(geo.normal[:, 2] / 0.4)),
+        **_age_fields(model, pos, smoothstep(geo.normal[:, 2] / 0.4)),
     }
 
 
@@ -303,16 +299,16 @@ def _eye_texture_cached(key: int, model, iris_colour: tuple, seed: int) -> np.nd
     iris_rgb = iris[None] * (fibres * collarette)[:, None] * (0.75 + 0.35 * rad)[:, None]
     sclera = np.array([0.80, 0.76, 0.72])
     pink = np.array([0.80, 0.62, 0.58])
-    corner = _smoothstep((np.abs(d[:, 0]) - 0.45) / 0.4)[:, None]
+    corner = smoothstep((np.abs(d[:, 0]) - 0.45) / 0.4)[:, None]
     sclera_rgb = sclera * (1 - 0.5 * corner) + pink * 0.5 * corner
-    edge = _smoothstep((angle - (r_iris - 1.2)) / 2.4)[:, None]
+    edge = smoothstep((angle - (r_iris - 1.2)) / 2.4)[:, None]
     colour = iris_rgb * (1 - edge) + sclera_rgb * edge
     limbal = np.exp(-0.5 * ((angle - r_iris) / 1.6) ** 2)[:, None]
     colour = colour * (1 - 0.65 * limbal)
-    pupil = _smoothstep((r_pupil + 0.8 - angle) / 1.6)[:, None]
+    pupil = smoothstep((r_pupil + 0.8 - angle) / 1.6)[:, None]
     colour = colour * (1 - pupil) + np.array([0.02, 0.02, 0.025]) * pupil
     # the upper lid's shadow on the eyeball, and darker corners
-    lid = _smoothstep((d[:, 1] + 0.05) / 0.45)[:, None]
+    lid = smoothstep((d[:, 1] + 0.05) / 0.45)[:, None]
     colour = colour * (1 - 0.5 * lid) * (1 - 0.3 * corner)
     # catchlight: the key light mirrored by the cornea, toward the half vector
     h = KEY_LIGHT + np.array([0.0, 0.0, 1.0])
@@ -427,7 +423,7 @@ def _shininess(key: int, model) -> np.ndarray:
     eye_y = float(eyes[:, 1].mean())
     x, y = v[:, 0], v[:, 1]
     s = 0.045 * np.ones(len(v))
-    s += 0.05 * np.exp(-0.5 * (x / 0.22) ** 2) * _smoothstep((y - (eye_y + 0.25)) / 0.2) * (y < eye_y + 1.0)  # forehead
+    s += 0.05 * np.exp(-0.5 * (x / 0.22) ** 2) * smoothstep((y - (eye_y + 0.25)) / 0.2) * (y < eye_y + 1.0)  # forehead
     s += 0.06 * np.exp(-0.5 * (x / 0.12) ** 2) * np.exp(-0.5 * ((y - (eye_y - 0.35)) / 0.3) ** 2)  # nose
     s += 0.03 * np.exp(-0.5 * ((np.abs(x) - 0.42) / 0.15) ** 2) * np.exp(-0.5 * ((y - (eye_y - 0.35)) / 0.2) ** 2)
     mouth = REGIONS.index("mouth")
