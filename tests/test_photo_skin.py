@@ -123,3 +123,22 @@ def test_procedural_appearance_stays_available(monkeypatch):
 
     with pytest.raises(UnknownNameError, match="CROWDGEN_APPEARANCE"):
         default_appearance()
+
+
+def test_ethnicity_shares_are_regressed_in_macro_units(model):
+    # raters split their votes: the faces an ethnicity leads have a mean share well below 1
+    rng = np.random.default_rng(2)
+    african = np.concatenate([rng.uniform(0.5, 0.62, 30), rng.uniform(0.0, 0.1, 300)])
+    asian = np.concatenate([rng.uniform(0.0, 0.1, 30), rng.uniform(0.0, 0.15, 300)])
+    shares = np.column_stack([african, asian])
+    none, clear = photo_space.share_calibration(shares)
+    assert 0.5 < clear[0] < 0.6 and none[0] < 0.1
+    macro = photo_space.macro_shares(shares, none, clear)
+    assert abs(macro[:30, 0].mean() - 1.0) < 1e-9 and abs(macro[30:, 0].mean()) < 1e-9
+    # the shipped space: a macro-African face's code lies among the photographed faces' (the
+    # regression on raw rated shares put it 3.5 SD out on some components: orange skin)
+    a = model.arrays
+    for gender in (0.05, 0.95):
+        code = photo_space.demographic_code(a["photo_centre"], a["photo_intercept"], a["photo_slopes"], gender, 40,
+                                            (1.0, 0.0, 0.0), 0.5)
+        assert np.abs(code).max() < 2.5

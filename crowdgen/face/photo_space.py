@@ -70,9 +70,34 @@ def mirror_texels(positions: np.ndarray, tolerance: float = np.inf) -> np.ndarra
     return np.where(dist <= tolerance, index, np.arange(len(positions)))
 
 
+def share_calibration(shares: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per ethnicity (columns of ``shares`` (N, k); the rest of each row, 1 − Σ, is the European
+    share), the mean rated share of the faces it is not the largest share of, and of the faces it
+    is: what a macro share of 0 and of 1 correspond to.
+
+    Raters split their votes: a face everyone sees as Black has a rated African share of about
+    0.57, not 1. Queried with a macro share of 1, a regression on rated shares would extrapolate
+    twice as far as any photographed face (orange, over-saturated dark skin)."""
+    shares = np.asarray(shares, dtype=np.float64)
+    lead = np.column_stack([shares, 1.0 - shares.sum(axis=1)]).argmax(axis=1)
+    none = np.array([shares[lead != j, j].mean() for j in range(shares.shape[1])])
+    clear = np.array([shares[lead == j, j].mean() if (lead == j).any() else 1.0 for j in range(shares.shape[1])])
+    return none, clear
+
+
+def macro_shares(shares: np.ndarray, none: np.ndarray, clear: np.ndarray) -> np.ndarray:
+    """Rated shares in macro units: 0 at ``none``, 1 at ``clear`` (linear, not clipped)."""
+    return (np.asarray(shares, dtype=np.float64) - none) / np.maximum(clear - none, 1e-9)
+
+
 def fit_space(model, albedo_u8: np.ndarray, demographics: np.ndarray, m: int = 40) -> tuple[dict, dict]:
     """Arrays of the texture space from (N, P, 3) uint8 albedos and (N, 5) demographics
-    (rated gender 0–100 / 100, age in years, African and Asian shares, skin tone); and fit statistics."""
+    (rated gender 0–100 / 100, age in years, rated African and Asian shares, skin tone); and fit
+    statistics. The shares are regressed in macro units (:func:`share_calibration`), so that the
+    code of a macro-African face is that of the photographed faces raters see as Black."""
+    demographics = np.array(demographics, dtype=np.float64)
+    share_none, share_clear = share_calibration(demographics[:, 2:4])
+    demographics[:, 2:4] = macro_shares(demographics[:, 2:4], share_none, share_clear)
     tm = model.texel_map
     mirror = mirror_texels(model.texel_positions)
     x = albedo_u8.astype(np.float32) / 255.0
@@ -122,6 +147,8 @@ def fit_space(model, albedo_u8: np.ndarray, demographics: np.ndarray, m: int = 4
         factors.append(vecs * np.sqrt(np.maximum(vals, 0.0)))
     arrays.update(demographic_centre=centre, demographic_intercept=coef[0], demographic_slopes=coef[1:],
                   residual_factor=np.stack(factors).astype(np.float32))
+    stats["share_calibration"] = {"none": [round(float(v), 3) for v in share_none],
+                                  "clear": [round(float(v), 3) for v in share_clear]}
     stats["faces_per_sex"] = {"women": int((d[:, 0] < 0.5).sum()), "men": int((d[:, 0] >= 0.5).sum())}
     r2 = 1.0 - resid.var(axis=0) / np.maximum(c.var(axis=0), 1e-12)
     stats["demographic_r2_first"] = {name: round(float(r2[r * m]), 3) for r, name in enumerate(REGIONS)}
