@@ -23,6 +23,7 @@ renderer imports pyrender.
 from __future__ import annotations
 
 import atexit
+import hashlib
 import sys
 import weakref
 from dataclasses import dataclass
@@ -95,6 +96,7 @@ class FaceRenderer:
         self._eye_texture = pyrender.Texture(source=model.arrays["eye_texture"], source_channels="RGB")
         self._all_triangles = model.triangles
         self._textures: dict = {}
+        self._skin: dict = {}  # (albedo digest, appearance) → (skin texture, mean linear albedo)
 
     def close(self) -> None:
         if self._renderer is not None:
@@ -224,20 +226,15 @@ class FaceRenderer:
 
     def _prepare(self, vertices, posed, normals, texture, app, framing, yaw) -> dict:
         """Everything of a realistic render that does not depend on the light."""
-        pyrender = self._pyrender
         model = self.model
         on = self.layers
         if "occlusion" in on:
             ao, hair_ao = realism.occlusion(model, app.hair if "hair" in on else "bald")
         else:
             ao, hair_ao = np.ones(len(vertices)), None
-        albedo_t = np.asarray(texture, dtype=np.float64)
-        if "skin" in on:
-            albedo_t = realism.skin_overlay(model, app).apply(albedo_t)
-        prep = {"app": app, "posed": posed, "ao": ao,
-                "mean_lin": float(np.clip(albedo_t.mean(axis=0), 0.05, 1.0).mean()) ** GAMMA,
+        skin_tex, mean_lin = self._skin_texture(texture, app, "skin" in on)
+        prep = {"app": app, "posed": posed, "ao": ao, "mean_lin": mean_lin, "skin_tex": skin_tex,
                 "spec": realism.blinn(normals) * realism.shininess(model) * ("specular" in on)}
-        prep["skin_tex"] = pyrender.Texture(source=model.texture_image(albedo_t), source_channels="RGB")
         prep["eye_tex"] = (self._texture(("eye", app.iris_colour), realism.eye_texture(model, app), "RGB")
                            if "eyes" in on else self._eye_texture)
         hair = hair_mod.build_hair(model, app.hair, app.seed, app.hair_colour) if "hair" in on else None
@@ -260,6 +257,23 @@ class FaceRenderer:
             prep["brow_normals"] = vertex_normals(bp, brows.triangles)
             prep["brow_tex"] = self._texture(("brows", app.brows, app.seed), brows.texture, "RGBA")
         return prep
+
+    def _skin_texture(self, texture: np.ndarray, app: Appearance, overlay: bool):
+        """(the uploaded skin texture, its mean linear albedo) of an albedo, reused while the albedo
+        stays the same: a search's geometry and expression moves keep the texture, and building and
+        uploading it is a third of a render's cost."""
+        albedo = np.ascontiguousarray(texture, dtype=np.float64)
+        key = (hashlib.blake2b(albedo.data, digest_size=16).digest(), app, overlay)
+        hit = self._skin.get(key)
+        if hit is None:
+            if overlay:
+                albedo = realism.skin_overlay(self.model, app).apply(albedo)
+            mean_lin = float(np.clip(albedo.mean(axis=0), 0.05, 1.0).mean()) ** GAMMA
+            tex = self._pyrender.Texture(source=self.model.texture_image(albedo), source_channels="RGB")
+            if len(self._skin) >= 4:  # a chain alternates between few textures (current, proposed)
+                self._skin.pop(next(iter(self._skin)))
+            hit = self._skin[key] = (tex, mean_lin)
+        return hit
 
     def _realistic_primitives(self, prep: dict, normals, irradiance, sh) -> list:
         pyrender = self._pyrender
