@@ -118,6 +118,39 @@ def test_several_views_reduce_score_noise(model, renderer):
         FaceEvaluator(model, ensemble, renderer, views=0)
 
 
+def test_screening_then_completing_reads_the_face_as_one_evaluation(model, renderer):
+    # delayed acceptance reads the front view first and adds the other views only when needed
+    from crowdgen.impression.ensemble import load_ensemble
+    from crowdgen.synthesis.evaluator import FaceEvaluator
+
+    v, t = model.geometry(MAN), model.texture(MAN)
+    ev = FaceEvaluator(model, load_ensemble(), renderer, frame_face(model, v, face=MAN), views=3)
+    whole = ev.evaluate_arrays(v, t)
+    screening = ev.screen(v, t)
+    front_only = FaceEvaluator(model, load_ensemble(), renderer, ev.framing, views=1).evaluate_arrays(v, t)
+    np.testing.assert_allclose(screening.evaluation.z, front_only.z, atol=1e-4)
+    completed = ev.complete(screening, v, t)
+    np.testing.assert_allclose(completed.z, whole.z, atol=1e-4)  # descriptors batched 1 + 2 instead of 3
+    np.testing.assert_allclose(completed.descriptor, whole.descriptor, atol=1e-5)
+    assert np.array_equal(completed.image, whole.image)
+    assert (ev.timings.evaluations, ev.timings.screenings) == (2, 1)
+
+
+def test_skin_texture_reuse_never_serves_a_stale_skin(model):
+    # the renderer keeps the uploaded skin while the albedo stays the same; a changed albedo is drawn anew
+    from crowdgen.render import FaceRenderer
+
+    v, t = model.geometry(WOMAN), model.texture(WOMAN)
+    darker = t * 0.8
+    with FaceRenderer(model, 224) as warm, FaceRenderer(model, 224) as cold:
+        framing = frame_face(model, v, face=WOMAN)
+        first = warm.render(v, t, framing=framing).image
+        again = warm.render(v, darker, framing=framing).image
+        assert np.array_equal(again, cold.render(v, darker, framing=framing).image)
+        assert not np.array_equal(first, again)
+        assert np.array_equal(warm.render(v, t, framing=framing).image, first)
+
+
 def test_realistic_render_is_deterministic(model, renderer):
     a = _render(renderer, model, WOMAN).image
     b = _render(renderer, model, WOMAN).image

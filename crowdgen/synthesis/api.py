@@ -246,6 +246,7 @@ class _State:
     evaluation: Evaluation
     texture: np.ndarray
     parts: dict
+    screen_cost: float | None = None  # the cost read on the front view alone (delayed acceptance)
 
 
 #: Sub-pixel camera shifts of the final check: the best of many noisy evaluations is biased up
@@ -412,6 +413,47 @@ class _Search:
         cost0, parts0 = self.cost(first, self.theta, v0)
         return _State(cost0, self.theta, self.betas, expression0, first, t0, parts0)
 
+    @property
+    def screens(self) -> bool:
+        """Whether steps are accepted in two stages (the front view first; SynthesisConfig.screening)."""
+        return self.config.screening and self.config.views > 1
+
+    def screen_cost(self, state: _State) -> float:
+        """The state's cost read on its front view alone (the first stage of delayed acceptance)."""
+        if state.screen_cost is None:
+            vertices = self.model.decode_geometry(state.theta)
+            screening = self.evaluator.screen(self.shown(vertices, state.expression), state.texture)
+            state.screen_cost = self.cost(screening.evaluation, state.theta, vertices)[0]
+        return state.screen_cost
+
+    def step(self, state: _State, proposal, t: float, rng: np.random.Generator) -> _State | None:
+        """The state a Metropolis step moves to (None: the proposal is rejected).
+
+        With screening (delayed acceptance, Christen & Fox 2005), the proposal is first read on
+        the front view alone and must pass ``min(1, exp(−ΔC₁/t))`` on that cost; only then is it
+        read on every view and accepted with ``min(1, exp(−(ΔC − ΔC₁)/t))``. The two stages
+        together keep the chain's target that of the all-views cost, while most rejected
+        proposals cost one view instead of all."""
+        evaluator = self.evaluator
+        vp, tp = evaluator.decode(proposal.theta, proposal.changed_regions)
+        shown = self.shown(vp, proposal.expression)
+        correction, c1_new = 0.0, None
+        if self.screens:
+            screening = evaluator.screen(shown, tp)
+            c1_new = self.cost(screening.evaluation, proposal.theta, vp)[0]
+            d1 = c1_new - self.screen_cost(state)
+            if d1 > 0 and rng.uniform() >= np.exp(-d1 / t):
+                return None
+            candidate = evaluator.complete(screening, shown, tp)
+            correction = d1
+        else:
+            candidate = evaluator.evaluate_arrays(shown, tp)
+        c_new, parts_new = self.cost(candidate, proposal.theta, vp)
+        d = c_new - state.cost - correction
+        if d > 0 and rng.uniform() >= np.exp(-d / t):
+            return None
+        return _State(c_new, proposal.theta, proposal.betas, proposal.expression, candidate, tp, parts_new, c1_new)
+
     def anneal(self, seed: int, progress=None) -> tuple[_State, list[float], dict]:
         """Annealed Metropolis–Hastings over the sampler's moves; a retry (when the level is not
         reached) starts from the best state with its own seed and half the budget."""
@@ -434,15 +476,11 @@ class _Search:
                 ts = time.perf_counter()
                 proposal = self.sampler.propose(state.theta, state.betas, state.expression, rng)
                 evaluator.timings.sampler += time.perf_counter() - ts
-                vp, tp = evaluator.decode(proposal.theta, proposal.changed_regions)
-                candidate = evaluator.evaluate_arrays(self.shown(vp, proposal.expression), tp)
-                c_new, parts_new = self.cost(candidate, proposal.theta, vp)
-                t = temperature(n, config)
                 moves[proposal.move] += 1
-                if c_new <= state.cost or rng.uniform() < np.exp(-(c_new - state.cost) / t):
-                    state = _State(c_new, proposal.theta, proposal.betas, proposal.expression, candidate, tp,
-                                   parts_new)
-                    evaluator.accept(tp)
+                moved = self.step(state, proposal, temperature(n, config), rng)
+                if moved is not None:
+                    state = moved
+                    evaluator.accept(state.texture)
                     stats["accepted"] += 1
                     if state.cost < best.cost:
                         best = state

@@ -83,6 +83,23 @@ class Evaluation:
 
 
 @dataclass
+class _Reading:
+    """The views of one face as rendered and read: renders, 68 landmarks, descriptors (views, 128)."""
+
+    results: list
+    landmarks: list
+    descriptors: np.ndarray
+
+
+@dataclass
+class Screening:
+    """A face read on its front view alone (:meth:`FaceEvaluator.screen`)."""
+
+    evaluation: Evaluation
+    reading: _Reading
+
+
+@dataclass
 class Timings:
     """Seconds spent in each stage (summed over evaluations)."""
 
@@ -91,13 +108,14 @@ class Timings:
     descriptor: float = 0.0  # landmark detection, face chips, the ResNet descriptor and geometry
     features: float = 0.0  # impression heads, calibration, attribute regressors
     sampler: float = 0.0
-    evaluations: int = 0
+    evaluations: int = 0  # on all the views
+    screenings: int = 0  # on the front view alone (FaceEvaluator.screen)
 
     def as_dict(self) -> dict:
         return {"decode_s": round(self.decode, 3), "render_s": round(self.render, 3),
                 "descriptor_s": round(self.descriptor, 3),
                 "features_s": round(self.features, 3), "sampler_s": round(self.sampler, 3),
-                "evaluations": self.evaluations}
+                "evaluations": self.evaluations, "screenings": self.screenings}
 
 
 class FaceEvaluator:
@@ -126,19 +144,19 @@ class FaceEvaluator:
         self.framing = frame_face(self.model, vertices, texture=texture, appearance=appearance)
         return self.framing
 
-    def renders(self, vertices: np.ndarray, texture: np.ndarray) -> list:
-        """One :class:`~crowdgen.render.RenderResult` per view."""
+    def renders(self, vertices: np.ndarray, texture: np.ndarray, views: range | None = None) -> list:
+        """One :class:`~crowdgen.render.RenderResult` per view (``views``: which of the pattern; all)."""
         base = self.renderer.sh
+        views = range(self.views) if views is None else views
         shots = [(0.0, 0.0, None if gain == 1.0 and not (light_yaw or light_pitch)
                   else jittered_light(base, light_yaw, light_pitch, gain), yaw)
-                 for k, (yaw, light_yaw, light_pitch, gain) in enumerate(VIEW_PATTERN[: self.views])]
+                 for yaw, light_yaw, light_pitch, gain in (VIEW_PATTERN[k] for k in views)]
         return self.renderer.render_many(vertices, texture, shots, framing=self.framing)
 
-    def features(self, vertices: np.ndarray, texture: np.ndarray) -> tuple[FaceFeatures, object, np.ndarray]:
-        """(features averaged over the views, with the front view's 68 landmarks as read; the front
-        render; the front view's descriptor, which identity is measured on)."""
+    def _read(self, vertices: np.ndarray, texture: np.ndarray, views: range) -> _Reading:
+        """Render ``views`` and read each: its landmarks and its descriptor."""
         t0 = time.perf_counter()
-        results = self.renders(vertices, texture)
+        results = self.renders(vertices, texture, views)
         t1 = time.perf_counter()
         self.timings.render += t1 - t0
         if self.landmarks == "detected":
@@ -146,13 +164,24 @@ class FaceEvaluator:
         else:
             lms = [np.asarray(r.landmarks, dtype=np.float64) for r in results]
         chips = [face_chip(r.image, lm[list(FIVE_FROM_68)]) for r, lm in zip(results, lms)]
-        desc = descriptors(np.stack(chips))
+        reading = _Reading(results, lms, descriptors(np.stack(chips)))
+        self.timings.descriptor += time.perf_counter() - t1
+        return reading
+
+    def _combine(self, reading: _Reading) -> tuple[FaceFeatures, object, np.ndarray]:
+        """(features averaged over the views read, with the front view's 68 landmarks; the front
+        render; the front view's descriptor, which identity is measured on)."""
+        lms, desc = reading.landmarks, reading.descriptors
         geometry = geometry_features(np.stack(lms)).mean(axis=0)
         front = lms[0]
         lo, hi = np.floor(front.min(0)), np.ceil(front.max(0))
         feats = FaceFeatures(desc.mean(axis=0), front, geometry, (int(lo[0]), int(lo[1]), int(hi[0]), int(hi[1])))
-        self.timings.descriptor += time.perf_counter() - t1
-        return feats, results[0], desc[0]
+        return feats, reading.results[0], desc[0]
+
+    def features(self, vertices: np.ndarray, texture: np.ndarray) -> tuple[FaceFeatures, object, np.ndarray]:
+        """(features averaged over the views, with the front view's 68 landmarks as read; the front
+        render; the front view's descriptor, which identity is measured on)."""
+        return self._combine(self._read(vertices, texture, range(self.views)))
 
     def decode(self, theta: np.ndarray, changed_regions=None) -> tuple[np.ndarray, np.ndarray]:
         """Vertices and texture of θ, reusing the last texture when only some regions changed."""
@@ -170,9 +199,32 @@ class FaceEvaluator:
         self._texture = texture
 
     def evaluate_arrays(self, vertices: np.ndarray, texture: np.ndarray) -> Evaluation:
+        """The evaluation of a face on all the views."""
         if self.framing is None:
             self.framing = frame_face(self.model, vertices, texture=texture)
-        feats, res, front_descriptor = self.features(vertices, texture)
+        return self._evaluation(self._read(vertices, texture, range(self.views)))
+
+    def screen(self, vertices: np.ndarray, texture: np.ndarray) -> Screening:
+        """The evaluation on the front view alone (a third of the cost at 3 views): the first stage of
+        a delayed-acceptance step; :meth:`complete` adds the other views to it."""
+        if self.framing is None:
+            self.framing = frame_face(self.model, vertices, texture=texture)
+        reading = self._read(vertices, texture, range(1))
+        return Screening(self._evaluation(reading, screening=True), reading)
+
+    def complete(self, screening: Screening, vertices: np.ndarray, texture: np.ndarray) -> Evaluation:
+        """The all-views evaluation of the face ``screening`` read on its front view (the same
+        numbers as :meth:`evaluate_arrays`; the front view is not rendered again)."""
+        if self.views == 1:
+            return screening.evaluation
+        rest = self._read(vertices, texture, range(1, self.views))
+        first = screening.reading
+        reading = _Reading(first.results + rest.results, first.landmarks + rest.landmarks,
+                           np.concatenate([first.descriptors, rest.descriptors]))
+        return self._evaluation(reading)
+
+    def _evaluation(self, reading: _Reading, screening: bool = False) -> Evaluation:
+        feats, res, front_descriptor = self._combine(reading)
         t1 = time.perf_counter()
         main = self.ensemble.models[0]
         z = self.ensemble.z(feats)
@@ -181,6 +233,9 @@ class FaceEvaluator:
         probs = self.calibration.probabilities(type_scores)
         predicted = main.predict_attributes(feats)
         self.timings.features += time.perf_counter() - t1
-        self.timings.evaluations += 1
+        if screening:
+            self.timings.screenings += 1
+        else:
+            self.timings.evaluations += 1
         return Evaluation(z, probs, photo, front_descriptor, {k: float(v) for k, v in predicted.items()},
                           res.image, feats.landmarks68)

@@ -65,6 +65,10 @@ class SynthesisConfig:
     expression_rate: float = 0.3  # share of Expression-Moves when the resting expression is on
     expression_total: float = 1.5  # bound on the sum of the resting-expression weights
     views: int = 3  # renders an evaluation averages (crowdgen.synthesis.evaluator.VIEW_PATTERN)
+    # delayed acceptance: a proposal is read on the front view first and on every view only if it
+    # passes there (the chain's target stays the all-views cost). Off: it saved ~20 % of the CPU
+    # time per iteration but accepted less, so chains ran longer (docs/optimizer.md)
+    screening: bool = False
     landmarks: str = "detected"  # or "mesh": projected vertices instead of landmarks found on the image
     agreement_spread: float = 0.5  # member SDs of disagreement taken off the ensemble's mean change
     retries: int = 2  # extra rounds (from the best state, other seeds) when the level is not reached
@@ -91,6 +95,8 @@ class SynthesisConfig:
             raise ValueRangeError(f"expression_total must be in [0, 3], got {self.expression_total}")
         if not 1 <= self.views <= 4:
             raise ValueRangeError(f"views must be between 1 and 4, got {self.views}")
+        if not isinstance(self.screening, bool):
+            raise ValueRangeError(f"screening must be true or false, got {self.screening!r}")
         if self.landmarks not in ("detected", "mesh"):
             raise ValueRangeError(f"landmarks must be 'detected' or 'mesh', got {self.landmarks!r}")
         if not 0.0 <= self.guided <= 1.0:
