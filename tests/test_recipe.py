@@ -167,7 +167,7 @@ def test_paths_cannot_leave_the_recipe_folder(tmp_path):
         load_recipe(str(f))
 
 
-@pytest.mark.parametrize("name", ["office", "street", "enemies"])
+@pytest.mark.parametrize("name", ["office", "street", "enemies", "plaza", "plaza-10k"])
 def test_shipped_recipes_check(name, capsys):
     assert main(["recipe", "check", f"recipes/{name}.toml", "--json"]) == 0
     data = json.loads(capsys.readouterr().out)

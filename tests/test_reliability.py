@@ -879,7 +879,8 @@ def test_every_cap_gives_a_clear_error(tmp_path):
     refused(lambda: parse_text(f"office: {MAX_GROUP_COUNT + 1} men"), f"cap of {MAX_GROUP_COUNT}")
     refused(lambda: parse_text('scene = "office"\n' + group.format(k=0, n=MAX_GROUP_COUNT + 1)),
             rf"outside \[1, {MAX_GROUP_COUNT}\]")
-    refused(lambda: parse_text('scene = "office"\n' + group.format(k=0, n=150) + group.format(k=1, n=51)),
+    half = MAX_CHARACTERS // 2
+    refused(lambda: parse_text('scene = "office"\n' + group.format(k=0, n=half) + group.format(k=1, n=half + 1)),
             f"cap of {MAX_CHARACTERS}")
     refused(lambda: parse_text('scene = "office"\n' + "".join(group.format(k=k, n=1) for k in range(MAX_GROUPS + 1))),
             f"more than {MAX_GROUPS} groups")
@@ -936,7 +937,7 @@ def test_cli_caps_exit_2_without_traceback(tmp_path, capsys):
                         (["build", "office: 1 man", "--out", out, "--max-iterations", "2001"], "--max-iterations"),
                         (["build", "office: 1 man", "--out", out, "--job", "preview", "--preview-delay", "1e9"],
                          "--preview-delay"),
-                        (["recipe", "check", "office: 201 guards"], "cap of 200")]:
+                        (["recipe", "check", "office: 10001 guards"], "cap of 10000")]:
         assert main(argv) == 2
         err = capsys.readouterr().err
         assert words in err and "Traceback" not in err, err

@@ -164,7 +164,7 @@ def test_python_api_is_checked_like_a_recipe_file_before_any_job(tmp_path):
     refused(Group("bad", role="wizard"), r"group\[0\].role: unknown role word 'wizard'")
     refused(Group("bad", lam=-1), r"group\[0\].lambda: -1 is outside")
     refused(Group("bad", placement=Placement(region=(-1e9, -1e9, 1e9, 1e9))), "within ±10000 m")
-    refused(Group("bad", count=10_000), r"group\[0\].count: 10000 is outside")
+    refused(Group("bad", count=10_001), r"group\[0\].count: 10001 is outside")  # above MAX_GROUP_COUNT
     assert Group("g").count == 1  # as in TOML
 
 

@@ -46,7 +46,7 @@ _PHRASE_CHARS = re.compile(r"[A-Za-z0-9 \t,;:'\-.]*")
 _TOKEN = re.compile(r"[A-Za-z0-9.'\-]+")
 TOP_KEYS = ("name", "scene", "phrase", "lambda", "seed", "max_iterations", "variety", "group")
 GROUP_KEYS = ("name", "count", "role", "impressions", "strength", "expression", "outfit", "lambda",
-              "max_iterations", "face", "locked", "spawn", "region", "spacing", "facing")
+              "max_iterations", "face", "locked", "spawn", "region", "spacing", "facing", "grow")
 #: A phrase whose impression words all carry one kind of modifier asks for this strength.
 MODIFIER_STRENGTH = {1.5: "strong", 0.5: "subtle"}
 
@@ -411,9 +411,11 @@ def _group(loc: Locator, g: dict, k: int, base: Path | None, allow_outside: bool
     if not isinstance(spawn, list) or not all(isinstance(s, str) for s in spawn):
         raise loc.error("must be a spawn point name or a list of them", "spawn", k)
     region = None
-    if "region" in g:
+    if isinstance(g.get("region"), str):  # one of the scene's regions, by name (checked on expansion)
+        region = _name(loc, g["region"], "region", k)
+    elif "region" in g:
         r = g["region"]
-        shape = "must be { min = [x, z], max = [x, z] } (metres)"
+        shape = "must be { min = [x, z], max = [x, z] } (metres) or the name of one of the scene's regions"
         ok = isinstance(r, dict) and set(r) == {"min", "max"} and all(
             isinstance(r.get(x), list) and len(r[x]) == 2 and all(
                 isinstance(v, (int, float)) and not isinstance(v, bool) for v in r[x]) for x in ("min", "max"))
@@ -427,9 +429,12 @@ def _group(loc: Locator, g: dict, k: int, base: Path | None, allow_outside: bool
         region = (float(r["min"][0]), float(r["min"][1]), float(r["max"][0]), float(r["max"][1]))
     spacing = _number(loc, g.get("spacing", 0.8), "spacing", k, 0.1, 20.0)
     facing = _number(loc, g["facing"], "facing", k, -360.0, 360.0) if "facing" in g else None
+    grow = g.get("grow", False)
+    if not isinstance(grow, bool):
+        raise loc.error(f"must be true or false, got {grow!r}", "grow", k)
     return Group(name=name, count=count, role=role, impressions=impressions, lam=lam, max_iterations=iters,
                  face=face, locked=locked, strength=strength, expression=expression, outfit=outfit,
-                 placement=Placement(tuple(spawn), region, spacing, facing),
+                 placement=Placement(tuple(spawn), region, spacing, facing, grow),
                  line=loc.groups[k] if k < len(loc.groups) else None)
 
 
@@ -534,7 +539,9 @@ def _group_data(loc: Locator, g, k: int) -> dict:
         raise loc.error(f"must be a crowdgen.recipe.Placement, got {type(p).__name__}", "placement", k)
     if p.spawn:
         data["spawn"] = p.spawn if isinstance(p.spawn, str) else list(p.spawn)
-    if p.region is not None:
+    if isinstance(p.region, str):
+        data["region"] = p.region
+    elif p.region is not None:
         r = p.region
         if not isinstance(r, (tuple, list)) or len(r) != 4:
             raise loc.error(f"must be (x_min, z_min, x_max, z_max) in metres, got {r!r}", "region", k)
@@ -542,6 +549,8 @@ def _group_data(loc: Locator, g, k: int) -> dict:
     data["spacing"] = p.spacing
     if p.facing is not None:
         data["facing"] = p.facing
+    if p.grow is not False:
+        data["grow"] = p.grow
     return data
 
 

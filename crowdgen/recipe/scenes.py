@@ -3,9 +3,10 @@
 A template is data: ``[[box]]`` tables (name, center, size in metres, colour in
 sRGB, yaw in degrees) and ``[[spawn]]`` tables (name, position on the floor,
 facing = yaw in degrees, 0 faces +Z where the stage camera stands, and what the spot is
-for: ``activity = "stand"`` (the default) or ``"sit"``, at a desk), plus an
-optional ``[region]`` (x/z rectangle) for characters without a spawn point.
-Templates are found by name in the project's ``scenes/`` folder, or by path.
+for: ``activity = "stand"`` (the default) or ``"sit"``, at a desk), plus floor regions
+for characters without a spawn point: one ``[region]`` (x/z rectangle) or several named
+``[[region]]`` tables, filled in order. Templates are found by name in the project's
+``scenes/`` folder, or by path.
 """
 from __future__ import annotations
 
@@ -22,6 +23,7 @@ SCENES_DIR = Path(__file__).resolve().parents[2] / "scenes"
 MAX_SCENE_BYTES = 1024 * 1024
 MAX_BOXES = 500
 MAX_SPAWNS = 1000
+MAX_REGIONS = 64
 
 
 @dataclass(frozen=True)
@@ -50,18 +52,37 @@ class Spawn:
 
 
 @dataclass(frozen=True)
+class Region:
+    """A floor rectangle where characters without a spawn point stand."""
+
+    name: str
+    bounds: tuple[float, float, float, float]  # x_min, z_min, x_max, z_max (metres)
+
+
+@dataclass(frozen=True)
 class SceneTemplate:
     name: str
     boxes: tuple[Box, ...]
     spawns: tuple[Spawn, ...]
-    region: tuple[float, float, float, float] | None  # x_min, z_min, x_max, z_max
+    regions: tuple[Region, ...] = ()  # filled in this order
     path: Path | None = None
+
+    @property
+    def region(self) -> tuple[float, float, float, float] | None:
+        """The first region's bounds (the scene's main floor area), None without regions."""
+        return self.regions[0].bounds if self.regions else None
 
     def spawn(self, name: str, where: str | None = None) -> Spawn:
         for s in self.spawns:
             if s.name == name:
                 return s
         raise unknown_name(f"spawn point of scene {self.name!r}", name, [s.name for s in self.spawns], where=where)
+
+    def named_region(self, name: str, where: str | None = None) -> Region:
+        for r in self.regions:
+            if r.name == name:
+                return r
+        raise unknown_name("scene region", name, [r.name for r in self.regions], where=where)
 
 
 def recipe_scene(recipe, *, allow_outside: bool = False) -> SceneTemplate:
@@ -135,16 +156,32 @@ def parse_scene(data: dict, name: str, where: str, path: Path | None = None) -> 
         names = [x.name for x in items]
         if len(set(names)) != len(names):
             raise CrowdgenError(f"duplicate {kind} name", where=where)
-    region = None
-    if "region" in data:
-        r = data["region"]
-        if not isinstance(r, dict):
-            raise CrowdgenError("[region] must be a table with min and max", where=where)
-        lo, hi = _vec(r.get("min"), 2, "region.min", where), _vec(r.get("max"), 2, "region.max", where)
+    return SceneTemplate(str(data.get("name", name)), tuple(boxes), tuple(spawns), _regions(data, where), path)
+
+
+def _regions(data: dict, where: str) -> tuple[Region, ...]:
+    """``[region]`` (one table, named "region" unless it has a name) or ``[[region]]`` (named tables)."""
+    raw = data.get("region", [])
+    tables = [raw] if isinstance(raw, dict) else raw
+    if not isinstance(tables, list) or not all(isinstance(r, dict) for r in tables):
+        raise CrowdgenError("regions are a [region] table or [[region]] tables with min and max", where=where)
+    if len(tables) > MAX_REGIONS:
+        raise CrowdgenError(f"a scene holds at most {MAX_REGIONS} regions", where=where)
+    out = []
+    for i, r in enumerate(tables):
+        w = where if isinstance(raw, dict) else f"{where} region[{i}]"
+        unknown = set(r) - {"name", "min", "max"}
+        if unknown:
+            raise unknown_name("region key", sorted(unknown)[0], ("name", "min", "max"), where=w)
+        if "name" not in r and not isinstance(raw, dict):
+            raise CrowdgenError("each [[region]] needs a name", where=w)
+        lo, hi = _vec(r.get("min"), 2, "region.min", w), _vec(r.get("max"), 2, "region.max", w)
         if not (lo[0] < hi[0] and lo[1] < hi[1]):
-            raise CrowdgenError("region.min must be below region.max", where=where)
-        region = (lo[0], lo[1], hi[0], hi[1])
-    return SceneTemplate(str(data.get("name", name)), tuple(boxes), tuple(spawns), region, path)
+            raise CrowdgenError("region.min must be below region.max", where=w)
+        out.append(Region(_name(r.get("name", "region"), "region name", w), (lo[0], lo[1], hi[0], hi[1])))
+    if len({r.name for r in out}) != len(out):
+        raise CrowdgenError("duplicate region name", where=where)
+    return tuple(out)
 
 
 def load_scene(name_or_path: str, *, base: Path | None = None, allow_outside: bool = False) -> SceneTemplate:

@@ -11,8 +11,8 @@ from dataclasses import dataclass, field
 from crowdgen.errors import CrowdgenError
 
 #: Documented caps (docs/recipes.md): characters per group, per recipe, groups, optimizer steps.
-MAX_GROUP_COUNT = 200
-MAX_CHARACTERS = 200
+MAX_GROUP_COUNT = 10_000
+MAX_CHARACTERS = 10_000
 MAX_GROUPS = 64
 MAX_ITERATIONS = 2000
 DEFAULT_ITERATIONS = 60
@@ -49,12 +49,15 @@ class Placement:
     """Where a group stands: named spawn points (in order) or a floor region.
 
     ``region`` is ``(x_min, z_min, x_max, z_max)`` in metres on the floor (the recipe's
-    ``region = { min = [x, z], max = [x, z] }``)."""
+    ``region = { min = [x, z], max = [x, z] }``), or the name of one of the scene's regions
+    (``region = "pavement-far"``). ``grow``: when the group's regions hold fewer places than it
+    needs, they are enlarged about their centre until it fits, instead of an error."""
 
     spawn: tuple[str, ...] = ()
-    region: tuple[float, float, float, float] | None = None  # x_min, z_min, x_max, z_max (metres)
+    region: tuple[float, float, float, float] | str | None = None  # x_min, z_min, x_max, z_max (m), or a name
     spacing: float = 0.8  # minimum distance between characters placed in a region
     facing: float | None = None  # yaw in degrees (0 faces +Z, the camera); default: the spawn's
+    grow: bool = False  # enlarge the group's regions to fit it (crowdgen.recipe.expand)
 
 
 @dataclass(frozen=True)
@@ -62,7 +65,7 @@ class Group:
     """``count`` characters sharing a role and target impressions.
 
     The fields are the recipe's ``[[group]]`` keys (``lam`` is the key ``lambda``; ``locked``
-    and ``placement`` gather ``locked``, ``spawn``, ``region``, ``spacing`` and ``facing``).
+    and ``placement`` gather ``locked``, ``spawn``, ``region``, ``spacing``, ``facing`` and ``grow``).
     Built in Python, a group is checked as a recipe file's is when it is built
     (:func:`crowdgen.recipe.parse.validate_recipe`); ``impressions`` may then also be a word
     (``"hostile"``, ``"hostile+smart"``) or a list of words, and ``locked`` a dict."""
