@@ -57,7 +57,7 @@ from crowdgen.jobs.cache import ResultCache
 from crowdgen.jobs.runner import RunReport, check_n_jobs, run_jobs
 from crowdgen.jobs.seating import Seating, seat_character
 from crowdgen.jobs.spec import CharacterResult, JobSpec, job_key, model_versions, synthesis_job
-from crowdgen.jobs.variety import too_close
+from crowdgen.jobs.variety import VarietyNotes, check_crowd, variety_figures
 from crowdgen.recipe.expand import CharacterJob, expand, input_face
 from crowdgen.recipe.parse import validate_recipe
 from crowdgen.recipe.scenes import recipe_scene
@@ -308,7 +308,8 @@ def _build_into(folder: OutputDir, recipe, template, jobs, o: BuildOptions, t0: 
                    "n_computed": sum(len(r.computed) for r in reports), "n_cached": len(report.cached),
                    "backend": report.backend, "seconds": time.perf_counter() - t0, "run_seconds": run_seconds,
                    "export_seconds": export_seconds, "body_seconds": body_seconds, "stage": stage.name,
-                   "usd_mode": o.usd_mode, "failures": failures, "variety": variety_notes,
+                   "usd_mode": o.usd_mode, "failures": failures, "variety": list(variety_notes),
+                   "crowd_variety": variety_notes.figures,
                    "not_reached": {e["name"]: {t: v for t, v in e["levels"].items() if not v["reached"]}
                                    for e in entries if not e["reached"]},
                    "data_files": [c.to_dict() for c in data_files]}
@@ -356,14 +357,17 @@ def _run_with_variety(jobs, specs: dict, model, recipe, o: BuildOptions, run_kw:
     """Run the jobs; resample (derived seeds) characters that came out too close to an earlier one.
 
     Returns ``(results, failures, variety notes, reports)``; ``specs`` is updated to the specs
-    of the kept results."""
+    of the kept results. The notes (a list of str) carry the final crowd's closest pair and the
+    characters resampled in ``figures`` (crowdgen.jobs.variety.VarietyNotes)."""
     report = run_jobs(list(specs.values()), o.job_fn, **run_kw)
     reports = [report]
     results, failures = dict(report.results), {n: f.message for n, f in report.failures.items()}
     variety_notes: list[str] = []
+    check, resampled = None, set()
     for attempt in range(1, MAX_VARIETY_ROUNDS + 1):
         order = [j.name for j in jobs if j.name in results]
-        close = too_close(order, [results[n] for n in order], recipe.variety)
+        check = check_crowd(order, [results[n] for n in order], recipe.variety)  # the whole crowd, ~1 s at 10,000
+        close = check.close
         if not close:
             break
         by_name = {j.name: j for j in jobs}
@@ -380,9 +384,10 @@ def _run_with_variety(jobs, specs: dict, model, recipe, o: BuildOptions, run_kw:
         for spec in redo:
             if spec.name in again.results:  # a failed resample keeps the first result
                 specs[spec.name], results[spec.name] = spec, again.results[spec.name]
+                resampled.add(spec.name)
         variety_notes += [f"resampling {n} failed ({f.message}); kept its first face"
                           for n, f in again.failures.items()]
-    return results, failures, variety_notes, reports
+    return results, failures, VarietyNotes(variety_notes, variety_figures(check, resampled)), reports
 
 
 @dataclass
