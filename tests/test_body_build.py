@@ -6,6 +6,7 @@ shared by the tests; usdc/usdz stages are written from the same characters witho
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -163,24 +164,28 @@ def test_blendshape_bodies_instance_and_bake_to_the_mesh_head(builds, bodies):
 
     from crowdgen.export.usd_check import baked_points
 
+    from pxr import Sdf
+
     mesh_dir, bs_dir = builds
     assert (bs_dir / "body.usdc").is_file() and not (bs_dir / "head.usdc").exists()
     stage = Usd.Stage.Open(str(bs_dir / "scene.usda"))
-    layer = stage.GetRootLayer()
     asset = Usd.Stage.Open(str(bs_dir / "body.usdc"))
     shapes = asset.GetPrimAtPath("/Body/head_skin").GetChildren()
     assert len(shapes) > 100  # the face blend shapes, once
     assert {s.GetName()[-4:] for s in shapes} == {"_pos", "_neg"}  # a pair per coefficient: weights in [0, 1]
     for name in NAMES:
-        prim = stage.GetPrimAtPath(f"/World/Characters/{name}")
-        assert [r.assetPath for r in prim.GetMetadata("references").GetAddedOrExplicitItems()] == ["./body.usdc"]
-        spec = layer.GetPrimAtPath(f"/World/Characters/{name}/head_skin")
-        assert spec is not None and not spec.nameChildren  # the shapes are not copied per character
+        # each head mesh (named after its character) of the character's layer references one asset mesh
+        layer = Sdf.Layer.FindOrOpen(str(bs_dir / "characters" / f"{name}.usdc"))
+        for part in ("skin", "eyes", "teeth"):
+            spec = layer.GetPrimAtPath(f"/{name}/{name}_head_{part}")
+            refs = spec.referenceList.GetAddedOrExplicitItems()
+            assert [(r.assetPath, str(r.primPath)) for r in refs] == [("../body.usdc", f"/Body/head_{part}")]
+            assert not spec.nameChildren  # the shapes are not copied per character
     mesh = baked_points(mesh_dir / "scene.usda")
     shaped = baked_points(bs_dir / "scene.usda")
     for name, (_, _, body) in bodies.items():
         for part in ("eyes", "teeth", "skin"):
-            got = shaped[f"/World/Characters/{name}/head_{part}"]
+            got = shaped[f"/World/Characters/{name}/{name}_head_{part}"]
             ref = mesh[f"/World/Characters/{name}/{name}_{part}"]
             rows = body.head_rows(part)
             by_row = dict(zip(rows[rows >= 0].tolist(), ref[rows >= 0]))
@@ -258,7 +263,8 @@ def test_characters_wear_their_hair_on_their_heads(builds, bodies, model):
         material, _ = UsdShade.MaterialBindingAPI(prim).ComputeBoundMaterial()
         texture = UsdShade.Shader(material.GetPrim().GetChild("Texture"))
         assert material.GetPath().name == f"{name}_hair_mat"
-        assert texture.GetInput("file").Get().path == f"./textures/{name}_hair.png"
+        assert texture.GetInput("file").Get().path == f"../textures/{name}_hair.png"  # from characters/<name>.usdc
+        assert Path(texture.GetInput("file").Get().resolvedPath) == builds[0] / "textures" / f"{name}_hair.png"
         assert texture.GetInput("wrapS").Get() == "repeat"  # strands repeat around the head
         assert (builds[0] / "textures" / f"{name}_hair.png").is_file()
         # blend-shape mode: the character's own hair, skinned to its skeleton, posed where mesh mode's is

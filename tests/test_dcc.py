@@ -102,7 +102,7 @@ def stage_facts(path: Path) -> dict:
     stage = Usd.Stage.Open(str(path))
     meshes, materials, textures = {}, set(), set()
     characters = {p.GetName() for p in stage.GetPrimAtPath("/World/Characters").GetChildren()}
-    for prim in stage.Traverse():
+    for prim in Usd.PrimRange.Stage(stage, Usd.TraverseInstanceProxies()):  # the shared looks are instanced
         if prim.IsA(UsdGeom.Mesh):
             points = np.array(UsdGeom.Mesh(prim).GetPointsAttr().Get(), dtype=np.float64)
             m = np.array(UsdGeom.Xformable(prim).ComputeLocalToWorldTransform(Usd.TimeCode.Default()))

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -193,10 +194,13 @@ def test_usd_texture_paths_are_all_stage_relative(crowd, model, tmp_path, mode):
     path = next(p for p in write_scene_usd(chars, tmp_path, template=template, mode=mode, model=model)
                 if p.suffix == ".usda")
     stage = Usd.Stage.Open(str(path))
-    files = [prim.GetAttribute("inputs:file").Get().path for prim in stage.Traverse()
+    # relative to the layer that writes them (USD's rule): ../textures/ from characters/<name>.usdc and
+    # assets/looks.usdc (the shared eyes, inside instanced materials), all resolving into DIR/textures
+    files = [prim.GetAttribute("inputs:file").Get() for prim in Usd.PrimRange.Stage(stage, Usd.TraverseInstanceProxies())
              if prim.GetTypeName() == "Shader" and prim.GetAttribute("info:id").Get() == "UsdUVTexture"]
-    assert "./textures/shared_eyes.png" in files and len(files) >= len(chars) + 1
-    assert all(f.startswith("./textures/") and (tmp_path / f).is_file() for f in files), files
+    assert "../textures/shared_eyes.png" in [f.path for f in files] and len(files) >= len(chars) + 1
+    assert all(f.path.startswith("../textures/") and Path(f.resolvedPath).parent == tmp_path / "textures"
+               and Path(f.resolvedPath).is_file() for f in files), files
     assert validate_usd(path) == []
 
 

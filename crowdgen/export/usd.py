@@ -17,19 +17,22 @@ from __future__ import annotations
 import hashlib
 import math
 import os
+import shutil
+import tempfile
 from pathlib import Path
 from typing import Sequence
 
 import numpy as np
-from pxr import Gf, Kind, Usd, UsdGeom, UsdSkel, Vt
+from pxr import Gf, Kind, Usd, UsdGeom, UsdShade, UsdSkel, Vt
 
 from crowdgen.errors import CrowdgenError, unknown_name
-from crowdgen.export.character import StageCharacter, box_matrix, box_mesh, look_at
+from crowdgen.export.character import StageCharacter, box_matrix, box_mesh, character_matrix, look_at
 from crowdgen.export.obj import check_stem
 from crowdgen.export.usd_assets import BodyAsset, HeadAsset, blend_shape_scales
 from crowdgen.export.usd_skel import LOOP_START, write_body_usd
 from crowdgen.export.usd_stage import (MODES, TEXTURE_DIR, author_character_meshes, bind_material, check_format,
-                                       define_material, define_mesh, gf_matrix, new_stage, save_stage, set_custom_data,
+                                       define_material, define_mesh, export_layer, gf_matrix, metric_stage,
+                                       move_into_place, new_stage, package_usdz, save_stage, set_custom_data,
                                        texture_files)
 from crowdgen.fileio import png_bytes, prim_name
 from crowdgen.mesh.part import MeshPart, srgb_to_linear
@@ -141,16 +144,204 @@ def _shared_looks(characters: Sequence[StageCharacter]):
 def write_scene_usd(characters: Sequence[StageCharacter], out_dir: str | os.PathLike, *, template=None,
                     fmt: str = "usda", mode: str = "mesh", model=None, stem: str = "scene",
                     custom_data: dict | None = None) -> list[Path]:
-    """The crowd stage ``out_dir/<stem>.<fmt>`` with its textures (and shared asset).
+    """The crowd stage ``out_dir/<stem>.<fmt>`` with its textures (and shared assets).
 
     ``characters`` are authored in the order given (callers pass recipe order, not
-    completion order). A character with a ``body`` is a UsdSkel character standing on
-    its spawn point; one without is a bare head, lifted to head height. ``mode="blendshapes"``
-    needs ``model`` and each character's ``theta``: every character then references the
-    shared asset (``body.usdc``: the rig and the head with the face blend shapes; for bare
-    heads ``head.usdc``) and carries its own blend-shape weights and skin texture.
+    completion order). Characters with a ``body`` are UsdSkel characters standing on their
+    spawn points, each its own component layer ``characters/<name>.usdc`` that the stage loads
+    as a payload (:class:`CrowdStageWriter`, which a build feeds one character at a time).
+    Characters without a body are bare heads, lifted to head height and authored in the stage
+    itself. ``mode="blendshapes"`` needs ``model`` and each character's ``theta``: every
+    character then references the shared asset (``body.usdc``: the head with the face blend
+    shapes; for bare heads ``head.usdc``) and carries its own blend-shape weights and skin texture.
     """
     with_body = _check_scene(characters, fmt, mode)
+    if with_body:
+        scales = None
+        if mode == "blendshapes":
+            if model is None:
+                raise CrowdgenError("blend-shape mode needs the face model")
+            scales = blend_shape_scales(model, [c.theta for c in characters if c.theta is not None])
+        with CrowdStageWriter(out_dir, fmt=fmt, mode=mode, model=model, scales=scales, stem=stem) as writer:
+            for ch in characters:
+                writer.add(ch)
+            return writer.finish(template, custom_data)
+    return _write_head_stage(characters, Path(out_dir), template, fmt, mode, model, stem, custom_data)
+
+
+#: Component layers of a crowd's characters (``characters/<name>.usdc``) and its shared assets
+#: (``assets/looks.usdc``: the looks every character references), relative to the stage.
+COMPONENT_DIR = "characters"
+ASSET_DIR = "assets"
+LOOKS_LAYER = f"{ASSET_DIR}/looks.usdc"
+
+
+def _from_component(path: str) -> str:
+    """A stage-relative asset path (``./textures/x.png``) as written in a layer one folder down."""
+    return "../" + path[2:] if path.startswith("./") else path
+
+
+class CrowdStageWriter:
+    """A crowd stage of bodies, written one character at a time, so a build holds one character
+    in memory, never the crowd.
+
+    :meth:`add` writes the character's component layer ``characters/<name>.usdc`` (default prim
+    ``/<name>``: SkelRoot, kind component, its customData, skeleton, pose, meshes, its own looks,
+    the ``LOD`` variant set in mesh mode) and its textures; :meth:`finish` writes the stage:
+    ``/World/Characters/<name>`` placed on its spawn point (translate, rotateY, extentsHint, the
+    same customData, so a crowd tool reads them without loading) with the layer as its **payload**,
+    and moves everything into ``out_dir``. Eyes and teeth looks are shared: one Material per
+    distinct texture and colour in ``assets/looks.usdc``, referenced by each character as
+    ``Looks/<name>_<part>_mat`` and marked ``instanceable`` (they are identical: one prototype).
+    Skinned meshes are never instanced (each is fitted to its own body). Use it as a context
+    manager: leaving without :meth:`finish` (an error) removes everything written.
+    """
+
+    def __init__(self, out_dir: str | os.PathLike, *, fmt: str = "usda", mode: str = "mesh", model=None,
+                 scales: np.ndarray | None = None, stem: str = "scene"):
+        check_format(fmt)
+        if mode not in MODES:
+            raise unknown_name("USD mode", mode, MODES)
+        self.out, self.fmt, self.mode, self.stem = Path(out_dir), fmt, mode, stem
+        self.out.mkdir(parents=True, exist_ok=True)
+        self.staging = Path(tempfile.mkdtemp(prefix=".usd-staging-", dir=self.out))
+        (self.staging / COMPONENT_DIR).mkdir()
+        self.files: list[str] = []  # written, relative to the stage
+        self.looks: dict[tuple, tuple[str, str | None, tuple]] = {}  # (part, digest, colour) → (stem, texture, colour)
+        self.placed: list[tuple] = []  # (name, position, yaw, custom data, bounds, loop frames, fps)
+        self.asset = None
+        if mode == "blendshapes":
+            if model is None:
+                raise CrowdgenError("blend-shape mode needs the face model")
+            self.asset = BodyAsset(model, scales=scales)
+            export_layer(self.asset.stage(), self.staging / f"{BODY_ASSET_STEM}.usdc")
+            self.files.append(f"{BODY_ASSET_STEM}.usdc")
+
+    def __enter__(self) -> "CrowdStageWriter":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        shutil.rmtree(self.staging, ignore_errors=True)
+
+    def _write(self, rel: str, data: bytes) -> None:
+        target = self.staging / rel
+        target.parent.mkdir(parents=True, exist_ok=True)
+        target.write_bytes(data)
+        self.files.append(rel[2:] if rel.startswith("./") else rel)
+
+    def _shared_look(self, part: MeshPart) -> str:
+        """The stem of the crowd's look of an eyes or teeth part (new looks written as they appear)."""
+        digest = None if part.texture is None else hashlib.sha256(
+            np.ascontiguousarray(part.texture).tobytes() + str(part.texture.shape).encode()).hexdigest()
+        key = (part.name, digest, tuple(round(float(c), 6) for c in part.base_colour))
+        if key not in self.looks:
+            n = sum(k[0] == part.name for k in self.looks)
+            stem = f"shared_{part.name}" + (f"_{n + 1}" if n else "")
+            rel = None
+            if part.texture is not None:
+                rel = f"./{TEXTURE_DIR}/{stem}.png"
+                self._write(rel, png_bytes(part.texture))
+            self.looks[key] = (stem, rel, part.base_colour)
+            self._write_looks()  # before a character references it
+        return self.looks[key][0]
+
+    def _write_looks(self) -> None:
+        stage = metric_stage()
+        scope = UsdGeom.Scope.Define(stage, "/Looks")
+        stage.SetDefaultPrim(scope.GetPrim())
+        for stem, rel, colour in self.looks.values():
+            define_material(stage, f"/Looks/{stem}_mat", None if rel is None else _from_component(rel), colour)
+        (self.staging / ASSET_DIR).mkdir(exist_ok=True)
+        export_layer(stage, self.staging / LOOKS_LAYER)
+        if LOOKS_LAYER not in self.files:
+            self.files.append(LOOKS_LAYER)
+
+    def add(self, ch: StageCharacter) -> None:
+        """Write one character's component layer and textures; keep only its placement."""
+        if ch.body is None:
+            raise CrowdgenError(f"character {ch.name!r} has no body: a crowd stage of components needs bodies")
+        if any(p[0] == ch.name for p in self.placed):
+            raise CrowdgenError("character names in a stage must be unique")
+        shared = {p.name: self._shared_look(p) for p in ch.parts if p.name in SHARED_PARTS}
+        paths, files = texture_files(ch.parts, ch.name, {p: "shared" for p in shared})
+        for rel, data in sorted(files.items()):
+            self._write(rel, data)
+        textures = {p: _from_component(rel) for p, rel in paths.items() if p not in shared}
+        rel = f"{COMPONENT_DIR}/{ch.name}.usdc"
+        stage = metric_stage(self.staging / rel)
+        root = f"/{ch.name}"
+        prim = UsdSkel.Root.Define(stage, root).GetPrim()
+        stage.SetDefaultPrim(prim)
+        Usd.ModelAPI(prim).SetKind(Kind.Tokens.component)
+        set_custom_data(prim, ch.custom_data)
+        UsdGeom.Scope.Define(stage, f"{root}/Looks")
+        materials = {}
+        for part, stem in shared.items():
+            material = UsdShade.Material.Define(stage, f"{root}/Looks/{ch.name}_{part}_mat")
+            material.GetPrim().GetReferences().AddReference(f"../{LOOKS_LAYER}", f"/Looks/{stem}_mat")
+            material.GetPrim().SetInstanceable(True)  # identical in every character: one prototype
+            materials[part] = material
+        loop = ch.clips[0] if ch.clips and self.asset is None else None
+        if self.asset is not None:
+            self.asset.author_instance(stage, root, ch, textures, materials, f"../{BODY_ASSET_STEM}.usdc")
+        else:
+            write_body_usd(stage, root, ch.body, {p: str(m.GetPath()) for p, m in materials.items()}, textures,
+                           name=ch.name, time_samples=True, lods=ch.lods, clips=ch.clips)
+        _set_time_codes(stage, [loop] if loop is not None else [])
+        stage.GetRootLayer().Save()
+        del stage
+        self.files.append(rel)
+        self.placed.append((ch.name, tuple(float(x) for x in ch.position), float(ch.yaw), ch.custom_data,
+                            ch.bounds(), loop.n_frames if loop is not None else 0,
+                            loop.fps if loop is not None else None))
+
+    def finish(self, template=None, custom_data: dict | None = None) -> list[Path]:
+        """Write the stage (payloads to the component layers), package a usdz, move it all into place."""
+        layer_ext = "usdc" if self.fmt == "usdz" else self.fmt
+        root_path = self.staging / f"{self.stem}.{layer_ext}"
+        stage = new_stage(root_path, Usd.Stage.LoadNone)  # the payloads stay closed while authoring
+        set_custom_data(stage.GetPrimAtPath("/World"), custom_data)
+        points = _author_environment(stage, template)
+        group = UsdGeom.Xform.Define(stage, "/World/Characters")
+        Usd.ModelAPI(group.GetPrim()).SetKind(Kind.Tokens.group)
+        for name, position, yaw, data, bounds, _, _ in self.placed:
+            xf = UsdSkel.Root.Define(stage, f"/World/Characters/{name}")
+            prim = xf.GetPrim()
+            Usd.ModelAPI(prim).SetKind(Kind.Tokens.component)
+            m = character_matrix(position, yaw, 0.0)
+            xf.AddTranslateOp().Set(tuple(float(x) for x in m[:3, 3]))
+            xf.AddRotateYOp().Set(yaw)
+            set_custom_data(prim, data)
+            UsdGeom.ModelAPI(prim).SetExtentsHint(Vt.Vec3fArray([Gf.Vec3f(*map(float, bounds[0])),
+                                                                  Gf.Vec3f(*map(float, bounds[1]))]))
+            prim.GetPayloads().AddPayload(f"./{COMPONENT_DIR}/{name}.usdc")
+            points.append(bounds @ m[:3, :3].T + m[:3, 3])
+        stage.SetStartTimeCode(0)
+        stage.SetEndTimeCode(max((LOOP_START + n - 1 for *_, n, _ in self.placed if n), default=0))
+        fps = [f for *_, f in self.placed if f is not None]
+        if fps:
+            stage.SetTimeCodesPerSecond(fps[0])
+        _author_camera(stage, np.concatenate(points) if points else np.zeros((1, 3)))
+        stage.GetRootLayer().Save()
+        del stage
+        if self.fmt == "usdz":
+            package = package_usdz(root_path)
+            return move_into_place(self.staging, self.out, [package.name])
+        return move_into_place(self.staging, self.out, sorted(self.files) + [root_path.name])
+
+
+def _set_time_codes(stage, loops: Sequence) -> None:
+    """Start 0 (the built pose), end the last loop frame, and the loops' frame rate (a component
+    layer's rate must equal the stage's, or USD rescales its time samples)."""
+    stage.SetStartTimeCode(0)
+    stage.SetEndTimeCode(max((LOOP_START + c.n_frames - 1 for c in loops), default=0))
+    if loops:
+        stage.SetTimeCodesPerSecond(loops[0].fps)
+
+
+def _write_head_stage(characters: Sequence[StageCharacter], out_dir: Path, template, fmt: str, mode: str, model,
+                      stem: str, custom_data: dict | None) -> list[Path]:
+    """A stage of bare heads (the API's characters without bodies), authored in the stage itself."""
     looks, shared_of, files = _shared_looks(characters)
     texture_paths = {}
     for ch in characters:
@@ -162,10 +353,8 @@ def write_scene_usd(characters: Sequence[StageCharacter], out_dir: str | os.Path
     if mode == "blendshapes":
         if model is None:
             raise CrowdgenError("blend-shape mode needs the face model")
-        scales = blend_shape_scales(model, [c.theta for c in characters if c.theta is not None])
-        asset = BodyAsset(model, scales=scales) if with_body else HeadAsset(model, scales)
-        layers[BODY_ASSET_STEM if with_body else HEAD_ASSET_STEM] = asset.stage()
-    asset_path = f"./{BODY_ASSET_STEM if with_body else HEAD_ASSET_STEM}.usdc"
+        asset = HeadAsset(model, blend_shape_scales(model, [c.theta for c in characters if c.theta is not None]))
+        layers[HEAD_ASSET_STEM] = asset.stage()
 
     def author(root_path: Path):
         stage = new_stage(root_path)
@@ -178,19 +367,17 @@ def write_scene_usd(characters: Sequence[StageCharacter], out_dir: str | os.Path
                           for stem, (_, rel, colour) in looks.items()}
         for ch in characters:
             shared_materials = {part: look_materials[stem] for part, stem in shared_of[ch.name].items()}
-            _author_character(stage, ch, with_body, asset, asset_path, texture_paths[ch.name], shared_materials)
+            _author_character(stage, ch, asset, f"./{HEAD_ASSET_STEM}.usdc", texture_paths[ch.name],
+                              shared_materials)
             m = ch.matrix
             points.append(ch.bounds() @ m[:3, :3].T + m[:3, 3])
-        if asset is not None or with_body:  # poses and weights are sampled at time 0, loops after it
-            loops = [c.clips[0] for c in characters if c.clips and asset is None]
+        if asset is not None:  # weights are sampled at time 0
             stage.SetStartTimeCode(0)
-            stage.SetEndTimeCode(max((LOOP_START + c.n_frames - 1 for c in loops), default=0))
-            if loops:
-                stage.SetTimeCodesPerSecond(loops[0].fps)
+            stage.SetEndTimeCode(0)
         _author_camera(stage, np.concatenate(points) if points else np.zeros((1, 3)))
         return stage
 
-    return save_stage(author, Path(out_dir), stem, fmt, files, layers)
+    return save_stage(author, out_dir, stem, fmt, files, layers)
 
 
 def _check_scene(characters: Sequence[StageCharacter], fmt: str, mode: str) -> bool:
@@ -207,12 +394,12 @@ def _check_scene(characters: Sequence[StageCharacter], fmt: str, mode: str) -> b
     return with_body == {True}
 
 
-def _author_character(stage, ch: StageCharacter, with_body: bool, asset, asset_path: str, textures: dict[str, str],
+def _author_character(stage, ch: StageCharacter, asset, asset_path: str, textures: dict[str, str],
                       shared_materials: dict) -> None:
-    """``/World/Characters/<name>``: a component placed on its spawn point with its customData, holding
-    a reference to the blend-shape asset, its UsdSkel body, or its head meshes."""
+    """``/World/Characters/<name>`` of a bare head: a component placed above its spawn point with its
+    customData, holding a reference to the blend-shape head asset or its head meshes."""
     root = f"/World/Characters/{ch.name}"
-    xf = (UsdSkel.Root if with_body else UsdGeom.Xform).Define(stage, root)
+    xf = UsdGeom.Xform.Define(stage, root)
     prim = xf.GetPrim()
     Usd.ModelAPI(prim).SetKind(Kind.Tokens.component)
     m = ch.matrix
@@ -221,15 +408,5 @@ def _author_character(stage, ch: StageCharacter, with_body: bool, asset, asset_p
     set_custom_data(prim, ch.custom_data)
     if asset is not None:
         asset.author_instance(stage, root, ch, textures, shared_materials, asset_path)
-    elif with_body:
-        _author_body(stage, root, ch, textures, shared_materials)
     else:
         author_character_meshes(stage, root, ch.name, ch.parts, textures, shared_materials)
-
-
-def _author_body(stage, root: str, ch: StageCharacter, textures: dict[str, str], shared_materials: dict) -> None:
-    """Mesh mode: the character's whole body as UsdSkel under its SkelRoot ``root``
-    (``<name>_skel``, ``<name>_pose``, ``<name>_<part>`` meshes, ``Looks/<name>_<part>_mat``)."""
-    UsdGeom.Scope.Define(stage, f"{root}/Looks")
-    write_body_usd(stage, root, ch.body, {p: str(m.GetPath()) for p, m in shared_materials.items()}, textures,
-                   name=ch.name, time_samples=True, lods=ch.lods, clips=ch.clips)

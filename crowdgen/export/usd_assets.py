@@ -136,12 +136,15 @@ class HeadAsset:
                       geom_bind: np.ndarray | None = None, prefix: str = "") -> None:
         """``<root>/<prefix><part>`` meshes at the mean head with their blend shapes, bound
         to ``skel_path``: rigidly to its one joint, or with per-vertex ``influences``
-        ({part: (joints (k, 4), weights (k, 4))}) and ``geom_bind`` (4×4, column vectors)."""
+        ({part: (joints (k, 4), weights (k, 4))}) and ``geom_bind`` (4×4, column vectors).
+        ``skel_path`` None: the meshes name no skeleton (they inherit their SkelRoot's binding, and a
+        character that references one of them on its own binds it to its skeleton)."""
         for pname, points, tris, uv, shapes in self.parts:
             path = f"{root}/{prefix}{pname}"
             mesh = define_mesh(stage, path, points, tris, uv, None)
             binding = UsdSkel.BindingAPI.Apply(mesh.GetPrim())
-            binding.CreateSkeletonRel().SetTargets([skel_path])
+            if skel_path is not None:
+                binding.CreateSkeletonRel().SetTargets([skel_path])
             if influences is None:
                 binding.CreateJointIndicesPrimvar(True, 1).Set(Vt.IntArray([0]))
                 binding.CreateJointWeightsPrimvar(True, 1).Set(Vt.FloatArray([1.0]))
@@ -192,18 +195,20 @@ class BodyAsset:
     """The shared body asset of blend-shape mode with bodies (``body.usdc``).
 
     ``/Body`` (SkelRoot, default prim) holds ``Skel`` — the game-engine rig, bound at a
-    reference body (default macro, mean head, rest pose) — and the head meshes
-    ``head_skin``, ``head_eyes``, ``head_teeth`` at the PCA mean head with the face blend
+    reference body (default macro, mean head, rest pose; the root's ``skel:skeleton``) — and the
+    head meshes ``head_skin``, ``head_eyes``, ``head_teeth`` at the PCA mean head with the face blend
     shapes of :class:`HeadAsset` (shapes ``r{r}_c{c:02d}_pos`` / ``_neg``, weights in [0, 1]
     that give back θ's ``v[r, c]`` as ``s · (w_pos − w_neg)``) and the rig's skin weights of
-    the head vertices. The heavy part of a character (640 shapes) is authored once.
+    the head vertices. The heavy part of a character (800 shapes) is authored once.
 
-    A character references the asset and authors what is its own: the ``Skel``'s bind
-    and rest transforms (its fitted skeleton), a ``<name>_pose`` SkelAnimation (its pose
-    and blend-shape weights), the body below the neck (``<name>_skin`` without the head,
-    garments; the seam ring stays, so the head meets it) and, on the head meshes, the
-    ``geomBindTransform`` that stands the head-model head on its body, and its materials.
-    Baked, the head is the character's synthesized head on its body, as in mesh mode.
+    A character (its component layer) authors its own skeleton ``<name>_skel`` (its fitted bind and
+    rest transforms), a ``<name>_pose`` SkelAnimation (its pose and blend-shape weights), the body
+    below the neck (``<name>_skin`` without the head, garments; the seam ring stays, so the head
+    meets it), and its head meshes ``<name>_head_skin``, ``_head_eyes``, ``_head_teeth``, each a
+    reference to one head mesh of the asset (so the name carries the character through importers
+    that name objects after the mesh prim), bound to its skeleton, with the ``geomBindTransform``
+    that stands the head-model head on its body, and its materials. Baked, the head is the
+    character's synthesized head on its body, as in mesh mode.
     """
 
     def __init__(self, model, body_model=None, scales: np.ndarray | None = None):
@@ -226,30 +231,35 @@ class BodyAsset:
         return m
 
     def stage(self):
-        """The asset stage: ``/Body`` SkelRoot (default prim), ``/Body/Skel``, the head meshes."""
+        """The asset stage: ``/Body`` SkelRoot (default prim, bound to ``/Body/Skel``), the head meshes."""
         stage, root = skel_root_stage("/Body")
         Usd.ModelAPI(root.GetPrim()).SetKind(Kind.Tokens.component)
         skel = write_skeleton(stage, "/Body", self.reference)
-        self.head.author_meshes(stage, "/Body", skel.GetPath(), self.influences, self.head_bind(self.reference),
+        # bound at the root (inherited): a mesh referenced on its own names nothing outside itself
+        UsdSkel.BindingAPI.Apply(root.GetPrim()).CreateSkeletonRel().SetTargets([skel.GetPath()])
+        self.head.author_meshes(stage, "/Body", None, self.influences, self.head_bind(self.reference),
                                 prefix="head_")
         return stage
 
     def author_instance(self, stage, root: str, ch: StageCharacter, textures: dict[str, str],
                         shared_materials: dict, asset_path: str) -> None:
-        """The character at SkelRoot ``root``: a reference to the asset and its own body, pose,
-        weights and materials."""
+        """The character at SkelRoot ``root``: its own skeleton, body below the neck, pose and
+        weights and materials, and its head meshes ``<name>_head_<part>``, each referencing the
+        asset's ``/Body/head_<part>``."""
         if ch.theta is None:
             raise CrowdgenError(f"character {ch.name!r} has no θ for blend-shape mode")
-        stage.GetPrimAtPath(root).GetReferences().AddReference(asset_path)
         UsdGeom.Scope.Define(stage, f"{root}/Looks")
         body = ch.body
         write_body_usd(stage, root, body.without_head(), {p: str(m.GetPath()) for p, m in shared_materials.items()},
-                       textures, name=ch.name, skel_name="Skel",
-                       blend_shapes=(self.shape_names, self.head.weights(ch.theta)), extent_body=body,
-                       time_samples=True)
+                       textures, name=ch.name, blend_shapes=(self.shape_names, self.head.weights(ch.theta)),
+                       extent_body=body, time_samples=True)
+        skel_path = f"{root}/{ch.name}_skel"
         skin_mat = UsdShade.Material(stage.GetPrimAtPath(f"{root}/Looks/{ch.name}_skin_mat"))
         bind = gf_matrix(self.head_bind(body))
         for pname, *_ in self.head.parts:
-            mesh = stage.OverridePrim(f"{root}/head_{pname}")
-            UsdSkel.BindingAPI(mesh).GetGeomBindTransformAttr().Set(bind)
+            mesh = stage.DefinePrim(f"{root}/{ch.name}_head_{pname}")
+            mesh.GetReferences().AddReference(asset_path, f"/Body/head_{pname}")
+            binding = UsdSkel.BindingAPI.Apply(mesh)
+            binding.CreateSkeletonRel().SetTargets([skel_path])
+            binding.CreateGeomBindTransformAttr().Set(bind)
             bind_material(mesh, skin_mat if pname == "skin" else shared_materials[pname])

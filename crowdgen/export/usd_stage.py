@@ -33,9 +33,10 @@ def check_format(fmt: str) -> str:
     return fmt
 
 
-def metric_stage(path: Path | None = None):
-    """A new stage, Y up, in metres: in memory, or a new layer file at ``path``."""
-    stage = Usd.Stage.CreateNew(str(path)) if path is not None else Usd.Stage.CreateInMemory()
+def metric_stage(path: Path | None = None, load=Usd.Stage.LoadAll):
+    """A new stage, Y up, in metres: in memory, or a new layer file at ``path`` (``load``:
+    ``Usd.Stage.LoadNone`` authors a stage of payloads without opening them)."""
+    stage = Usd.Stage.CreateNew(str(path), load) if path is not None else Usd.Stage.CreateInMemory()
     UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
     UsdGeom.SetStageMetersPerUnit(stage, 1.0)
     return stage
@@ -49,8 +50,8 @@ def skel_root_stage(root_path: str):
     return stage, root
 
 
-def new_stage(path: Path | None = None):
-    stage = metric_stage(path)
+def new_stage(path: Path | None = None, load=Usd.Stage.LoadAll):
+    stage = metric_stage(path, load)
     world = UsdGeom.Xform.Define(stage, "/World")
     stage.SetDefaultPrim(world.GetPrim())
     Usd.ModelAPI(world.GetPrim()).SetKind(Kind.Tokens.assembly)
@@ -196,7 +197,7 @@ def export_layer(stage, path: Path) -> None:
         raise CrowdgenError("USD could not write the stage", where=str(path))
 
 
-def _move_into_place(staging: Path, out: Path, names: Sequence[str]) -> list[Path]:
+def move_into_place(staging: Path, out: Path, names: Sequence[str]) -> list[Path]:
     written = []
     for rel in names:
         target = out / rel
@@ -240,15 +241,22 @@ def save_stage(stage, out_dir: Path, stem: str, fmt: str, files: dict[str, bytes
         else:
             export_layer(stage, root)
         if fmt == "usdz":
-            package = staging / f"{stem}.usdz"
-            if not UsdUtils.CreateNewUsdzPackage(str(root), str(package)):
-                raise CrowdgenError("USD could not package the stage as usdz", where=str(package))
-            _zero_zip_times(package)
-            return _move_into_place(staging, out_dir, [package.name])
+            package = package_usdz(root)
+            return move_into_place(staging, out_dir, [package.name])
         names = sorted(files) + [f"{s}.usdc" for s in sorted(layers or {})] + [root.name]
-        return _move_into_place(staging, out_dir, names)
+        return move_into_place(staging, out_dir, names)
     finally:
         shutil.rmtree(staging, ignore_errors=True)
+
+
+def package_usdz(root: Path) -> Path:
+    """``root`` (a usdc layer) and every layer, payload and texture it depends on packed into
+    ``<stem>.usdz`` beside it (``UsdUtils.CreateNewUsdzPackage``), zip times zeroed."""
+    package = root.with_suffix(".usdz")
+    if not UsdUtils.CreateNewUsdzPackage(str(root), str(package)):
+        raise CrowdgenError("USD could not package the stage as usdz", where=str(package))
+    _zero_zip_times(package)
+    return package
 
 
 def _zero_zip_times(path: Path) -> None:
