@@ -1,7 +1,10 @@
 """Binary glTF (GLB) export through trimesh: one node and mesh per part."""
 from __future__ import annotations
 
+import json
 import os
+import shutil
+import struct
 from pathlib import Path
 from typing import Sequence
 
@@ -12,7 +15,8 @@ from trimesh.visual.material import PBRMaterial
 from trimesh.visual.texture import TextureVisuals
 
 from crowdgen.export.character import METADATA_KEY, box_matrix, box_mesh, character_metadata
-from crowdgen.export.gltf_skin import GltfBuilder
+from crowdgen.errors import CrowdgenError
+from crowdgen.export.gltf_skin import GltfBuilder, _Buffer
 from crowdgen.export.gltf_skin import glb_bytes as pack
 from crowdgen.fileio import write_atomic
 from crowdgen.mesh.part import MeshPart, part_name, srgb_to_linear
@@ -141,6 +145,73 @@ def scene_glb_bytes(characters, template=None) -> bytes:
     for ch in characters:
         add_character(builder, ch, ch.matrix)
     return pack(*builder.document(getattr(template, "name", None) or "scene", generator="crowdgen"))
+
+
+class _SpooledBuffer(_Buffer):
+    """A glTF binary chunk written to a file as it grows (a crowd's scene.glb never sits in memory)."""
+
+    def __init__(self, file):
+        super().__init__()
+        self.file = file
+
+    def view(self, data: bytes, target: int | None = None) -> int:
+        pad = (-self.size) % 4
+        self.file.write(b"\0" * pad + data)
+        view = {"buffer": 0, "byteOffset": self.size + pad, "byteLength": len(data)}
+        if target is not None:
+            view["target"] = target
+        self.size += pad + len(data)
+        self.views.append(view)
+        return len(self.views) - 1
+
+
+class SceneGlbWriter:
+    """``scene.glb`` written one character at a time: :meth:`add` puts a character's buffers into a
+    spool file beside ``path`` (only the JSON, a few KB a character, stays in memory); :meth:`finish`
+    adds the template's boxes and writes the GLB. The same document as :func:`scene_glb_bytes`, the
+    boxes after the characters. A context manager: leaving without finishing removes the spool."""
+
+    def __init__(self, path: str | os.PathLike):
+        self.path = Path(path)
+        self.spool_path = self.path.with_name(f".{self.path.name}.bin")
+        self.spool = open(self.spool_path, "wb")
+        self.builder = GltfBuilder()
+        self.builder.buf = _SpooledBuffer(self.spool)
+
+    def __enter__(self) -> "SceneGlbWriter":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.spool.close()
+        self.spool_path.unlink(missing_ok=True)
+
+    def add(self, ch) -> None:
+        add_character(self.builder, ch, ch.matrix)
+
+    def finish(self, template=None) -> Path:
+        for box in getattr(template, "boxes", ()):
+            positions, normals, tris = box_part(box.size)
+            self.builder.add_mesh(box.name, positions, normals, tris, box.colour, box_matrix(box.center, box.yaw))
+        buf = self.builder.buf
+        self.spool.write(b"\0" * ((-buf.size) % 4))
+        buf.size += (-buf.size) % 4
+        self.spool.close()
+        buf.chunks = []  # document() asks the buffer for its bytes: the spool is copied below instead
+        doc, _ = self.builder.document(getattr(template, "name", None) or "scene", generator="crowdgen")
+        doc["buffers"] = [{"byteLength": buf.size}]
+        text = json.dumps(doc, separators=(",", ":")).encode()
+        text += b" " * ((-len(text)) % 4)
+        total = 12 + 8 + len(text) + 8 + buf.size
+        if total >= 2**32:
+            raise CrowdgenError(f"scene.glb would be {total / 2**30:.1f} GiB, over glTF's 4 GiB limit",
+                                hint="build without --glb for the scene, or with fewer characters")
+        tmp = self.path.with_name(f".{self.path.name}.tmp")
+        with open(tmp, "wb") as out, open(self.spool_path, "rb") as spool:
+            out.write(struct.pack("<4sII", b"glTF", 2, total) + struct.pack("<I4s", len(text), b"JSON") + text
+                      + struct.pack("<I4s", buf.size, b"BIN\0"))
+            shutil.copyfileobj(spool, out, 1 << 20)
+        os.replace(tmp, self.path)
+        return self.path
 
 
 def write_character_glb(ch, path: str | os.PathLike) -> Path:

@@ -23,6 +23,7 @@ and returns at once (``up_to_date``); ``force`` rebuilds anyway.
 """
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import hashlib
 import json
@@ -35,6 +36,7 @@ from pathlib import Path
 from typing import Callable
 
 import numpy as np
+from PIL import Image
 
 import crowdgen
 from crowdgen.body import load_body_model
@@ -45,9 +47,10 @@ from crowdgen.body.model import default_model_path as body_model_path
 from crowdgen.datacheck import warn_unusable
 from crowdgen.errors import CrowdgenError, unknown_name
 from crowdgen.export.character import StageCharacter
-from crowdgen.export.gltf import scene_glb_bytes, write_character_glb
+from crowdgen.export.gltf import SceneGlbWriter, write_character_glb
 from crowdgen.export.outdir import OutputDir, claim_output_dir, seal_manifest
-from crowdgen.export.usd import write_scene_usd
+from crowdgen.export.usd import CrowdStageWriter
+from crowdgen.export.usd_assets import blend_shape_scales
 from crowdgen.export.usd_stage import MODES, check_format
 from crowdgen.face import load_face_model
 from crowdgen.face.model import appearance_for
@@ -62,6 +65,7 @@ from crowdgen.recipe.expand import CharacterJob, expand, input_face
 from crowdgen.recipe.parse import validate_recipe
 from crowdgen.recipe.scenes import recipe_scene
 from crowdgen.recipe.schema import MAX_ITERATIONS
+from crowdgen.render import FaceRenderer
 from crowdgen.report import write_report
 from crowdgen.synthesis.api import data_checks
 from crowdgen.validation import validate_records
@@ -69,6 +73,12 @@ from crowdgen.validation.records import report as validation_report
 
 MAX_VARIETY_ROUNDS = 3
 MANIFEST = "build.json"
+#: ``scene.glb`` (every character at full detail, ~1.6 MB each) is written up to this many characters;
+#: a larger crowd has its per-character .glb files and the USD stage only (build.json says so).
+SCENE_GLB_MAX_CHARACTERS = 200
+#: Side (pixels) of the front render a report entry keeps for the contact sheet.
+THUMBNAIL_SIZE = 112
+SPILL_DIR = ".spill"  # in the staging folder: results of a build without a cache, until assembled
 STAGING_PREFIX = ".build-staging-"  # + pid + random: ".build-staging-1234-k3j4h5g6"
 
 
@@ -276,39 +286,30 @@ def _build_into(folder: OutputDir, recipe, template, jobs, o: BuildOptions, t0: 
         return BuildSummary(out=out, stage=out / previous["stage"], names=[j.name for j in jobs], computed=[],
                             cached=[], corrupt=[], failures={}, variety=list(previous.get("variety", [])),
                             seconds=time.perf_counter() - t0, run_seconds=0.0, up_to_date=True)
-    run_kw = dict(n_jobs=o.n_jobs, scheduler=o.scheduler, cache=cache, progress=o.progress,
-                  max_retries=o.max_retries, log=log)
-    results, failures, variety_notes, reports = _run_with_variety(jobs, specs, model, recipe, o, run_kw)
-    run_seconds = time.perf_counter() - t0
-
-    built = [j for j in jobs if j.name in results]
-    body_seconds = time.perf_counter()
-    body_model = load_body_model() if built else None  # built into the cache on first use (~10 s)
-    body_seconds = time.perf_counter() - body_seconds
     staging = _new_staging(out)
     try:
-        characters, entries, seconds, chairs = _assemble(staging, built, specs, results, reports, model, body_model,
-                                                         template)
-        body_seconds += seconds
-        template = dataclasses.replace(template, boxes=template.boxes + chairs)  # the seated characters' chairs
+        store = _Store(cache, staging / SPILL_DIR)
+        run_kw = dict(n_jobs=o.n_jobs, scheduler=o.scheduler, cache=cache, progress=o.progress,
+                      max_retries=o.max_retries, log=log)
+        results, failures, variety_notes, reports = _run_with_variety(jobs, specs, model, recipe, o,
+                                                                      dict(run_kw, sink=store.keep))
+        run_seconds = time.perf_counter() - t0
+        built = [j for j in jobs if j.name in results]
+        body_seconds = time.perf_counter()
+        body_model = load_body_model() if built else None  # built into the cache on first use (~10 s)
+        body_seconds = time.perf_counter() - body_seconds
         stage_info = {"recipe": recipe.name, "scene": template.name, "mode": o.usd_mode}
-        written = write_scene_usd(characters, staging, template=template, fmt=o.fmt, mode=o.usd_mode, model=model,
-                                  custom_data=stage_info)
-        stage = next(p for p in written if p.name.startswith("scene."))
-        if o.glb:
-            for ch in characters:
-                write_character_glb(ch, staging / "glb" / f"{ch.name}.glb")
-                for level, lod in enumerate(ch.lods, 1):  # one file per level of detail
-                    write_character_glb(dataclasses.replace(ch, parts=list(lod.parts), body=lod, lods=()),
-                                        staging / "glb" / f"{ch.name}_lod{level}.glb")
-            (staging / "scene.glb").write_bytes(scene_glb_bytes(characters, template))
+        entries, seconds, stage, scene_glb = _export(staging, built, specs, results, reports, model, body_model,
+                                                     template, o, stage_info)
+        shutil.rmtree(staging / SPILL_DIR, ignore_errors=True)  # not part of the build
+        body_seconds += seconds
         export_seconds = time.perf_counter() - t0 - run_seconds
         report = reports[0]
         summary = {"recipe": recipe.name, "scene": template.name, "n_characters": len(jobs), "n_ok": len(built),
                    "n_computed": sum(len(r.computed) for r in reports), "n_cached": len(report.cached),
                    "backend": report.backend, "seconds": time.perf_counter() - t0, "run_seconds": run_seconds,
                    "export_seconds": export_seconds, "body_seconds": body_seconds, "stage": stage.name,
-                   "usd_mode": o.usd_mode, "failures": failures, "variety": variety_notes,
+                   "usd_mode": o.usd_mode, "scene_glb": scene_glb, "failures": failures, "variety": variety_notes,
                    "not_reached": {e["name"]: {t: v for t, v in e["levels"].items() if not v["reached"]}
                                    for e in entries if not e["reached"]},
                    "data_files": [c.to_dict() for c in data_files]}
@@ -429,14 +430,15 @@ class BuiltCharacter:
                 "levels": res.outcome.get("levels", {}), "expression": res.expression,
                 "body": body_custom_data(self.body)}
 
-    def report_entry(self) -> dict:
-        """The character as ``crowdgen.report.write_report`` and the validator's grading read it."""
+    def report_entry(self, front: np.ndarray | None = None) -> dict:
+        """The character as ``crowdgen.report.write_report`` and the validator's grading read it: no
+        mesh or texture (a build keeps every entry), ``front`` a thumbnail of its front render."""
         job, res = self.job, self.result
         return {"name": job.name, "group": job.group, "role": job.role, "impressions": dict(job.impressions),
                 "scores_before": res.scores_before, "scores_after": res.scores_after,
                 "identity_distance": res.identity_distance, "iterations": res.iterations,
-                "seconds": res.seconds, "cost_trace": res.cost_trace, "vertices": res.vertices,
-                "texture": res.texture, "worker": res.worker, "front": res.front, "cached": self.cached,
+                "seconds": res.seconds, "cost_trace": res.cost_trace, "vertices": None, "texture": None,
+                "worker": res.worker, "front": front, "cached": self.cached,
                 "levels": res.outcome.get("levels", {}), "reached": res.reached,
                 "gradable": res.theta_input is not None, "strength": self.strength}
 
@@ -461,29 +463,110 @@ def _seat(job: CharacterJob, body, template) -> Seating | None:
                           job.yaw, template.boxes)
 
 
-def _assemble(staging: Path, built, specs: dict, results: dict, reports, model, body_model, template):
-    """Each finished character: its body (seated on its chair where its spot is for sitting), its record
-    (``characters/<name>.json`` in ``staging``), its stage character and the report's entry. Returns
-    ``(characters, entries, seconds spent on bodies, the chairs' boxes)``."""
-    characters, entries, chairs = [], [], []
+@dataclass(frozen=True)
+class StoredResult:
+    """A finished character as a build keeps it while the crowd runs: what the variety check reads
+    (θ, descriptor; a few KB) and the entry that holds the whole result, loaded again when the
+    character is assembled, so the build never holds every character's meshes."""
+
+    theta: np.ndarray
+    descriptor: np.ndarray | None
+    store: ResultCache
+    key: str
+
+    def load(self) -> CharacterResult:
+        result = self.store.get(self.key)
+        if result is None:
+            raise CrowdgenError(f"the stored result {self.key[:12]}… vanished or is corrupt",
+                                where=str(self.store.folder),
+                                hint="rerun the build: finished characters are recomputed or taken from the cache")
+        return result
+
+
+class _Store:
+    """Where a build keeps its finished results: the result cache (the runner has just written the
+    entry), else a spill folder in the staging folder."""
+
+    def __init__(self, cache: ResultCache | None, spill: Path):
+        self.cache, self.spill = cache, ResultCache(spill)
+
+    def keep(self, name: str, result: CharacterResult, key: str) -> StoredResult:
+        store = self.cache
+        if store is None or not store.path(key).is_file():  # no cache, or writing to it failed
+            store = self.spill
+            store.put(key, result)
+        return StoredResult(result.theta, result.descriptor, store, key)
+
+
+def _thumbnail(result: CharacterResult, renderer) -> np.ndarray:
+    """The front render (the one its scores were read from, else a fresh one) at
+    :data:`THUMBNAIL_SIZE` pixels: what the report's contact sheet shows."""
+    front = result.front if result.front is not None else renderer.render(result.vertices, result.texture).image
+    image = Image.fromarray(np.ascontiguousarray(front)).resize((THUMBNAIL_SIZE, THUMBNAIL_SIZE), Image.LANCZOS)
+    return np.asarray(image)
+
+
+def _export(staging: Path, built, specs: dict, results: dict, reports, model, body_model, template,
+            o: BuildOptions, stage_info: dict):
+    """Each finished character in recipe order, one at a time: its body (seated on its chair where its
+    spot is for sitting), record (``characters/<name>.json``), component layer, .glb files and report
+    entry are made and written, then dropped; the stage (payloads of the layers) and ``scene.glb`` are
+    finished last. Returns ``(entries, seconds spent on bodies, stage path, what scene.glb holds)``."""
+    entries, chairs = [], []
     body_seconds = 0.0
-    (staging / "characters").mkdir()
-    for j in built:
-        spec, res = specs[j.name], results[j.name]
-        t_body = time.perf_counter()
-        body = character_body(j.role, j.seed, spec.face.macro, res.vertices, res.texture, face_model=model,
-                              model=body_model, appearance=appearance_for(spec.face), outfit=j.outfit, pose=j.pose)
-        body = with_face_rig(body, model, spec.face.macro, res.vertices, res.expression)
-        lods = tuple(lod_body(body, level) for level in LOD_BUDGETS)
-        clips = (idle_clip(body, j.seed), *(bvh_clip(body, name) for name in CROWD_CLIPS))
-        seating = _seat(j, body, template)
-        if seating is not None:
-            body.metrics.update(pushed_back_m=seating.pushed_m, penetration_m=seating.penetration_m)
-            chairs.extend(seating.chair)
-        body_seconds += time.perf_counter() - t_body
-        character = BuiltCharacter(j, spec, res, body, cached=any(j.name in r.cached for r in reports),
-                                   seating=seating, template=template, lods=lods, clips=clips)
-        (staging / "characters" / f"{j.prim_name}.json").write_text(json.dumps(character.record(), indent=1) + "\n")
-        characters.append(character.stage_character())
-        entries.append(character.report_entry())
-    return characters, entries, body_seconds, tuple(chairs)
+    (staging / "characters").mkdir(exist_ok=True)
+    scales = None
+    if o.usd_mode == "blendshapes" and built:
+        scales = blend_shape_scales(model, [results[j.name].theta for j in built])
+    scene_glb = "every character" if o.glb and len(built) <= SCENE_GLB_MAX_CHARACTERS else None
+    if o.glb and scene_glb is None:
+        scene_glb = f"not written: {len(built)} characters > {SCENE_GLB_MAX_CHARACTERS} (see glb/<name>.glb)"
+    with contextlib.ExitStack() as stack:
+        writer = stack.enter_context(CrowdStageWriter(staging, fmt=o.fmt, mode=o.usd_mode, model=model,
+                                                      scales=scales))
+        glb = stack.enter_context(SceneGlbWriter(staging / "scene.glb")) if scene_glb == "every character" else None
+        renderer = stack.enter_context(FaceRenderer(model, 224)) if o.report else None
+        for j in built:
+            res = results[j.name]
+            res = res.load() if isinstance(res, StoredResult) else res
+            t_body = time.perf_counter()
+            character = _character(j, specs[j.name], res, model, body_model, template,
+                                   cached=any(j.name in r.cached for r in reports))
+            if character.seating is not None:
+                chairs.extend(character.seating.chair)
+            body_seconds += time.perf_counter() - t_body
+            (staging / "characters" / f"{j.prim_name}.json").write_text(
+                json.dumps(character.record(), indent=1) + "\n")
+            ch = character.stage_character()
+            writer.add(ch)
+            if glb is not None:
+                glb.add(ch)
+            if o.glb:
+                write_character_glb(ch, staging / "glb" / f"{ch.name}.glb")
+                for level, lod in enumerate(ch.lods, 1):  # one file per level of detail
+                    write_character_glb(dataclasses.replace(ch, parts=list(lod.parts), body=lod, lods=()),
+                                        staging / "glb" / f"{ch.name}_lod{level}.glb")
+            entries.append(character.report_entry(_thumbnail(res, renderer) if renderer is not None else None))
+            del res, character, ch
+        template = dataclasses.replace(template, boxes=template.boxes + tuple(chairs))  # the seated characters' chairs
+        written = writer.finish(template, stage_info)
+        if glb is not None:
+            glb.finish(template)
+    stage = next(p for p in written if p.name.startswith("scene."))
+    return entries, body_seconds, stage, scene_glb
+
+
+def _character(j: CharacterJob, spec: JobSpec, res: CharacterResult, model, body_model, template, *,
+               cached: bool) -> BuiltCharacter:
+    """One finished character: its body, levels of detail, clips and, where its spot is for sitting,
+    its chair."""
+    body = character_body(j.role, j.seed, spec.face.macro, res.vertices, res.texture, face_model=model,
+                          model=body_model, appearance=appearance_for(spec.face), outfit=j.outfit, pose=j.pose)
+    body = with_face_rig(body, model, spec.face.macro, res.vertices, res.expression)
+    lods = tuple(lod_body(body, level) for level in LOD_BUDGETS)
+    clips = (idle_clip(body, j.seed), *(bvh_clip(body, name) for name in CROWD_CLIPS))
+    seating = _seat(j, body, template)
+    if seating is not None:
+        body.metrics.update(pushed_back_m=seating.pushed_m, penetration_m=seating.penetration_m)
+    return BuiltCharacter(j, spec, res, body, cached=cached, seating=seating, template=template, lods=lods,
+                          clips=clips)

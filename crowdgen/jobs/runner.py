@@ -175,7 +175,8 @@ def _dask(fn: Callable, specs: Sequence[JobSpec], scheduler) -> Iterator[tuple[s
             client.close()
 
 
-def _look_up(specs: list[JobSpec], keys: dict, cache: ResultCache | None, report: RunReport, log) -> list[JobSpec]:
+def _look_up(specs: list[JobSpec], keys: dict, cache: ResultCache | None, report: RunReport, log,
+             keep: Callable = lambda name, result, key: result) -> list[JobSpec]:
     """Put the cached results into ``report``; returns the specs still to run (corrupt entries are recomputed)."""
     todo = []
     for spec in specs:
@@ -189,7 +190,7 @@ def _look_up(specs: list[JobSpec], keys: dict, cache: ResultCache | None, report
         if hit is None:
             todo.append(spec)
         else:
-            report.results[spec.name] = hit
+            report.results[spec.name] = keep(spec.name, hit, keys[spec.name])
             report.cached.append(spec.name)
     return todo
 
@@ -243,11 +244,14 @@ def _drain(fn: Callable, todo: list[JobSpec], scheduler, n_jobs: int, max_retrie
 
 def run_jobs(specs: Iterable[JobSpec], job_fn: Callable | None = None, *, n_jobs: int = 1, scheduler=None,
              cache: ResultCache | None = None, progress: bool = False, max_retries: int = 2,
-             log: Callable[[str], None] | None = None) -> RunReport:
+             log: Callable[[str], None] | None = None,
+             sink: Callable[[str, CharacterResult, str], object] | None = None) -> RunReport:
     """Run ``specs`` (unique names) with ``job_fn`` (default: synthesis) and return a report.
 
     ``n_jobs > 1`` uses loky worker processes; ``scheduler`` (``tcp://host:port``, a
-    ``distributed.Client`` or a cluster) runs the jobs on Dask instead.
+    ``distributed.Client`` or a cluster) runs the jobs on Dask instead. ``sink(name, result, key)``
+    receives each result (cached or computed, after it is cached; ``key`` its job key) and returns what
+    ``report.results`` keeps (a build keeps a light handle, so a crowd's meshes are never all held).
     """
     from tqdm import tqdm
 
@@ -261,7 +265,8 @@ def run_jobs(specs: Iterable[JobSpec], job_fn: Callable | None = None, *, n_jobs
     report = RunReport(backend="dask" if scheduler is not None else ("loky" if n_jobs > 1 else "sequential"))
     t0 = time.perf_counter()
     keys = {s.name: job_key(s, fn) for s in specs}
-    todo = _look_up(specs, keys, cache, report, log)
+    keep = sink or (lambda name, result, key: result)
+    todo = _look_up(specs, keys, cache, report, log, keep)
     bar = tqdm(total=len(specs), initial=len(report.cached), desc="characters", unit="char",
                disable=not progress, file=sys.stderr, dynamic_ncols=True)
 
@@ -271,7 +276,6 @@ def run_jobs(specs: Iterable[JobSpec], job_fn: Callable | None = None, *, n_jobs
             report.failures[name] = outcome
             log(f"crowdgen: character {name} failed: {outcome.message}")
         else:
-            report.results[name] = outcome
             report.computed.append(name)
             if cache is not None and not report.cache_write_error:
                 try:
@@ -280,6 +284,7 @@ def run_jobs(specs: Iterable[JobSpec], job_fn: Callable | None = None, *, n_jobs
                     report.cache_write_error = f"{exc.strerror or exc} ({cache.folder})"
                     log(f"crowdgen: warning: cannot write to the character cache: "
                         f"{report.cache_write_error}; going on without caching")
+            report.results[name] = keep(name, outcome, keys[name])
         bar.update(1)
         bar.set_postfix(failed=len(report.failures), refresh=False)
 
