@@ -13,6 +13,12 @@
   the others are built. Dask reschedules a lost
   worker's tasks itself (``distributed.scheduler.allowed-failures``, default 3)
   and reports a task that kept killing workers as failed.
+* On Dask, results come back to this process, which alone writes the cache: workers
+  need the same crowdgen code and data, not a shared file system. A worker whose code or
+  data differ from the client's (``model_versions``) fails its jobs rather than caching
+  results under the wrong key (docs/cluster.md).
+* The progress bar shows the ETA and, as results arrive, the failures and the characters
+  per minute per worker (:func:`progress_postfix`).
 """
 from __future__ import annotations
 
@@ -20,12 +26,13 @@ import functools
 import os
 import sys
 import time
+from collections import Counter
 from dataclasses import dataclass, field
-from typing import Callable, Iterable, Iterator, Sequence
+from typing import Callable, Iterable, Iterator, Mapping, Sequence
 
 from crowdgen.errors import CrowdgenError
 from crowdgen.jobs.cache import ResultCache
-from crowdgen.jobs.spec import CharacterResult, Failure, JobSpec, execute, job_key, synthesis_job
+from crowdgen.jobs.spec import CharacterResult, Failure, JobSpec, execute, job_key, model_versions, synthesis_job
 
 MAX_JOBS = 64
 #: loky replaces a worker whose memory grew this much since its first job (its own default
@@ -147,32 +154,103 @@ def _untrim_malloc() -> None:
         pass
 
 
-def _dask_execute(fn: Callable, spec: JobSpec):
+def _dask_execute(fn: Callable, spec: JobSpec, versions: dict | None = None):
+    """One job on a Dask worker. ``versions``: the client's :func:`model_versions`; a worker whose
+    code or data differ fails the job (its result would be cached under the client's key)."""
     _untrim_malloc()
-    return execute(fn, spec)
+    here = worker_identity()
+    if versions is not None:
+        differ = sorted(k for k in set(versions) | set(model_versions())
+                        if versions.get(k) != model_versions().get(k))
+        if differ:
+            return spec.name, Failure(spec.name, f"worker {here} has other crowdgen code or data than the client "
+                                                 f"({', '.join(differ)} differ); install the same crowdgen version "
+                                                 f"and build the same face model on every worker")
+    name, outcome = execute(fn, spec)
+    if isinstance(outcome, CharacterResult):
+        outcome.worker["address"] = here
+    return name, outcome
+
+
+def worker_identity() -> str:
+    """This process as a worker: its Dask address, or ``host:pid`` outside a Dask worker."""
+    try:
+        from distributed import get_worker
+
+        return get_worker().address
+    except (ImportError, ValueError):
+        import socket
+
+        return f"{socket.gethostname()}:{os.getpid()}"
+
+
+def _dask_failure(name: str, exc: BaseException) -> Failure:
+    """A job that came back from Dask as an error: a KilledWorker, a cancelled task, …"""
+    message = f"{type(exc).__name__}: {exc}".splitlines()[0][:500]
+    allowed = getattr(exc, "allowed_failures", None)
+    if allowed is not None:  # distributed.scheduler.KilledWorker
+        message = (f"its Dask worker died {allowed + 1} times running it (distributed.scheduler.allowed-failures "
+                   f"is {allowed}); {message}")
+    elif type(exc).__name__.endswith("CancelledError"):
+        message = f"{message} (the Dask scheduler went away or the task was cancelled)"
+    return Failure(name, message)
 
 
 def _dask(fn: Callable, specs: Sequence[JobSpec], scheduler) -> Iterator[tuple[str, object]]:
+    import asyncio
     import uuid
 
     from distributed import as_completed
 
     client, own = _dask_client(scheduler)
     tag = uuid.uuid4().hex[:8]
-    futures = {client.submit(_dask_execute, fn, spec, key=f"crowdgen-{spec.name}-{tag}", pure=False): spec.name
-               for spec in specs}
+    versions = model_versions()
+    # future → name; a future is dropped once its result is taken, so that the worker frees the
+    # result's memory (thousands of characters are not held on the cluster until the end)
+    pending = {client.submit(_dask_execute, fn, spec, versions, key=f"crowdgen-{spec.name}-{tag}", pure=False):
+               spec.name for spec in specs}
     try:
-        for future in as_completed(list(futures)):
+        for future in as_completed(list(pending)):
+            name = pending.pop(future)
             try:
-                yield future.result()
-            except Exception as exc:  # noqa: BLE001 - e.g. KilledWorker after repeated worker deaths
-                name = futures[future]
-                yield name, Failure(name, f"{type(exc).__name__}: {exc}".splitlines()[0][:500])
+                outcome = future.result()
+            except (Exception, asyncio.CancelledError) as exc:  # noqa: BLE001 - KilledWorker, a lost scheduler
+                outcome = name, _dask_failure(name, exc)
+            del future
+            yield outcome
     finally:
-        for future in futures:
+        for future in pending:  # stopped early (Ctrl-C): the unfinished jobs are cancelled
             future.cancel()
+        pending.clear()
         if own:
             client.close()
+
+
+#: The bar: count, elapsed time, ETA, tqdm's (smoothed) rate, then :func:`progress_postfix`.
+BAR_FORMAT = "{desc}: {percentage:3.0f}%|{bar}| {n_fmt}/{total_fmt} [{elapsed}, ETA {remaining}, {rate_fmt}{postfix}]"
+
+
+def worker_key(worker: Mapping) -> str:
+    """Which worker produced a result (``CharacterResult.worker``): its Dask address, else its pid."""
+    return str(worker.get("address") or worker.get("pid", "?"))
+
+
+def _per_minute(rate: float) -> str:
+    return f"{rate:.1f}" if rate < 100 else f"{rate:.0f}"
+
+
+def progress_postfix(failed: int, done_by_worker: Mapping[str, int], minutes: float) -> str:
+    """The bar's postfix: failures, then characters per minute per worker, each worker's computed
+    characters over the minutes since the jobs started (a worker that joined late or was replaced
+    shows as the slowest), e.g. ``failed=0, 2 workers: 11.8 char/min each (slowest 10.5)``."""
+    text = f"failed={failed}"
+    rates = [n / minutes for n in done_by_worker.values() if n > 0] if minutes > 0 else []
+    if not rates:
+        return text
+    if len(rates) == 1:
+        return f"{text}, 1 worker: {_per_minute(rates[0])} char/min"
+    return (f"{text}, {len(rates)} workers: {_per_minute(sum(rates) / len(rates))} char/min each "
+            f"(slowest {_per_minute(min(rates))})")
 
 
 def _look_up(specs: list[JobSpec], keys: dict, cache: ResultCache | None, report: RunReport, log) -> list[JobSpec]:
@@ -263,7 +341,9 @@ def run_jobs(specs: Iterable[JobSpec], job_fn: Callable | None = None, *, n_jobs
     keys = {s.name: job_key(s, fn) for s in specs}
     todo = _look_up(specs, keys, cache, report, log)
     bar = tqdm(total=len(specs), initial=len(report.cached), desc="characters", unit="char",
-               disable=not progress, file=sys.stderr, dynamic_ncols=True)
+               disable=not progress, file=sys.stderr, dynamic_ncols=True, bar_format=BAR_FORMAT)
+    done_by_worker: Counter = Counter()  # computed characters per worker, for the bar's throughput
+    t_run = time.perf_counter()
 
     def take(name: str, outcome) -> None:
         """Record one finished job (and cache its result) and advance the progress bar."""
@@ -280,8 +360,12 @@ def run_jobs(specs: Iterable[JobSpec], job_fn: Callable | None = None, *, n_jobs
                     report.cache_write_error = f"{exc.strerror or exc} ({cache.folder})"
                     log(f"crowdgen: warning: cannot write to the character cache: "
                         f"{report.cache_write_error}; going on without caching")
+        if progress:
+            if isinstance(outcome, CharacterResult):
+                done_by_worker[worker_key(outcome.worker)] += 1
+            bar.set_postfix_str(progress_postfix(len(report.failures), done_by_worker,
+                                                 (time.perf_counter() - t_run) / 60), refresh=False)
         bar.update(1)
-        bar.set_postfix(failed=len(report.failures), refresh=False)
 
     try:
         _drain(fn, todo, scheduler, n_jobs, max_retries, report, take, bar, log)
