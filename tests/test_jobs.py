@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -146,3 +147,84 @@ def test_full_build_writes_glb_and_report(tmp_path):
     if validator_available():
         for glb in (out / "scene.glb", out / "glb" / "hostile_man_0.glb"):
             assert validate_glb(glb)["numErrors"] == 0
+
+
+def _result(seed: int = 0):
+    from crowdgen.jobs.spec import CharacterResult
+
+    rng = np.random.default_rng(seed)
+    return CharacterResult(rng.standard_normal(640), rng.standard_normal((20, 3)),
+                           rng.random((8, 3)).astype(np.float32), {"trustworthy": 0.4}, {"trustworthy": 0.7}, 0.1,
+                           [1.0, 0.5], 2, 0.25)
+
+
+def test_cache_at_a_file_or_memory_url_holds_the_same_checked_entries(tmp_path):
+    import uuid
+
+    import fsspec
+
+    from crowdgen.errors import CrowdgenError
+
+    key, result = "ab" * 32, _result()
+    by_path = ResultCache(tmp_path / "plain")
+    by_url = ResultCache((tmp_path / "viaurl").as_uri())  # file:///… through fsspec's local filesystem
+    assert by_url.folder.startswith("file://")
+    by_path.put(key, result)
+    written = by_url.put(key, result)
+    # byte-identical entries, each readable as the other kind of cache; no temporary file left
+    assert (tmp_path / "viaurl" / key[:2] / f"{key}.npz.ck").read_bytes() == by_path.path(key).read_bytes()
+    assert sorted(p.name for p in (tmp_path / "viaurl").rglob("*")) == [key[:2], Path(written).name]
+    assert (ResultCache(tmp_path / "viaurl").get(key).theta == result.theta).all()
+    assert (ResultCache((tmp_path / "plain").as_uri()).get(key).vertices == result.vertices).all()
+    assert by_url.get("cd" * 32) is None and by_url.corrupt == []
+    # a corrupt entry at a URL is reported, removed and reads as absent
+    url = f"memory://crowdgen-{uuid.uuid4().hex[:8]}/characters"
+    mem = ResultCache(url)
+    path = mem.put(key, result)
+    fs = fsspec.filesystem("memory")
+    fs.pipe_file(path, fs.cat_file(path)[:-50])
+    assert mem.get(key) is None and mem.corrupt == [key] and not fs.exists(path)
+    mem.put(key, result)
+    assert mem.get(key).scores_after == result.scores_after
+    with pytest.raises(CrowdgenError, match="nosuch://x/c.*Protocol not known") as err:
+        ResultCache("nosuch://x/c")
+    assert "file:///abs/path" in str(err.value)
+
+
+def test_progress_postfix_gives_failures_and_characters_per_minute_per_worker():
+    from crowdgen.jobs.runner import progress_postfix, worker_key
+
+    assert progress_postfix(0, {}, 0.5) == "failed=0"
+    assert progress_postfix(2, {"tcp://a:1": 3}, 0.0) == "failed=2"
+    assert progress_postfix(0, {"tcp://a:1": 3}, 0.5) == "failed=0, 1 worker: 6.0 char/min"
+    # mean per worker, and the slowest (a worker that joined late or was replaced)
+    assert (progress_postfix(1, {"tcp://a:1": 6, "tcp://b:2": 4, "tcp://c:3": 2}, 2.0)
+            == "failed=1, 3 workers: 2.0 char/min each (slowest 1.0)")
+    assert progress_postfix(0, {"1": 500, "2": 700}, 1.0) == "failed=0, 2 workers: 600 char/min each (slowest 500)"
+    assert worker_key({"pid": 12, "address": "tcp://h:9"}) == "tcp://h:9" and worker_key({"pid": 12}) == "12"
+
+
+def test_progress_bar_shows_eta_and_throughput_and_nothing_when_off(model, capsys):
+    from crowdgen.face.sampling import random_face
+    from crowdgen.jobs import JobSpec, run_jobs
+
+    specs = [JobSpec(f"c{i}", random_face(model, i), {"trustworthy": 1.0}, 0.1, i, 2) for i in range(3)]
+    quiet = run_jobs(specs, make_preview_job())
+    assert quiet.ok and capsys.readouterr() == ("", "")
+    run_jobs(specs, make_preview_job(), progress=True)
+    err = capsys.readouterr().err
+    assert "characters: 100%" in err and "3/3" in err and "ETA 00:00" in err
+    assert "failed=0, 1 worker:" in err and "char/min" in err
+
+
+def test_a_dask_worker_with_other_code_or_data_fails_its_jobs(model):
+    from crowdgen.face.sampling import random_face
+    from crowdgen.jobs import JobSpec
+    from crowdgen.jobs.runner import _dask_execute
+    from crowdgen.jobs.spec import CharacterResult, Failure, model_versions
+
+    spec = JobSpec("c0", random_face(model, 0), {"trustworthy": 1.0}, 0.1, 0, 2)
+    name, ok = _dask_execute(make_preview_job(), spec, dict(model_versions()))
+    assert name == "c0" and isinstance(ok, CharacterResult) and ok.worker["address"].endswith(f":{ok.worker['pid']}")
+    _, bad = _dask_execute(make_preview_job(), spec, {**model_versions(), "data": "0" * 16})
+    assert isinstance(bad, Failure) and "(data differ)" in bad.message and "same crowdgen version" in bad.message
