@@ -2,10 +2,12 @@
 the one rule for names that become file names and USD prim names."""
 from __future__ import annotations
 
+import hashlib
 import io
 import os
 import re
 import secrets
+from collections import OrderedDict
 from pathlib import Path
 
 import numpy as np
@@ -27,11 +29,28 @@ def write_atomic(path: str | os.PathLike, data: bytes) -> Path:
     return path
 
 
+#: The last encoded images (pixel digest → PNG bytes): a character's textures go into its USD layer,
+#: its .glb, each level of detail's .glb and scene.glb, and encoding is most of what writing costs.
+_PNG_CACHE: OrderedDict[bytes, bytes] = OrderedDict()
+_PNG_CACHE_ENTRIES = 48
+
+
 def png_bytes(image: np.ndarray) -> bytes:
     """An (H, W, 3 or 4) uint8 image encoded as PNG by PIL (the same bytes for the same pixels)."""
+    pixels = np.ascontiguousarray(image, dtype=np.uint8)
+    digest = hashlib.blake2b(str(pixels.shape).encode(), digest_size=16)
+    digest.update(pixels.data)
+    key = digest.digest()
+    hit = _PNG_CACHE.get(key)
+    if hit is not None:
+        _PNG_CACHE.move_to_end(key)
+        return hit
     buffer = io.BytesIO()
-    Image.fromarray(np.ascontiguousarray(image, dtype=np.uint8)).save(buffer, format="PNG")
-    return buffer.getvalue()
+    Image.fromarray(pixels).save(buffer, format="PNG")
+    data = _PNG_CACHE[key] = buffer.getvalue()
+    if len(_PNG_CACHE) > _PNG_CACHE_ENTRIES:
+        _PNG_CACHE.popitem(last=False)
+    return data
 
 
 def prim_name(name: str) -> str:
