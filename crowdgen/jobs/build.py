@@ -28,7 +28,9 @@ import dataclasses
 import hashlib
 import json
 import os
+import resource
 import shutil
+import sys
 import tempfile
 import time
 from dataclasses import dataclass, field
@@ -351,7 +353,10 @@ def _manifest(summary: dict, key: str, reports, entries) -> dict:
             "computed": sorted(set().union(*[r.computed for r in reports])),
             "cached": report.cached, "corrupt_cache_entries": report.corrupt,
             "worker_peak_rss_mb": max([e["worker"].get("peak_rss_mb", 0) for e in entries if e["worker"]],
-                                      default=None)}
+                                      default=None),
+            # this process so far (the streamed export keeps it flat as the crowd grows)
+            "main_peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+                                      / (1 << (20 if sys.platform == "darwin" else 10)))}  # bytes there, KiB here
 
 
 def _run_with_variety(jobs, specs: dict, model, recipe, o: BuildOptions, run_kw: dict):
