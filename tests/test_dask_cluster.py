@@ -7,8 +7,8 @@ data on every worker" of docs/cluster.md) and the client caches into a ``memory:
 that exists only in the client process: results must come back to the client, which alone
 writes the cache. One worker is SIGKILLed mid-job (the job is retried, the run completes); a job
 that kills every worker it runs on ends as a named failure (the scheduler allows one death a
-task: ``allowed-failures=1``; ``worker-saturation=1.0`` gives a worker one task at a time, so
-that only the job that was running is blamed for a death).
+task: ``allowed-failures=1``), and only that job fails: the runner hands out one job per worker
+thread, so a dead worker had only the job that killed it.
 """
 from __future__ import annotations
 
@@ -70,8 +70,7 @@ def cluster(tmp_path_factory, model):
         if f.exists():
             (worker_cache / f.name).symlink_to(f)
     base = {k: v for k, v in os.environ.items() if not k.startswith("DASK_")}
-    scheduler_env = {**base, "DASK_DISTRIBUTED__SCHEDULER__ALLOWED_FAILURES": "1",
-                     "DASK_DISTRIBUTED__SCHEDULER__WORKER_SATURATION": "1.0"}
+    scheduler_env = {**base, "DASK_DISTRIBUTED__SCHEDULER__ALLOWED_FAILURES": "1"}
     worker_env = {**base, "PYTHONPATH": os.pathsep.join([str(ROOT), base.get("PYTHONPATH", "")]).rstrip(os.pathsep),
                   "HOME": str(worker_home), "CROWDGEN_CACHE_DIR": str(worker_cache), "PYOPENGL_PLATFORM": "osmesa"}
     scheduler_file = tmp / "scheduler.json"

@@ -196,7 +196,29 @@ def _dask_failure(name: str, exc: BaseException) -> Failure:
     return Failure(name, message)
 
 
+class _Slots:
+    """How many jobs to have on the cluster at once: its worker threads (at least 1), asked of the
+    scheduler at most every ``every`` seconds, so that workers that join or leave are used."""
+
+    def __init__(self, client, every: float = 2.0):
+        self.client, self.every, self.when, self.n = client, every, -float("inf"), 1
+
+    def __call__(self) -> int:
+        if time.monotonic() - self.when >= self.every:
+            self.when = time.monotonic()
+            try:
+                self.n = max(1, sum(self.client.nthreads().values()))
+            except Exception:  # noqa: BLE001 - scheduler unreachable: keep the last count (its futures fail)
+                pass
+        return self.n
+
+
 def _dask(fn: Callable, specs: Sequence[JobSpec], scheduler) -> Iterator[tuple[str, object]]:
+    """Jobs on a Dask cluster, handed out as threads come free (at most one per worker thread): a
+    worker that dies then had only its running job, so only that job is counted against
+    ``allowed-failures`` (the scheduler assigns up front all tasks of a small batch, and blames a dead
+    worker for all of them), and a crowd's specs are not all pickled at once. A future is dropped as
+    its result is taken, so the workers do not hold a crowd's results until the end."""
     import asyncio
     import uuid
 
@@ -205,19 +227,32 @@ def _dask(fn: Callable, specs: Sequence[JobSpec], scheduler) -> Iterator[tuple[s
     client, own = _dask_client(scheduler)
     tag = uuid.uuid4().hex[:8]
     versions = model_versions()
-    # future → name; a future is dropped once its result is taken, so that the worker frees the
-    # result's memory (thousands of characters are not held on the cluster until the end)
-    pending = {client.submit(_dask_execute, fn, spec, versions, key=f"crowdgen-{spec.name}-{tag}", pure=False):
-               spec.name for spec in specs}
+    waiting = list(reversed(specs))
+    pending: dict = {}  # future → name
+    done = as_completed(loop=client.loop)
+    slots = _Slots(client)
+
+    def submit() -> None:
+        while waiting and len(pending) < slots() and client.status == "running":  # not once the scheduler is lost
+            spec = waiting.pop()
+            future = client.submit(_dask_execute, fn, spec, versions, key=f"crowdgen-{spec.name}-{tag}", pure=False)
+            pending[future] = spec.name
+            done.add(future)
+
     try:
-        for future in as_completed(list(pending)):
+        submit()
+        for future in done:
             name = pending.pop(future)
+            submit()  # the freed thread gets its next job before this result is fetched
             try:
                 outcome = future.result()
             except (Exception, asyncio.CancelledError) as exc:  # noqa: BLE001 - KilledWorker, a lost scheduler
                 outcome = name, _dask_failure(name, exc)
             del future
             yield outcome
+        for spec in reversed(waiting):  # the client lost its scheduler: its futures were cancelled
+            yield spec.name, Failure(spec.name, f"not run: the connection to the Dask scheduler was lost "
+                                                f"(client {client.status})")
     finally:
         for future in pending:  # stopped early (Ctrl-C): the unfinished jobs are cancelled
             future.cancel()
