@@ -161,9 +161,9 @@ def _result(seed: int = 0):
 def test_cache_at_a_file_or_memory_url_holds_the_same_checked_entries(tmp_path):
     import uuid
 
-    import fsspec
-
     from crowdgen.errors import CrowdgenError
+
+    fsspec = pytest.importorskip("fsspec")  # installed with dask (setup.sh); a cache URL needs it
 
     key, result = "ab" * 32, _result()
     by_path = ResultCache(tmp_path / "plain")
@@ -228,3 +228,14 @@ def test_a_dask_worker_with_other_code_or_data_fails_its_jobs(model):
     assert name == "c0" and isinstance(ok, CharacterResult) and ok.worker["address"].endswith(f":{ok.worker['pid']}")
     _, bad = _dask_execute(make_preview_job(), spec, {**model_versions(), "data": "0" * 16})
     assert isinstance(bad, Failure) and "(data differ)" in bad.message and "same crowdgen version" in bad.message
+
+
+def test_cli_names_a_bad_cache_url_and_writes_nothing(tmp_path, capsys):
+    from crowdgen.cli.main import main
+
+    out = tmp_path / "out"
+    code = main(["build", "office: 2 guards", "--job", "preview", "--out", str(out), "--cache", "nosuch://x/c",
+                 "--quiet"])
+    err = capsys.readouterr().err
+    assert code == 2 and "nosuch://x/c: cannot open the character cache" in err and "Traceback" not in err
+    assert not out.exists()
