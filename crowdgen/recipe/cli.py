@@ -106,7 +106,9 @@ def register(sub) -> None:
     b.add_argument("--format", default="usda", choices=("usda", "usdc", "usdz"))
     b.add_argument("--usd-mode", default="mesh", choices=("mesh", "blendshapes"))
     b.add_argument("--max-iterations", type=int, default=None, help="optimizer budget per character (overrides the recipe)")
-    b.add_argument("--cache", default=None, metavar="DIR", help="character cache (default ~/.cache/crowdgen/characters)")
+    b.add_argument("--cache", default=None, metavar="DIR_OR_URL",
+                   help="character cache: a folder or an fsspec URL (default ~/.cache/crowdgen/characters; "
+                        "docs/cluster.md)")
     b.add_argument("--no-cache", action="store_true", help="recompute every character (implies --force)")
     b.add_argument("--force", action="store_true",
                    help="rebuild even when the output folder already holds this exact build, and write into a "
