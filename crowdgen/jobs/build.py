@@ -2,13 +2,18 @@
 
 Output folder layout (see docs/usd.md)::
 
-    scene.usda|usdc|usdz     the stage: every character a rigged, clothed UsdSkel body
-                             (usdz packs body asset and textures)
+    scene.usda|usdc|usdz     the stage: each character a payload of its component layer
+                             (usdz packs every layer and texture)
+    characters/<name>.usdc   a character: rigged, clothed UsdSkel body, LOD variants, clips
+    characters/<name>.json   θ, input face, seed, scores, cost trace of each character
+    assets/looks.usdc        looks every character references (eyes, teeth; instanceable)
     body.usdc                shared body asset with the face blend shapes (blendshapes mode, not usdz)
     textures/                per-character skin PNGs, shared eye texture
-    characters/<name>.json   θ, input face, seed, scores, cost trace of each character
-    glb/<name>.glb, scene.glb
-    report.md, contact_sheet.png, cost_curves.png, build.json
+    glb/<name>.glb, glb/<name>_lod1|2.glb, scene.glb (up to SCENE_GLB_MAX_CHARACTERS)
+    report.md, contact_sheet.png, cost_curves.png, histograms.png, build.json
+
+Characters are assembled and written one at a time as their results are read back (the main
+process never holds the crowd's meshes; ``StoredResult``).
 
 Everything is written into a staging folder inside the output folder and renamed
 into place at the end; files of an earlier build that this one does not write are
