@@ -103,8 +103,11 @@ def histograms(entries: Sequence[dict]) -> bytes:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import MaxNLocator
 
     fig, (left, right) = plt.subplots(1, 2, figsize=(10, 3.6))
+    for ax in (left, right):  # counts of characters and targets
+        ax.yaxis.set_major_locator(MaxNLocator(integer=True))
     seconds = [np.array([e["seconds"] for e in entries if e["cached"] == c], dtype=np.float64) for c in (False, True)]
     if any(len(x) for x in seconds):
         edges = np.histogram_bin_edges(np.concatenate(seconds), bins=HIST_BINS)

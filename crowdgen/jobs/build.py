@@ -488,6 +488,7 @@ class StoredResult:
     descriptor: np.ndarray | None
     store: ResultCache
     key: str
+    worker: dict = field(default_factory=dict)  # the worker that computed it (CharacterResult.worker)
 
     def load(self) -> CharacterResult:
         result = self.store.get(self.key)
@@ -507,10 +508,10 @@ class _Store:
 
     def keep(self, name: str, result: CharacterResult, key: str) -> StoredResult:
         store = self.cache
-        if store is None or not store.path(key).is_file():  # no cache, or writing to it failed
+        if store is None or not store.has(key):  # no cache, or writing to it failed
             store = self.spill
             store.put(key, result)
-        return StoredResult(result.theta, result.descriptor, store, key)
+        return StoredResult(result.theta, result.descriptor, store, key, dict(result.worker or {}))
 
 
 def _thumbnail(result: CharacterResult, renderer) -> np.ndarray:

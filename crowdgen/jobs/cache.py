@@ -95,6 +95,14 @@ class ResultCache:
             return f"{self._root}/{key[:2]}/{key}{SUFFIX}"
         return self.folder / key[:2] / f"{key}{SUFFIX}"
 
+    def has(self, key: str) -> bool:
+        """Whether an entry for ``key`` is there (not whether it is intact: :meth:`get` checks that)."""
+        path = self.path(key)
+        try:
+            return self._fs.isfile(path) if self._fs is not None else path.is_file()
+        except OSError:
+            return False
+
     def _read(self, path) -> bytes:
         return self._fs.cat_file(path) if self._fs is not None else path.read_bytes()
 
