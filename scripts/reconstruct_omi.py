@@ -31,7 +31,6 @@ sys.path.insert(0, str(ROOT))
 
 from crowdgen.impression.labels import (IMPRESSION_TYPES, LABELLING_RULE, OPPOSITE, TYPE_MAPPING,  # noqa: E402
                                         combined_scores, fit_scale, read_ratings, tercile_labels)
-from crowdgen.face import photo_space  # noqa: E402
 from crowdgen.reconstruct.priors import LICENSE, PRIORS_FORMAT, PRIORS_PATH  # noqa: E402
 
 _WORKER = {}
@@ -184,10 +183,6 @@ def main() -> int:
     # pale patches on women and a darker mid-face on men; docs/impressions.md).
     rated_gender, rated_age = R.column("gender") / 100.0, R.column("age")
     shares = ethnicity_shares({k: R.column(k) for k in ("black", "asian", "white", "middle-eastern", "hispanic")})
-    # in macro units, as the photo texture space's (a face raters see as Black is a macro share of
-    # 1, not its rated 0.53), so that a macro-African character is not read twice as far out
-    share_none, share_clear = photo_space.share_calibration(shares[:, :2])
-    shares = photo_space.macro_shares(shares[:, :2], share_none, share_clear)
     adult = rated_age >= 18.0
     predictors = np.column_stack([rated_gender, rated_age / 10.0, shares[:, 0], shares[:, 1]])[adult]
     centre = predictors.mean(axis=0)
@@ -225,9 +220,8 @@ def main() -> int:
         "offset": "θ of the reconstruction minus θ of its macro identity with no attributes",
         "demographics": "least-squares fit over adult faces (rated age >= 18): offset = c + demographic_gender * "
                         "(rated gender/100 - centre[0]) + demographic_age * (rated age - centre[1]) / 10 + "
-                        "demographic_ethnicity @ (African, Asian share - centre[2:4]); shares in macro units "
-                        "(crowdgen.face.photo_space.share_calibration: the mean rated share of the faces an "
-                        "ethnicity leads is 1, of the others 0); geometry only (texture halves zeroed)",
+                        "demographic_ethnicity @ (African, Asian share - centre[2:4]); shares as for the macro "
+                        "prior; geometry only (texture halves zeroed)",
         "theta": "photo-textured θ of each reconstruction (v_1..v_8 then t_1..t_8, whitened)",
         "n_components": model.n_components, "regions": list(model.meta.get("regions", [])) or None,
         "type_macro_mean_columns": ["gender", "age", "african", "asian", "caucasian"],
