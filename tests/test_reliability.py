@@ -847,7 +847,10 @@ def test_written_files_stay_inside_the_output_directory(tmp_path):
     stage = Usd.Stage.Open(str(summary.stage))
     assets = [a.Get() for prim in stage.Traverse() for a in prim.GetAttributes()
               if a.GetTypeName() == Sdf.ValueTypeNames.Asset and a.Get() is not None]
-    assert assets and all((out / a.path).resolve().is_relative_to(out) and (out / a.path).is_file() for a in assets)
+    # paths are relative to the layer that holds them (a character's layer is in characters/)
+    resolved = [Path(a.resolvedPath) for a in assets]
+    assert assets and all(a.resolvedPath for a in assets), [a.path for a in assets if not a.resolvedPath]
+    assert all(p.resolve().is_relative_to(out) and p.is_file() for p in resolved)
 
 
 def _png_header(width: int, height: int) -> bytes:

@@ -67,7 +67,8 @@ def test_a_previous_build_is_rebuilt_and_only_its_own_files_are_removed(tmp_path
                             "--quiet", "--cache", tmp_path / "cache"], capsys)
     assert code == 0, err
     assert (out / "keep.txt").read_text() == "mine"
-    assert len(list((out / "characters").iterdir())) == 1  # the second guard's files were the build's: removed
+    # the second guard's files (record and layer) were the build's: removed
+    assert sorted(p.name for p in (out / "characters").iterdir()) == ["guard_0.json", "guard_0.usdc"]
 
 
 def test_a_forged_manifest_cannot_get_a_users_file_deleted(tmp_path, capsys):

@@ -63,7 +63,7 @@ from crowdgen.face import load_face_model
 from crowdgen.face.model import appearance_for
 from crowdgen.face.sampling import seed_from
 from crowdgen.fileio import prim_name
-from crowdgen.jobs.cache import ResultCache
+from crowdgen.jobs.cache import ResultCache, decode_result, encode_result
 from crowdgen.jobs.runner import RunReport, check_n_jobs, run_jobs
 from crowdgen.jobs.seating import Seating, seat_character
 from crowdgen.jobs.spec import CharacterResult, JobSpec, job_key, model_versions, synthesis_job
@@ -486,7 +486,7 @@ class StoredResult:
 
     theta: np.ndarray
     descriptor: np.ndarray | None
-    store: ResultCache
+    store: "ResultCache | _Spill"
     key: str
     worker: dict = field(default_factory=dict)  # the worker that computed it (CharacterResult.worker)
 
@@ -499,12 +499,30 @@ class StoredResult:
         return result
 
 
+class _Spill:
+    """Finished results written into the staging folder (no cache, or the cache could not take them):
+    private to the build and removed before it publishes, so neither checksummed files nor fsync."""
+
+    def __init__(self, folder: Path):
+        self.folder = folder
+
+    def put(self, key: str, result: CharacterResult) -> None:
+        self.folder.mkdir(parents=True, exist_ok=True)
+        (self.folder / f"{key}.npz").write_bytes(encode_result(result))
+
+    def get(self, key: str) -> CharacterResult | None:
+        try:
+            return decode_result((self.folder / f"{key}.npz").read_bytes())
+        except Exception:  # noqa: BLE001 - gone or unreadable: StoredResult.load says so
+            return None
+
+
 class _Store:
     """Where a build keeps its finished results: the result cache (the runner has just written the
     entry), else a spill folder in the staging folder."""
 
     def __init__(self, cache: ResultCache | None, spill: Path):
-        self.cache, self.spill = cache, ResultCache(spill)
+        self.cache, self.spill = cache, _Spill(spill)
 
     def keep(self, name: str, result: CharacterResult, key: str) -> StoredResult:
         store = self.cache

@@ -77,6 +77,32 @@ def _open_url(url: str):
     return fs, root.rstrip("/")
 
 
+def encode_result(result: CharacterResult) -> bytes:
+    """A result as an entry: the SHA-256 of the payload, a newline, the payload (an npz)."""
+    arrays = {"theta": result.theta, "vertices": result.vertices, "texture": result.texture,
+              "meta": np.frombuffer(json.dumps(result.meta(), sort_keys=True).encode(), dtype=np.uint8)}
+    for optional in ("descriptor", "front"):
+        if getattr(result, optional) is not None:
+            arrays[optional] = getattr(result, optional)
+    buffer = io.BytesIO()
+    np.savez(buffer, **arrays)
+    payload = buffer.getvalue()
+    return hashlib.sha256(payload).hexdigest().encode("ascii") + b"\n" + payload
+
+
+def decode_result(raw: bytes) -> CharacterResult:
+    """The result of an entry (:func:`encode_result`); ValueError (or a parse error) when corrupt."""
+    digest, payload = raw[:64].decode("ascii"), raw[65:]
+    if raw[64:65] != b"\n" or hashlib.sha256(payload).hexdigest() != digest:
+        raise ValueError("checksum mismatch")
+    with np.load(io.BytesIO(payload), allow_pickle=False) as npz:
+        arrays = {k: npz[k] for k in npz.files}
+    meta = json.loads(arrays.pop("meta").tobytes())
+    _check_arrays(arrays)
+    return CharacterResult(theta=arrays["theta"], vertices=arrays["vertices"], texture=arrays["texture"],
+                           descriptor=arrays.get("descriptor"), front=arrays.get("front"), **meta)
+
+
 class ResultCache:
     """Get and put :class:`CharacterResult` by job key, in a local folder or at an fsspec URL."""
 
@@ -126,15 +152,7 @@ class ResultCache:
             self.corrupt.append(key)
             return None
         try:
-            digest, payload = raw[:64].decode("ascii"), raw[65:]
-            if raw[64:65] != b"\n" or hashlib.sha256(payload).hexdigest() != digest:
-                raise ValueError("checksum mismatch")
-            with np.load(io.BytesIO(payload), allow_pickle=False) as npz:
-                arrays = {k: npz[k] for k in npz.files}
-            meta = json.loads(arrays.pop("meta").tobytes())
-            _check_arrays(arrays)
-            return CharacterResult(theta=arrays["theta"], vertices=arrays["vertices"], texture=arrays["texture"],
-                                   descriptor=arrays.get("descriptor"), front=arrays.get("front"), **meta)
+            return decode_result(raw)
         except (ValueError, KeyError, TypeError, OSError, UnicodeDecodeError, EOFError, zipfile.BadZipFile):
             self.corrupt.append(key)
             self._remove(path)
@@ -142,15 +160,7 @@ class ResultCache:
 
     def put(self, key: str, result: CharacterResult) -> Path:
         """Store a result atomically; returns the entry path."""
-        arrays = {"theta": result.theta, "vertices": result.vertices, "texture": result.texture,
-                  "meta": np.frombuffer(json.dumps(result.meta(), sort_keys=True).encode(), dtype=np.uint8)}
-        for optional in ("descriptor", "front"):
-            if getattr(result, optional) is not None:
-                arrays[optional] = getattr(result, optional)
-        buffer = io.BytesIO()
-        np.savez(buffer, **arrays)
-        payload = buffer.getvalue()
-        data = hashlib.sha256(payload).hexdigest().encode("ascii") + b"\n" + payload
+        data = encode_result(result)
         if self._fs is not None:
             return self._put_url(self.path(key), data)
         path = self.path(key)
