@@ -1,7 +1,7 @@
 """A fast stand-in for the synthesis job: tests, dry runs and fault injection.
 
 ``preview_job`` encodes the input face in θ, nudges θ by a small seeded step per
-iteration and decodes it: vertices equal ``model.decode_geometry(θ)`` exactly, as
+iteration (the face stays the same person) and decodes it: vertices equal ``model.decode_geometry(θ)`` exactly, as
 synthesis results do. Its "scores" are a seeded placeholder, not classifier
 outputs. ``make_preview_job`` adds injected faults (a job that raises, a worker
 that kills itself once) for the reliability tests.
@@ -20,7 +20,7 @@ import numpy as np
 from crowdgen.face import load_face_model
 from crowdgen.impression import IMPRESSION_TYPES
 
-CACHE_VERSION = "preview-1"
+CACHE_VERSION = "preview-2"
 
 
 def preview_job(spec, *, fail: tuple[str, ...] = (), crash_once: tuple[str, ...] = (), marker_dir: str | None = None,
@@ -41,7 +41,9 @@ def preview_job(spec, *, fail: tuple[str, ...] = (), crash_once: tuple[str, ...]
     theta0 = model.encode(model.geometry(spec.face), model.texture(spec.face))
     rng = np.random.default_rng(spec.seed)
     steps = min(int(spec.max_iterations), 50)
-    theta = theta0 + 0.01 * steps * rng.standard_normal(theta0.shape)
+    # at most 0.02 population SD per coordinate: a step on all 640 at once soon leaves the population
+    # (0.1 SD closed the eyes, 0.5 tore the regions apart), and a layout check needs faces that look like people
+    theta = theta0 + 0.0004 * steps * rng.standard_normal(theta0.shape)
     before = dict(zip(IMPRESSION_TYPES, np.round(rng.uniform(0.2, 0.6, len(IMPRESSION_TYPES)), 4)))
     after = {t: round(min(1.0, p + (0.3 * spec.impressions.get(t, 0.0) if steps else 0.0)), 4) for t, p in before.items()}
     trace = list(np.round(1.0 / (1.0 + 0.3 * np.arange(steps + 1)), 6))
