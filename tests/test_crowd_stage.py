@@ -87,7 +87,7 @@ def test_composed_meshes_are_the_characters_bodies(crowd):
 
 
 def test_shared_looks_are_written_once_and_instanced(crowd):
-    from pxr import Sdf, Usd, UsdShade
+    from pxr import Sdf, Usd, UsdGeom, UsdShade
 
     _, stages = crowd
     out = stages["usda"].parent
@@ -105,6 +105,10 @@ def test_shared_looks_are_written_once_and_instanced(crowd):
             mesh = stage.GetPrimAtPath(f"/World/Characters/{name}/{name}_{part}")
             material, _ = UsdShade.MaterialBindingAPI(mesh).ComputeBoundMaterial()
             assert material.GetPrim().IsInstance() and material.GetPath().name == f"{name}_{part}_mat"
+        # a mesh bound to a shared textured look still carries its own UVs (without them the eyes
+        # rendered as a blank white)
+        eyes = stage.GetPrimAtPath(f"/World/Characters/{name}/{name}_eyes")
+        assert UsdGeom.PrimvarsAPI(eyes).HasPrimvar("st")
     # identical looks share one prototype; the per-character skin look is not instanced
     assert 2 <= len(stage.GetPrototypes()) <= len(defined)
     skin = stage.GetPrimAtPath(f"/World/Characters/{NAMES[0]}/Looks/{NAMES[0]}_skin_mat")

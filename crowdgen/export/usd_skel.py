@@ -196,7 +196,7 @@ def write_body_usd(stage, prim_path: str, body, material_paths: Mapping[str, str
         material_paths[part.name] = path
     levels = (body, *lods)
     if not lods:
-        _author_parts(stage, prim_path, body, names["mesh"], skel, expression, material_paths, texture_paths)
+        _author_parts(stage, prim_path, body, names["mesh"], skel, expression, material_paths)
     else:  # a LOD variant set: LOD0 (selected) … LODn, each the body's meshes at that level
         variants = root.GetPrim().GetVariantSets().AddVariantSet(LOD_VARIANT_SET)
         for level, lod in enumerate(levels):
@@ -204,7 +204,7 @@ def write_body_usd(stage, prim_path: str, body, material_paths: Mapping[str, str
             variants.SetVariantSelection(f"LOD{level}")
             with variants.GetVariantEditContext():
                 pattern = names["mesh"] + ("" if level == 0 else f"_lod{level}")
-                _author_parts(stage, prim_path, lod, pattern, skel, expression, material_paths, texture_paths)
+                _author_parts(stage, prim_path, lod, pattern, skel, expression, material_paths)
         variants.SetVariantSelection("LOD0")
     lo, hi = posed_bounds(extent_body or body)
     UsdGeom.ModelAPI(root.GetPrim()).SetExtentsHint(Vt.Vec3fArray([Gf.Vec3f(*map(float, lo)),
@@ -212,13 +212,13 @@ def write_body_usd(stage, prim_path: str, body, material_paths: Mapping[str, str
     return root
 
 
-def _author_parts(stage, prim_path: str, body, pattern: str, skel, expression, material_paths: dict,
-                  texture_paths: dict) -> None:
+def _author_parts(stage, prim_path: str, body, pattern: str, skel, expression, material_paths: dict) -> None:
     """The body's parts as skinned meshes ``<prim>/<pattern.format(part)>``, with the face's blend
     shapes on the parts that carry head vertices, bound to their part's material."""
     for part, joints, weights in zip(body.parts, body.joints, body.weights):
+        # a textured part carries its UVs whichever material it binds (its own, or a shared look)
         mesh = _skinned_mesh(stage, f"{prim_path}/{pattern.format(part=part.name)}", part, joints, weights,
-                             skel, texture_paths.get(part.name) if part.texture is not None else None)
+                             skel, with_uv=part.texture is not None and part.uv is not None)
         if expression:
             binding = UsdSkel.BindingAPI(mesh.GetPrim())
             sparse_blend_shapes(stage, mesh, binding, [n for n, _ in expression], body.expression_targets(part.name))
@@ -226,9 +226,9 @@ def _author_parts(stage, prim_path: str, body, pattern: str, skel, expression, m
         UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim()).Bind(material)
 
 
-def _skinned_mesh(stage, path: str, part, joints: np.ndarray, weights: np.ndarray, skel, texture: str | None):
-    """A part as a UsdGeom.Mesh bound to ``skel`` with its joint indices and weights (``texture``: read
-    its UVs as ``primvars:st``)."""
+def _skinned_mesh(stage, path: str, part, joints: np.ndarray, weights: np.ndarray, skel, *, with_uv: bool):
+    """A part as a UsdGeom.Mesh bound to ``skel`` with its joint indices and weights (``with_uv``: its
+    UVs as ``primvars:st``)."""
     mesh = UsdGeom.Mesh.Define(stage, path)
     points = part.positions.astype(np.float32)
     mesh.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(points))
@@ -239,7 +239,7 @@ def _skinned_mesh(stage, path: str, part, joints: np.ndarray, weights: np.ndarra
     mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
     mesh.CreateExtentAttr(Vt.Vec3fArray([Gf.Vec3f(*map(float, points.min(axis=0))),
                                          Gf.Vec3f(*map(float, points.max(axis=0)))]))
-    if texture is not None:
+    if with_uv:
         st = UsdGeom.PrimvarsAPI(mesh).CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray, UsdGeom.Tokens.vertex)
         st.Set(Vt.Vec2fArray.FromNumpy(part.uv.astype(np.float32)))
     binding = UsdSkel.BindingAPI.Apply(mesh.GetPrim())
