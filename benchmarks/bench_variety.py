@@ -25,20 +25,8 @@ def _results(vectors: np.ndarray, kind: str):
                             0, 0.0, descriptor=v if kind == "descriptor" else None) for v in vectors]
 
 
-def _old_too_close(names, results, threshold):
-    from crowdgen.jobs.variety import distances
-
-    dist, _ = distances(results)
-    out = []
-    for i in range(1, len(names)):
-        j = int(np.argmin(dist[i, :i]))
-        if dist[i, j] < threshold:
-            out.append((names[i], names[j], float(dist[i, j])))
-    return out
-
-
 def main(n: int = 10_000) -> None:
-    from crowdgen.jobs.variety import check_crowd, descriptor_median
+    from crowdgen.jobs.variety import all_pairs_too_close, check_crowd, descriptor_median
 
     descriptor_median()  # the reference set, read once (not part of the check)
     rng = np.random.default_rng(0)
@@ -54,7 +42,7 @@ def main(n: int = 10_000) -> None:
               f"{resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MB")
         if n <= 10_000:
             t0, c0 = time.perf_counter(), time.process_time()
-            old = _old_too_close(names, results, 0.12)
+            old = all_pairs_too_close(names, results, 0.12)
             print(f"  all-pairs matrix + loop (before): {time.perf_counter() - t0:.2f} s wall, "
                   f"{time.process_time() - c0:.2f} s CPU, "
                   f"same pairs: {[x[:2] for x in old] == [x[:2] for x in check.close]}")

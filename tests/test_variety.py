@@ -6,7 +6,8 @@ import pytest
 
 from crowdgen.jobs import variety
 from crowdgen.jobs.spec import CharacterResult
-from crowdgen.jobs.variety import VarietyNotes, check_crowd, closest_pair, distances, too_close, variety_figures
+from crowdgen.jobs.variety import (VarietyNotes, all_pairs_too_close, check_crowd, closest_pair, distances, too_close,
+                                   variety_figures)
 
 
 def results_of(vectors: np.ndarray, kind: str) -> list[CharacterResult]:
@@ -29,17 +30,6 @@ def crowd(n: int, kind: str, seed: int, twins: int) -> np.ndarray:
     for i in later:
         d[i] = d[rng.integers(0, i)] + rng.normal(0, sd * 0.02, dim)
     return d
-
-
-def all_pairs_too_close(names, results, threshold):
-    """The check as it was: the full distance matrix, then a Python loop over the characters."""
-    dist, _ = distances(results)
-    out = []
-    for i in range(1, len(names)):
-        j = int(np.argmin(dist[i, :i]))
-        if dist[i, j] < threshold:
-            out.append((names[i], names[j], float(dist[i, j])))
-    return out
 
 
 @pytest.mark.parametrize("kind", ["descriptor", "theta"])

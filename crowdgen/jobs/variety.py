@@ -60,6 +60,20 @@ def distances(results: Sequence[CharacterResult]) -> tuple[np.ndarray, str]:
     return dist / scale, kind
 
 
+def all_pairs_too_close(names: Sequence[str], results: Sequence[CharacterResult], threshold: float
+                        ) -> list[tuple[str, str, float]]:
+    """The floor checked on the full :func:`distances` matrix, character by character: what
+    :func:`too_close` returns, by the slow road (n² memory): the reference its tests and
+    ``benchmarks/bench_variety.py`` compare against."""
+    dist, _ = distances(results)
+    out = []
+    for i in range(1, len(names)):
+        j = int(np.argmin(dist[i, :i]))
+        if dist[i, j] < threshold:
+            out.append((names[i], names[j], float(dist[i, j])))
+    return out
+
+
 def nearest_earlier(results: Sequence[CharacterResult]) -> tuple[np.ndarray, np.ndarray, str]:
     """For each character the index of the closest earlier one (ties: the first) and their relative
     distance (−1 and inf for the first character), and the descriptor kind. The same distances as
