@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -47,6 +48,8 @@ def build_once(n: int, job: str, mode: str, args, tmp: Path) -> dict:
     manifest = json.loads((out / "build.json").read_text())
     return {"n": n, "mode": mode, "job": job, "wall_s": round(wall, 1),
             "main_peak_rss_mb": manifest["main_peak_rss_mb"], "worker_peak_rss_mb": manifest.get("worker_peak_rss_mb"),
+            "assembly_peak_rss_mb": max(manifest["assembly"]["peak_rss_mb"].values(), default=None),
+            "assembly_median_s": manifest["assembly"]["median_seconds"], "load_avg": round(os.getloadavg()[0], 1),
             "run_s": round(manifest["run_seconds"], 1),
             "export_s": round(manifest["export_seconds"], 1), **_files(out, n), **_open_times(out, n)}
 
@@ -99,6 +102,8 @@ def main() -> int:
             for mode in modes:
                 row = build_once(n, args.job, mode, args, Path(tmp))
                 rows.append(row)
+                for folder in Path(tmp).iterdir():  # a 1,000-character build is ~9 GB
+                    shutil.rmtree(folder, ignore_errors=True)
                 print(json.dumps(row), flush=True)
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=1) + "\n")

@@ -93,7 +93,8 @@ def test_shared_looks_are_written_once_and_instanced(crowd):
     out = stages["usda"].parent
     looks = Usd.Stage.Open(str(out / "assets" / "looks.usdc"))
     defined = [p.GetName() for p in looks.GetPrimAtPath("/Looks").GetChildren()]
-    assert "shared_eyes_mat" in defined and "shared_teeth_mat" in defined
+    # one look per content, named after it: characters assembled apart (worker processes) agree on it
+    assert {n.rsplit("_", 2)[0] for n in defined} == {"shared_eyes", "shared_teeth"}, defined
     stage = Usd.Stage.Open(str(stages["usda"]))
     for name in NAMES:
         layer = Sdf.Layer.FindOrOpen(str(out / "characters" / f"{name}.usdc"))
@@ -113,8 +114,9 @@ def test_shared_looks_are_written_once_and_instanced(crowd):
     assert 2 <= len(stage.GetPrototypes()) <= len(defined)
     skin = stage.GetPrimAtPath(f"/World/Characters/{NAMES[0]}/Looks/{NAMES[0]}_skin_mat")
     assert skin and not skin.IsInstance()
-    texture = looks.GetPrimAtPath("/Looks/shared_eyes_mat/Texture")
-    assert texture.GetAttribute("inputs:file").Get().path == "../textures/shared_eyes.png"
+    eyes_look = next(n for n in defined if n.startswith("shared_eyes_"))
+    texture = looks.GetPrimAtPath(f"/Looks/{eyes_look}/Texture")
+    assert texture.GetAttribute("inputs:file").Get().path == f"../textures/{eyes_look[:-4]}.png"
 
 
 @pytest.mark.parametrize("fmt", ["usda", "usdz"])

@@ -198,7 +198,7 @@ def test_usd_texture_paths_are_all_stage_relative(crowd, model, tmp_path, mode):
     # assets/looks.usdc (the shared eyes, inside instanced materials), all resolving into DIR/textures
     files = [prim.GetAttribute("inputs:file").Get() for prim in Usd.PrimRange.Stage(stage, Usd.TraverseInstanceProxies())
              if prim.GetTypeName() == "Shader" and prim.GetAttribute("info:id").Get() == "UsdUVTexture"]
-    assert "../textures/shared_eyes.png" in [f.path for f in files] and len(files) >= len(chars) + 1
+    assert any(f.path.startswith("../textures/shared_eyes_") for f in files) and len(files) >= len(chars) + 1
     assert all(f.path.startswith("../textures/") and Path(f.resolvedPath).parent == tmp_path / "textures"
                and Path(f.resolvedPath).is_file() for f in files), files
     assert validate_usd(path) == []
@@ -232,3 +232,62 @@ def test_a_build_writes_the_record_s_metadata_into_every_format(tmp_path):
     assert extras["scores"] == pytest.approx(record["scores_after"], abs=1e-6)
     # the preview job reports no level (a synthesis gives {type: {needed, change, reached}} and a strength label)
     assert extras["levels"] == record.get("levels", {}) and isinstance(extras["strength"], str)
+
+
+def _resolved(doc: dict, accessor, binary_of_view) -> dict:
+    """``doc`` with every accessor index replaced by its decoded data (and image views by their
+    bytes' hash): two documents that hold the same content in another buffer layout compare equal."""
+    def acc(i):
+        a = doc["accessors"][i]
+        return (a["componentType"], a["type"], a["count"], a.get("min"), a.get("max"),
+                hashlib.sha256(np.ascontiguousarray(accessor(i)).tobytes()).hexdigest())
+
+    meshes = [[{"attributes": {k: acc(v) for k, v in p["attributes"].items()}, "indices": acc(p["indices"]),
+                "material": p["material"], "targets": [{k: acc(v) for k, v in t.items()} for t in p.get("targets", ())]}
+               for p in m["primitives"]] + [m["name"], m.get("weights"), m.get("extras")] for m in doc["meshes"]]
+    skins = [dict(s, inverseBindMatrices=acc(s["inverseBindMatrices"])) for s in doc.get("skins", ())]
+    animations = [{"name": a["name"], "channels": a["channels"],
+                   "samplers": [dict(s, input=acc(s["input"]), output=acc(s["output"])) for s in a["samplers"]]}
+                  for a in doc.get("animations", ())]
+    images = [hashlib.sha256(binary_of_view(im["bufferView"])).hexdigest() for im in doc.get("images", ())]
+    return {"scenes": doc["scenes"], "nodes": doc["nodes"], "meshes": meshes, "materials": doc["materials"],
+            "textures": doc.get("textures"), "samplers": doc.get("samplers"), "images": images, "skins": skins,
+            "animations": animations}
+
+
+def _views(data: bytes):
+    doc, _ = read_glb(data)
+    n_json = int.from_bytes(data[12:16], "little")
+    binary = data[28 + n_json:]
+    return lambda i: binary[doc["bufferViews"][i]["byteOffset"]:][:doc["bufferViews"][i]["byteLength"]]
+
+
+def test_scene_glb_merged_from_the_characters_glb_files_equals_the_one_built_from_the_characters(crowd, tmp_path):
+    """A build's workers make each character's .glb; the scene.glb merged from those files holds the
+    same nodes, meshes, skins, materials, images (each once) and animations (one ``idle`` for the crowd)
+    as the scene.glb made from the characters themselves, and passes the Khronos validator."""
+    import dataclasses
+
+    from crowdgen.body.animation import idle_clip
+    from crowdgen.export.gltf import SceneGlbWriter
+
+    template, chars = crowd
+    chars = [dataclasses.replace(ch, clips=(idle_clip(ch.body, i),)) for i, ch in enumerate(chars)]
+    with SceneGlbWriter(tmp_path / "direct.glb") as writer:
+        for ch in chars:
+            writer.add(ch)
+        writer.finish(template)
+    with SceneGlbWriter(tmp_path / "merged.glb") as writer:
+        for ch in chars:
+            writer.add_glb(character_glb_bytes(ch), ch.matrix)
+        writer.finish(template)
+    direct, merged = (tmp_path / "direct.glb").read_bytes(), (tmp_path / "merged.glb").read_bytes()
+    (doc_a, acc_a), (doc_b, acc_b) = read_glb(direct), read_glb(merged)
+    assert [a["name"] for a in doc_b["animations"]] == ["idle"]
+    assert len(doc_b["images"]) == len({im for im in _resolved(doc_b, acc_b, _views(merged))["images"]})
+    assert _resolved(doc_a, acc_a, _views(direct)) == _resolved(doc_b, acc_b, _views(merged))
+    if validator_available():
+        from crowdgen.export.validate import validate_glb
+
+        report = validate_glb(tmp_path / "merged.glb")
+        assert report["numErrors"] == 0, report["messages"][:5]

@@ -188,6 +188,11 @@ class SceneGlbWriter:
     def add(self, ch) -> None:
         add_character(self.builder, ch, ch.matrix)
 
+    def add_glb(self, data: bytes, transform: np.ndarray) -> None:
+        """A character's own .glb (:func:`character_glb_bytes`) placed by ``transform`` (its
+        ``matrix``): the same character as :meth:`add` gives, from bytes a worker made."""
+        self.builder.add_glb(data, transform)
+
     def finish(self, template=None) -> Path:
         for box in getattr(template, "boxes", ()):
             positions, normals, tris = box_part(box.size)

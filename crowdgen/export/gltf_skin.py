@@ -324,6 +324,101 @@ class GltfBuilder:
         self.nodes.append(node)
         self._attach(len(self.nodes) - 1, parent)
 
+    def add_glb(self, data: bytes, transform: np.ndarray | None = None) -> None:
+        """Everything of another GLB (one this module wrote: one buffer, one scene) in this document:
+        its scene's root nodes placed by ``transform`` (a rigid 4×4 given to each root, which must
+        have none of its own: a character's node of :func:`character_glb_bytes`). Indices are offset;
+        images already here (same PNG bytes), samplers and textures are shared; animations join this
+        document's animation of the same name. A crowd's ``scene.glb`` is its characters' .glb files
+        merged so, which lets each character be made in a worker process."""
+        doc, binary = unpack_glb(data)
+        image_views = {img["bufferView"] for img in doc.get("images", ())}
+        views = {}
+        for i, v in enumerate(doc.get("bufferViews", ())):
+            if i not in image_views:
+                start = v.get("byteOffset", 0)
+                views[i] = self.buf.view(binary[start:start + v["byteLength"]], v.get("target"))
+        accessors = []
+        for acc in doc.get("accessors", ()):
+            acc = json.loads(json.dumps(acc))  # a deep copy
+            if "bufferView" in acc:
+                acc["bufferView"] = views[acc["bufferView"]]
+            for key in ("indices", "values"):
+                if "sparse" in acc:
+                    acc["sparse"][key]["bufferView"] = views[acc["sparse"][key]["bufferView"]]
+            self.buf.accessors.append(acc)
+            accessors.append(len(self.buf.accessors) - 1)
+        images = []
+        for img in doc.get("images", ()):
+            v = doc["bufferViews"][img["bufferView"]]
+            start = v.get("byteOffset", 0)
+            png = binary[start:start + v["byteLength"]]
+            digest = hashlib.sha256(png).hexdigest()
+            if digest not in self._image_of:
+                self.images.append(dict(img, bufferView=self.buf.view(png)))
+                self._image_of[digest] = len(self.images) - 1
+            images.append(self._image_of[digest])
+        samplers = []
+        for sampler in doc.get("samplers", ()):
+            if sampler not in self.samplers:
+                self.samplers.append(sampler)
+            samplers.append(self.samplers.index(sampler))
+        textures = []
+        for tex in doc.get("textures", ()):
+            tex = {"sampler": samplers[tex["sampler"]], "source": images[tex["source"]]}
+            if tex not in self.textures:
+                self.textures.append(tex)
+            textures.append(self.textures.index(tex))
+        materials = len(self.materials)
+        for mat in doc.get("materials", ()):
+            self.materials.append(_retextured(mat, textures))
+        meshes = len(self.meshes)
+        for mesh in doc.get("meshes", ()):
+            mesh = json.loads(json.dumps(mesh))
+            for prim in mesh["primitives"]:
+                prim["attributes"] = {k: accessors[a] for k, a in prim["attributes"].items()}
+                if "indices" in prim:
+                    prim["indices"] = accessors[prim["indices"]]
+                if "material" in prim:
+                    prim["material"] += materials
+                if "targets" in prim:
+                    prim["targets"] = [{k: accessors[a] for k, a in t.items()} for t in prim["targets"]]
+            self.meshes.append(mesh)
+        nodes, skins = len(self.nodes), len(self.skins)
+        for node in doc.get("nodes", ()):
+            node = dict(node)
+            if "children" in node:
+                node["children"] = [c + nodes for c in node["children"]]
+            if "mesh" in node:
+                node["mesh"] += meshes
+            if "skin" in node:
+                node["skin"] += skins
+            self.nodes.append(node)
+        for skin in doc.get("skins", ()):
+            skin = dict(skin, joints=[j + nodes for j in skin["joints"]])
+            if "skeleton" in skin:
+                skin["skeleton"] += nodes
+            if "inverseBindMatrices" in skin:
+                skin["inverseBindMatrices"] = accessors[skin["inverseBindMatrices"]]
+            self.skins.append(skin)
+        for anim in doc.get("animations", ()):
+            into = next((a for a in self.animations if a["name"] == anim["name"]), None)
+            if into is None:
+                into = {"name": anim["name"], "samplers": [], "channels": []}
+                self.animations.append(into)
+            base = len(into["samplers"])
+            into["samplers"].extend(dict(s, input=accessors[s["input"]], output=accessors[s["output"]])
+                                    for s in anim["samplers"])
+            into["channels"].extend({"sampler": c["sampler"] + base,
+                                     "target": dict(c["target"], node=c["target"]["node"] + nodes)}
+                                    for c in anim["channels"])
+        for root in doc["scenes"][doc.get("scene", 0)]["nodes"]:
+            if transform is not None:
+                if any(k in self.nodes[root + nodes] for k in ("matrix", "translation", "rotation", "scale")):
+                    raise CrowdgenError("a merged glTF root node that has its own transform cannot be placed")
+                self.nodes[root + nodes].update(_trs(transform))
+            self.scene_nodes.append(root + nodes)
+
     def document(self, scene_name: str = "scene", generator: str = "crowdgen.body") -> tuple[dict, bytes]:
         doc = {"asset": {"version": "2.0", "generator": generator}, "scene": 0,
                "scenes": [{"name": scene_name, "nodes": self.scene_nodes}], "nodes": self.nodes,
@@ -338,6 +433,35 @@ class GltfBuilder:
         binary = self.buf.bytes()
         doc["buffers"] = [{"byteLength": len(binary)}]
         return doc, binary
+
+
+def _retextured(material: dict, textures: list[int]) -> dict:
+    """A copy of a glTF material whose texture references (``{"index": i}`` under any key ending in
+    ``Texture``, at any depth) point at ``textures[i]``."""
+    out = {}
+    for key, value in material.items():
+        if isinstance(value, dict):
+            value = _retextured(value, textures)
+            if key.endswith("Texture") and "index" in value:
+                value["index"] = textures[value["index"]]
+        out[key] = value
+    return out
+
+
+def unpack_glb(data: bytes) -> tuple[dict, bytes]:
+    """The JSON document and binary chunk of GLB bytes (the inverse of :func:`glb_bytes`)."""
+    magic, version, length = struct.unpack_from("<4sII", data)
+    if magic != b"glTF" or version != 2 or length != len(data):
+        raise CrowdgenError("not a GLB 2.0 file (bad header)")
+    n_json, kind = struct.unpack_from("<I4s", data, 12)
+    if kind != b"JSON":
+        raise CrowdgenError("a GLB file's first chunk must be JSON")
+    doc = json.loads(data[20:20 + n_json])
+    binary = b""
+    if 20 + n_json < len(data):
+        n_bin, kind = struct.unpack_from("<I4s", data, 20 + n_json)
+        binary = data[28 + n_json:28 + n_json + n_bin]
+    return doc, binary
 
 
 def _trs(m: np.ndarray) -> dict:

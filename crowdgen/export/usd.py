@@ -14,11 +14,13 @@ body as UsdSkel), ``usd_assets`` (the shared blend-shape head and body), ``usd_c
 """
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import math
 import os
 import shutil
 import tempfile
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
 
@@ -115,30 +117,20 @@ def _author_camera(stage, points: np.ndarray, focal: float = 35.0, aperture: flo
 
 
 def _shared_looks(characters: Sequence[StageCharacter]):
-    """The looks of :data:`SHARED_PARTS` (eyes, teeth): one per distinct texture and colour, in
-    character order, named ``shared_<part>`` (then ``shared_<part>_2`` …: eyes of another iris
-    colour). Returns ``({stem: (part, texture path or None, colour)}, {character: {part: stem}},
-    {texture path: PNG bytes})``; each texture is written once."""
-    looks, chosen, files, seen = {}, {}, {}, {}
+    """The looks of :data:`SHARED_PARTS` (eyes, teeth) of bare heads: one per distinct texture and
+    colour (:func:`shared_look`). Returns ``({stem: (part, texture path or None, colour)},
+    {character: {part: stem}}, {texture path: PNG bytes})``; each texture is written once."""
+    looks, chosen, files = {}, {}, {}
     for ch in characters:
         chosen[ch.name] = {}
         for part in ch.parts:
-            if part.name not in SHARED_PARTS:
-                continue
-            digest = None if part.texture is None else hashlib.sha256(
-                np.ascontiguousarray(part.texture).tobytes() + str(part.texture.shape).encode()).hexdigest()
-            key = (part.name, digest, tuple(round(float(c), 6) for c in part.base_colour))
-            if key not in seen:
-                n = sum(k[0] == part.name for k in seen)
-                stem = f"shared_{part.name}" + (f"_{n + 1}" if n else "")
-                rel = None
-                if part.texture is not None:
-                    rel = f"./{TEXTURE_DIR}/{stem}.png"  # relative to the stage, as every texture
-                    files[rel] = png_bytes(part.texture)
-                seen[key] = stem
-                looks[stem] = (part.name, rel, part.base_colour)
-            chosen[ch.name][part.name] = seen[key]
-    return looks, chosen, files
+            if part.name in SHARED_PARTS:
+                look, png = shared_look(part)
+                if png is not None:
+                    files[look.texture] = png
+                looks[look.stem] = (look.part, look.texture, look.colour)
+                chosen[ch.name][part.name] = look.stem
+    return dict(sorted(looks.items())), chosen, files
 
 
 def write_scene_usd(characters: Sequence[StageCharacter], out_dir: str | os.PathLike, *, template=None,
@@ -181,94 +173,80 @@ def _from_component(path: str) -> str:
     return "../" + path[2:] if path.startswith("./") else path
 
 
-class CrowdStageWriter:
-    """A crowd stage of bodies, written one character at a time, so a build holds one character
-    in memory, never the crowd.
+@dataclass(frozen=True)
+class SharedLook:
+    """A look every character showing it shares (eyes of one iris colour, the teeth): ``stem`` names
+    it after its content (``shared_<part>_<digest>``), so characters made apart agree on it."""
 
-    :meth:`add` writes the character's component layer ``characters/<name>.usdc`` (default prim
-    ``/<name>``: SkelRoot, kind component, its customData, skeleton, pose, meshes, its own looks,
-    the ``LOD`` variant set in mesh mode) and its textures; :meth:`finish` writes the stage:
-    ``/World/Characters/<name>`` placed on its spawn point (translate, rotateY, extentsHint, the
-    same customData, so a crowd tool reads them without loading) with the layer as its **payload**,
-    and moves everything into ``out_dir``. Eyes and teeth looks are shared: one Material per
-    distinct texture and colour in ``assets/looks.usdc``, referenced by each character as
-    ``Looks/<name>_<part>_mat`` and marked ``instanceable`` (they are identical: one prototype).
-    Skinned meshes are never instanced (each is fitted to its own body). Use it as a context
-    manager: leaving without :meth:`finish` (an error) removes everything written.
-    """
+    part: str
+    stem: str
+    texture: str | None  # stage-relative PNG path (./textures/<stem>.png), or None for a plain colour
+    colour: tuple
 
-    def __init__(self, out_dir: str | os.PathLike, *, fmt: str = "usda", mode: str = "mesh", model=None,
-                 scales: np.ndarray | None = None, stem: str = "scene"):
-        check_format(fmt)
-        if mode not in MODES:
-            raise unknown_name("USD mode", mode, MODES)
-        self.out, self.fmt, self.mode, self.stem = Path(out_dir), fmt, mode, stem
-        self.out.mkdir(parents=True, exist_ok=True)
-        self.staging = Path(tempfile.mkdtemp(prefix=".usd-staging-", dir=self.out))
-        (self.staging / COMPONENT_DIR).mkdir()
-        self.files: list[str] = []  # written, relative to the stage
-        self.looks: dict[tuple, tuple[str, str | None, tuple]] = {}  # (part, digest, colour) → (stem, texture, colour)
-        self.placed: list[tuple] = []  # (name, position, yaw, custom data, bounds, loop frames, fps)
-        self.asset = None
-        if mode == "blendshapes":
-            if model is None:
-                raise CrowdgenError("blend-shape mode needs the face model")
-            self.asset = BodyAsset(model, scales=scales)
-            export_layer(self.asset.stage(), self.staging / f"{BODY_ASSET_STEM}.usdc")
-            self.files.append(f"{BODY_ASSET_STEM}.usdc")
 
-    def __enter__(self) -> "CrowdStageWriter":
-        return self
+def shared_look(part: MeshPart) -> tuple[SharedLook, bytes | None]:
+    """The shared look of an eyes or teeth part and its PNG bytes (None without a texture)."""
+    png = None if part.texture is None else png_bytes(part.texture)
+    colour = tuple(round(float(c), 6) for c in part.base_colour)
+    digest = hashlib.sha256((png or b"") + repr(colour).encode()).hexdigest()[:12]
+    stem = f"shared_{part.name}_{digest}"
+    return SharedLook(part.name, stem, None if png is None else f"./{TEXTURE_DIR}/{stem}.png", colour), png
 
-    def __exit__(self, *exc) -> None:
-        shutil.rmtree(self.staging, ignore_errors=True)
 
-    def _write(self, rel: str, data: bytes) -> None:
-        target = self.staging / rel
-        target.parent.mkdir(parents=True, exist_ok=True)
-        target.write_bytes(data)
-        self.files.append(rel[2:] if rel.startswith("./") else rel)
+@dataclass
+class ComponentLayer:
+    """A character's component layer as bytes: what :meth:`CrowdStageWriter.add_layer` writes
+    (made by :func:`component_layer`, in a worker process where a build has several)."""
 
-    def _shared_look(self, part: MeshPart) -> str:
-        """The stem of the crowd's look of an eyes or teeth part (new looks written as they appear)."""
-        digest = None if part.texture is None else hashlib.sha256(
-            np.ascontiguousarray(part.texture).tobytes() + str(part.texture.shape).encode()).hexdigest()
-        key = (part.name, digest, tuple(round(float(c), 6) for c in part.base_colour))
-        if key not in self.looks:
-            n = sum(k[0] == part.name for k in self.looks)
-            stem = f"shared_{part.name}" + (f"_{n + 1}" if n else "")
-            rel = None
-            if part.texture is not None:
-                rel = f"./{TEXTURE_DIR}/{stem}.png"
-                self._write(rel, png_bytes(part.texture))
-            self.looks[key] = (stem, rel, part.base_colour)
-            self._write_looks()  # before a character references it
-        return self.looks[key][0]
+    name: str
+    files: dict[str, bytes]  # stage-relative path (characters/<name>.usdc, textures/…) → bytes
+    looks: tuple[SharedLook, ...]  # the shared looks it references (their PNGs are in ``files``)
+    position: tuple[float, float, float]
+    yaw: float
+    custom_data: dict
+    bounds: np.ndarray  # (2, 3) local corners
+    loop_frames: int = 0  # its idle loop's frame count (0: none)
+    fps: float | None = None
 
-    def _write_looks(self) -> None:
-        stage = metric_stage()
-        scope = UsdGeom.Scope.Define(stage, "/Looks")
-        stage.SetDefaultPrim(scope.GetPrim())
-        for stem, rel, colour in self.looks.values():
-            define_material(stage, f"/Looks/{stem}_mat", None if rel is None else _from_component(rel), colour)
-        (self.staging / ASSET_DIR).mkdir(exist_ok=True)
-        export_layer(stage, self.staging / LOOKS_LAYER)
-        if LOOKS_LAYER not in self.files:
-            self.files.append(LOOKS_LAYER)
 
-    def add(self, ch: StageCharacter) -> None:
-        """Write one character's component layer and textures; keep only its placement."""
-        if ch.body is None:
-            raise CrowdgenError(f"character {ch.name!r} has no body: a crowd stage of components needs bodies")
-        if any(p[0] == ch.name for p in self.placed):
-            raise CrowdgenError("character names in a stage must be unique")
-        shared = {p.name: self._shared_look(p) for p in ch.parts if p.name in SHARED_PARTS}
-        paths, files = texture_files(ch.parts, ch.name, {p: "shared" for p in shared})
-        for rel, data in sorted(files.items()):
-            self._write(rel, data)
-        textures = {p: _from_component(rel) for p, rel in paths.items() if p not in shared}
-        rel = f"{COMPONENT_DIR}/{ch.name}.usdc"
-        stage = metric_stage(self.staging / rel)
+def _write_looks(looks, folder: Path) -> None:
+    """``folder/assets/looks.usdc``: ``/Looks/<stem>_mat`` of each shared look, in stem order."""
+    stage = metric_stage()
+    scope = UsdGeom.Scope.Define(stage, "/Looks")
+    stage.SetDefaultPrim(scope.GetPrim())
+    for look in sorted(looks, key=lambda look: look.stem):
+        define_material(stage, f"/Looks/{look.stem}_mat", None if look.texture is None else
+                        _from_component(look.texture), look.colour)
+    (folder / ASSET_DIR).mkdir(parents=True, exist_ok=True)
+    export_layer(stage, folder / LOOKS_LAYER)
+
+
+def component_layer(ch: StageCharacter, asset: BodyAsset | None = None) -> ComponentLayer:
+    """A body character's component layer ``characters/<name>.usdc`` (default prim ``/<name>``:
+    SkelRoot, kind component, its customData, skeleton, pose, meshes, its own looks, the ``LOD``
+    variant set in mesh mode; ``asset``: the shared :class:`BodyAsset` of blend-shape mode) and its
+    textures, as bytes. It is authored in a scratch folder beside a looks layer of its own shared
+    looks, so its references resolve while it is written."""
+    if ch.body is None:
+        raise CrowdgenError(f"character {ch.name!r} has no body: a crowd stage of components needs bodies")
+    files: dict[str, bytes] = {}
+    shared: dict[str, SharedLook] = {}
+    for part in ch.parts:
+        if part.name in SHARED_PARTS:
+            look, png = shared_look(part)
+            shared[part.name] = look
+            if png is not None:
+                files[look.texture[2:]] = png
+    paths, textures_bytes = texture_files(ch.parts, ch.name, {p: "shared" for p in shared})
+    files.update((rel[2:] if rel.startswith("./") else rel, data) for rel, data in textures_bytes.items())
+    textures = {p: _from_component(rel) for p, rel in paths.items() if p not in shared}
+    rel = f"{COMPONENT_DIR}/{ch.name}.usdc"
+    loop = ch.clips[0] if ch.clips and asset is None else None
+    with tempfile.TemporaryDirectory(prefix="crowdgen-layer-") as scratch:
+        scratch = Path(scratch)
+        _write_looks(shared.values(), scratch)
+        (scratch / COMPONENT_DIR).mkdir()
+        stage = metric_stage(scratch / rel)
         root = f"/{ch.name}"
         prim = UsdSkel.Root.Define(stage, root).GetPrim()
         stage.SetDefaultPrim(prim)
@@ -276,27 +254,96 @@ class CrowdStageWriter:
         set_custom_data(prim, ch.custom_data)
         UsdGeom.Scope.Define(stage, f"{root}/Looks")
         materials = {}
-        for part, stem in shared.items():
+        for part, look in shared.items():
             material = UsdShade.Material.Define(stage, f"{root}/Looks/{ch.name}_{part}_mat")
-            material.GetPrim().GetReferences().AddReference(f"../{LOOKS_LAYER}", f"/Looks/{stem}_mat")
+            material.GetPrim().GetReferences().AddReference(f"../{LOOKS_LAYER}", f"/Looks/{look.stem}_mat")
             material.GetPrim().SetInstanceable(True)  # identical in every character: one prototype
             materials[part] = material
-        loop = ch.clips[0] if ch.clips and self.asset is None else None
-        if self.asset is not None:
-            self.asset.author_instance(stage, root, ch, textures, materials, f"../{BODY_ASSET_STEM}.usdc")
+        if asset is not None:
+            asset.author_instance(stage, root, ch, textures, materials, f"../{BODY_ASSET_STEM}.usdc")
         else:
             write_body_usd(stage, root, ch.body, {p: str(m.GetPath()) for p, m in materials.items()}, textures,
                            name=ch.name, time_samples=True, lods=ch.lods, clips=ch.clips)
         _set_time_codes(stage, [loop] if loop is not None else [])
         stage.GetRootLayer().Save()
-        del stage
-        self.files.append(rel)
-        self.placed.append((ch.name, tuple(float(x) for x in ch.position), float(ch.yaw), ch.custom_data,
-                            ch.bounds(), loop.n_frames if loop is not None else 0,
-                            loop.fps if loop is not None else None))
+        del stage, prim, materials
+        files[rel] = (scratch / rel).read_bytes()
+    return ComponentLayer(ch.name, files, tuple(shared.values()), tuple(float(x) for x in ch.position),
+                          float(ch.yaw), ch.custom_data, np.asarray(ch.bounds()),
+                          loop.n_frames if loop is not None else 0, loop.fps if loop is not None else None)
 
-    def finish(self, template=None, custom_data: dict | None = None) -> list[Path]:
-        """Write the stage (payloads to the component layers), package a usdz, move it all into place."""
+
+class CrowdStageWriter:
+    """A crowd stage of bodies, written one character at a time, so a build holds one character
+    in memory, never the crowd.
+
+    :meth:`add` writes a character's component layer (:func:`component_layer`; :meth:`add_layer`
+    takes one made elsewhere, e.g. in a worker) and its textures, and keeps only its placement;
+    :meth:`finish` writes the stage: ``/World/Characters/<name>`` placed on its spawn point
+    (translate, rotateY, extentsHint, the same customData, so a crowd tool reads them without
+    loading) with the layer as its **payload**, and moves everything into ``out_dir``. Eyes and
+    teeth looks are shared: one Material per distinct texture and colour in ``assets/looks.usdc``
+    (named after its content, :func:`shared_look`), referenced by each character as
+    ``Looks/<name>_<part>_mat`` and marked ``instanceable`` (they are identical: one prototype).
+    Skinned meshes are never instanced (each is fitted to its own body). Use it as a context
+    manager: leaving without :meth:`finish` (an error) removes everything written.
+    """
+
+    def __init__(self, out_dir: str | os.PathLike, *, fmt: str = "usda", mode: str = "mesh", model=None,
+                 scales: np.ndarray | None = None, stem: str = "scene", asset: BodyAsset | None = None):
+        check_format(fmt)
+        if mode not in MODES:
+            raise unknown_name("USD mode", mode, MODES)
+        self.out, self.fmt, self.mode, self.stem = Path(out_dir), fmt, mode, stem
+        self.out.mkdir(parents=True, exist_ok=True)
+        self.staging = Path(tempfile.mkdtemp(prefix=".usd-staging-", dir=self.out))
+        (self.staging / COMPONENT_DIR).mkdir()
+        self.files: set[str] = set()  # written, relative to the stage
+        self.looks: dict[str, SharedLook] = {}  # stem → look
+        self.placed: dict[str, ComponentLayer] = {}  # name → its layer, files dropped
+        self.asset = None
+        if mode == "blendshapes":
+            if model is None and asset is None:
+                raise CrowdgenError("blend-shape mode needs the face model")
+            self.asset = asset or BodyAsset(model, scales=scales)
+            export_layer(self.asset.stage(), self.staging / f"{BODY_ASSET_STEM}.usdc")
+            self.files.add(f"{BODY_ASSET_STEM}.usdc")
+
+    def __enter__(self) -> "CrowdStageWriter":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        shutil.rmtree(self.staging, ignore_errors=True)
+
+    def add(self, ch: StageCharacter) -> None:
+        """Write one character's component layer and textures; keep only its placement."""
+        if ch.name in self.placed:
+            raise CrowdgenError("character names in a stage must be unique")
+        self.add_layer(component_layer(ch, self.asset))
+
+    def add_layer(self, layer: ComponentLayer) -> None:
+        """Write a component layer's files (a shared look's texture once); keep its placement."""
+        if layer.name in self.placed:
+            raise CrowdgenError("character names in a stage must be unique")
+        for rel, data in sorted(layer.files.items()):
+            if rel in self.files and rel.startswith(f"{TEXTURE_DIR}/shared_"):
+                continue  # a shared look's texture: the same bytes (its name is its content)
+            target = self.staging / rel
+            target.parent.mkdir(parents=True, exist_ok=True)
+            target.write_bytes(data)
+            self.files.add(rel)
+        for look in layer.looks:
+            self.looks.setdefault(look.stem, look)
+        self.placed[layer.name] = dataclasses.replace(layer, files={})
+
+    def finish(self, template=None, custom_data: dict | None = None, order: Sequence[str] | None = None
+               ) -> list[Path]:
+        """Write the looks and the stage (payloads to the component layers; characters in ``order``,
+        default the order added), package a usdz, move it all into place."""
+        if self.looks:
+            _write_looks(self.looks.values(), self.staging)
+            self.files.add(LOOKS_LAYER)
+        placed = [self.placed[name] for name in (order if order is not None else self.placed)]
         layer_ext = "usdc" if self.fmt == "usdz" else self.fmt
         root_path = self.staging / f"{self.stem}.{layer_ext}"
         stage = new_stage(root_path, Usd.Stage.LoadNone)  # the payloads stay closed while authoring
@@ -304,21 +351,22 @@ class CrowdStageWriter:
         points = _author_environment(stage, template)
         group = UsdGeom.Xform.Define(stage, "/World/Characters")
         Usd.ModelAPI(group.GetPrim()).SetKind(Kind.Tokens.group)
-        for name, position, yaw, data, bounds, _, _ in self.placed:
-            xf = UsdSkel.Root.Define(stage, f"/World/Characters/{name}")
+        for layer in placed:
+            xf = UsdSkel.Root.Define(stage, f"/World/Characters/{layer.name}")
             prim = xf.GetPrim()
             Usd.ModelAPI(prim).SetKind(Kind.Tokens.component)
-            m = character_matrix(position, yaw, 0.0)
+            m = character_matrix(layer.position, layer.yaw, 0.0)
             xf.AddTranslateOp().Set(tuple(float(x) for x in m[:3, 3]))
-            xf.AddRotateYOp().Set(yaw)
-            set_custom_data(prim, data)
+            xf.AddRotateYOp().Set(layer.yaw)
+            set_custom_data(prim, layer.custom_data)
+            bounds = layer.bounds
             UsdGeom.ModelAPI(prim).SetExtentsHint(Vt.Vec3fArray([Gf.Vec3f(*map(float, bounds[0])),
                                                                   Gf.Vec3f(*map(float, bounds[1]))]))
-            prim.GetPayloads().AddPayload(f"./{COMPONENT_DIR}/{name}.usdc")
+            prim.GetPayloads().AddPayload(f"./{COMPONENT_DIR}/{layer.name}.usdc")
             points.append(bounds @ m[:3, :3].T + m[:3, 3])
         stage.SetStartTimeCode(0)
-        stage.SetEndTimeCode(max((LOOP_START + n - 1 for *_, n, _ in self.placed if n), default=0))
-        fps = [f for *_, f in self.placed if f is not None]
+        stage.SetEndTimeCode(max((LOOP_START + c.loop_frames - 1 for c in placed if c.loop_frames), default=0))
+        fps = [c.fps for c in placed if c.fps is not None]
         if fps:
             stage.SetTimeCodesPerSecond(fps[0])
         _author_camera(stage, np.concatenate(points) if points else np.zeros((1, 3)))

@@ -43,36 +43,30 @@ from pathlib import Path
 from typing import Callable
 
 import numpy as np
-from PIL import Image
+from tqdm import tqdm
 
 import crowdgen
 from crowdgen.body import load_body_model
-from crowdgen.body.animation import CROWD_CLIPS, bvh_clip, idle_clip
-from crowdgen.body.crowd import body_custom_data, character_body, standing_point, with_face_rig
-from crowdgen.body.lod import LOD_BUDGETS, lod_body
 from crowdgen.body.model import default_model_path as body_model_path
 from crowdgen.datacheck import warn_unusable
 from crowdgen.errors import CrowdgenError, unknown_name
-from crowdgen.export.character import StageCharacter
-from crowdgen.export.gltf import SceneGlbWriter, write_character_glb
+from crowdgen.export.gltf import SceneGlbWriter
 from crowdgen.export.outdir import OutputDir, claim_output_dir, seal_manifest
 from crowdgen.export.usd import CrowdStageWriter
 from crowdgen.export.usd_assets import blend_shape_scales
 from crowdgen.export.usd_stage import MODES, check_format
 from crowdgen.face import load_face_model
-from crowdgen.face.model import appearance_for
 from crowdgen.face.sampling import seed_from
 from crowdgen.fileio import prim_name
+from crowdgen.jobs.assemble import AssemblySettings, AssemblyTask, assemble, body_asset
 from crowdgen.jobs.cache import ResultCache, decode_result, encode_result
-from crowdgen.jobs.runner import RunReport, check_n_jobs, run_jobs
-from crowdgen.jobs.seating import Seating, seat_character
-from crowdgen.jobs.spec import CharacterResult, JobSpec, job_key, model_versions, synthesis_job
+from crowdgen.jobs.runner import RunReport, _worker_died_errors, check_n_jobs, map_tasks, run_jobs, worker_key
+from crowdgen.jobs.spec import CharacterResult, Failure, JobSpec, job_key, model_versions, synthesis_job
 from crowdgen.jobs.variety import VarietyNotes, check_crowd, variety_figures
-from crowdgen.recipe.expand import CharacterJob, expand, input_face
+from crowdgen.recipe.expand import expand, input_face
 from crowdgen.recipe.parse import validate_recipe
 from crowdgen.recipe.scenes import recipe_scene
 from crowdgen.recipe.schema import MAX_ITERATIONS
-from crowdgen.render import FaceRenderer
 from crowdgen.report import write_report
 from crowdgen.synthesis.api import data_checks
 from crowdgen.validation import validate_records
@@ -83,8 +77,6 @@ MANIFEST = "build.json"
 #: ``scene.glb`` (every character at full detail, ~1.6 MB each) is written up to this many characters;
 #: a larger crowd has its per-character .glb files and the USD stage only (build.json says so).
 SCENE_GLB_MAX_CHARACTERS = 200
-#: Side (pixels) of the front render a report entry keeps for the contact sheet.
-THUMBNAIL_SIZE = 112
 SPILL_DIR = ".spill"  # in the staging folder: results of a build without a cache, until assembled
 STAGING_PREFIX = ".build-staging-"  # + pid + random: ".build-staging-1234-k3j4h5g6"
 
@@ -160,8 +152,8 @@ def _grade(staging: Path, entries: list[dict]) -> dict | None:
 
 #: code an output file depends on beyond the characters' job keys (which cover the synthesis,
 #: render, impression code, the face model and the shipped data)
-_EXPORT_CODE = ("export", "body", "mesh", "render", "recipe", "face", "fileio.py", "jobs/build.py", "report.py",
-                "validation")
+_EXPORT_CODE = ("export", "body", "mesh", "render", "recipe", "face", "fileio.py", "jobs/build.py",
+                "jobs/assemble.py", "jobs/seating.py", "report.py", "validation")
 
 
 def build_key(jobs, specs: dict, template, recipe, options: "BuildOptions", job_fn: Callable) -> str:
@@ -303,11 +295,12 @@ def _build_into(folder: OutputDir, recipe, template, jobs, o: BuildOptions, t0: 
         run_seconds = time.perf_counter() - t0
         built = [j for j in jobs if j.name in results]
         body_seconds = time.perf_counter()
-        body_model = load_body_model() if built else None  # built into the cache on first use (~10 s)
+        if built:  # built into the cache on first use (~10 s): here, once, before the workers load it
+            load_body_model()
         body_seconds = time.perf_counter() - body_seconds
         stage_info = {"recipe": recipe.name, "scene": template.name, "mode": o.usd_mode}
-        entries, seconds, stage, scene_glb = _export(staging, built, specs, results, reports, model, body_model,
-                                                     template, o, stage_info)
+        entries, seconds, stage, scene_glb, assembly = _export(staging, built, specs, results, reports, model,
+                                                                     template, o, stage_info)
         shutil.rmtree(staging / SPILL_DIR, ignore_errors=True)  # not part of the build
         body_seconds += seconds
         export_seconds = time.perf_counter() - t0 - run_seconds
@@ -320,7 +313,9 @@ def _build_into(folder: OutputDir, recipe, template, jobs, o: BuildOptions, t0: 
                    "variety": list(variety_notes), "crowd_variety": variety_notes.figures,
                    "not_reached": {e["name"]: {t: v for t, v in e["levels"].items() if not v["reached"]}
                                    for e in entries if not e["reached"]},
-                   "data_files": [c.to_dict() for c in data_files]}
+                   "data_files": [c.to_dict() for c in data_files],
+                   # per character (body, layer, .glb files) and the processes that did it (peak MB each)
+                   "assembly": assembly}
         if o.report:
             summary["validator"] = _grade(staging, entries)
             write_report(staging, model, entries, summary)
@@ -401,83 +396,6 @@ def _run_with_variety(jobs, specs: dict, model, recipe, o: BuildOptions, run_kw:
     return results, failures, VarietyNotes(variety_notes, variety_figures(check, resampled)), reports
 
 
-@dataclass
-class BuiltCharacter:
-    """One finished character of a build: its job, spec, synthesis result and body. The files that
-    describe it are views of this one record: ``characters/<name>.json``, the USD customData and the
-    report's row."""
-
-    job: CharacterJob
-    spec: JobSpec
-    result: CharacterResult
-    body: object  # crowdgen.body.Body
-    cached: bool = False
-    seating: Seating | None = None  # a seated character's chair and where it ended up
-    template: object = None  # the scene template it stands in (its floor)
-    lods: tuple = ()  # the body at levels of detail 1, 2 (crowdgen.body.lod)
-    clips: tuple = ()  # its idle loop, then the crowd's extra clips (crowdgen.body.animation)
-
-    @property
-    def strength(self) -> str:
-        return self.result.outcome.get("strength", {}).get("label", str(self.spec.strength))
-
-    def record(self) -> dict:
-        """``characters/<name>.json``: everything needed to rebuild the character (θ, face, placement)."""
-        job, spec, result = self.job, self.spec, self.result
-        return {"format": "crowdgen.character/1", "name": job.name, "group": job.group, "index": job.index,
-                "role": job.role, "seed": spec.seed, "impressions": dict(job.impressions), "lambda": job.lam,
-                "max_iterations": spec.max_iterations, "locked": dict(job.locked), "face": spec.face.to_dict(),
-                "position": list(self.position), "yaw": job.yaw, "spawn": job.spawn, "pose": job.pose,
-                "outfit": job.outfit,
-                "scores_before": result.scores_before, "scores_after": result.scores_after,
-                "identity_distance": result.identity_distance, "iterations": result.iterations,
-                "cost_trace": result.cost_trace, "theta": [float(x) for x in result.theta],
-                "theta_input": result.theta_input, "expression": result.expression,
-                "reached": result.reached, **result.outcome}
-
-    def custom_data(self) -> dict:
-        """The ``crowdgen`` customData of the character's prim (``docs/usd.md``)."""
-        job, res = self.job, self.result
-        return {"impressions": dict(job.impressions), "seed": self.spec.seed, "scores": res.scores_after,
-                "identityDistance": round(res.identity_distance, 6), "lambda": job.lam,
-                "theta": f"characters/{job.prim_name}.json", "group": job.group, "role": job.role,
-                "iterations": res.iterations, "reached": res.reached, "strength": self.strength,
-                "levels": res.outcome.get("levels", {}), "expression": res.expression,
-                "body": body_custom_data(self.body)}
-
-    def report_entry(self, front: np.ndarray | None = None) -> dict:
-        """The character as ``crowdgen.report.write_report`` and the validator's grading read it: no
-        mesh or texture (a build keeps every entry), ``front`` a thumbnail of its front render."""
-        job, res = self.job, self.result
-        return {"name": job.name, "group": job.group, "role": job.role, "impressions": dict(job.impressions),
-                "scores_before": res.scores_before, "scores_after": res.scores_after,
-                "identity_distance": res.identity_distance, "iterations": res.iterations,
-                "seconds": res.seconds, "cost_trace": res.cost_trace, "vertices": None, "texture": None,
-                "worker": res.worker, "front": front, "cached": self.cached,
-                "levels": res.outcome.get("levels", {}), "reached": res.reached,
-                "gradable": res.theta_input is not None, "strength": self.strength}
-
-    @property
-    def position(self) -> tuple[float, float, float]:
-        """Where the character stands or sits: its spot (on the floor under it), or where its chair
-        slid back to."""
-        return self.seating.position if self.seating is not None else standing_point(self.template, self.job.position)
-
-    def stage_character(self) -> StageCharacter:
-        return StageCharacter(self.job.prim_name, list(self.body.parts), self.position,
-                              self.job.yaw, self.custom_data(), self.result.theta, body=self.body, lods=self.lods,
-                              clips=self.clips)
-
-
-def _seat(job: CharacterJob, body, template) -> Seating | None:
-    """A seated character's chair, slid back from the furniture until clear (``crowdgen.jobs.seating``)."""
-    if body.params.pose != "sit":
-        return None
-    points = np.concatenate([p.positions for p in body.posed_parts()])
-    return seat_character(job.prim_name, points, body.metrics["seat_height_m"], standing_point(template, job.position),
-                          job.yaw, template.boxes)
-
-
 @dataclass(frozen=True)
 class StoredResult:
     """A finished character as a build keeps it while the crowd runs: what the variety check reads
@@ -532,75 +450,69 @@ class _Store:
         return StoredResult(result.theta, result.descriptor, store, key, dict(result.worker or {}))
 
 
-def _thumbnail(result: CharacterResult, renderer) -> np.ndarray:
-    """The front render (the one its scores were read from, else a fresh one) at
-    :data:`THUMBNAIL_SIZE` pixels: what the report's contact sheet shows."""
-    front = result.front if result.front is not None else renderer.render(result.vertices, result.texture).image
-    image = Image.fromarray(np.ascontiguousarray(front)).resize((THUMBNAIL_SIZE, THUMBNAIL_SIZE), Image.LANCZOS)
-    return np.asarray(image)
+def _assembly_tasks(built, specs: dict, results: dict, reports, template, settings: AssemblySettings):
+    """The characters' assembly tasks in recipe order, each result read back only as its task is
+    taken (a few at a time, never the crowd)."""
+    for j in built:
+        res = results[j.name]
+        res = res.load() if isinstance(res, StoredResult) else res
+        yield AssemblyTask(j.name, j, specs[j.name], res, template, any(j.name in r.cached for r in reports),
+                           settings)
 
 
-def _export(staging: Path, built, specs: dict, results: dict, reports, model, body_model, template,
-            o: BuildOptions, stage_info: dict):
-    """Each finished character in recipe order, one at a time: its body (seated on its chair where its
-    spot is for sitting), record (``characters/<name>.json``), component layer, .glb files and report
-    entry are made and written, then dropped; the stage (payloads of the layers) and ``scene.glb`` are
-    finished last. Returns ``(entries, seconds spent on bodies, stage path, what scene.glb holds)``."""
-    entries, chairs = [], []
-    body_seconds = 0.0
+def _export(staging: Path, built, specs: dict, results: dict, reports, model, template, o: BuildOptions,
+            stage_info: dict):
+    """Each finished character assembled (:func:`crowdgen.jobs.assemble.assemble`: body, seat, LODs,
+    rig, clips, component layer, .glb files, record, thumbnail) on the build's workers (``n_jobs``
+    loky processes or the Dask cluster; in this process for one job), its files written here as it
+    comes back; then the stage (payloads of the layers, recipe order) and ``scene.glb`` (the
+    characters' .glb files merged, recipe order). Returns ``(entries, seconds spent on bodies,
+    stage path, what scene.glb holds, assembly figures: seconds per character, workers' peak MB)``."""
     (staging / "characters").mkdir(exist_ok=True)
+    (staging / "glb").mkdir(exist_ok=True)
     scales = None
     if o.usd_mode == "blendshapes" and built:
         scales = blend_shape_scales(model, [results[j.name].theta for j in built])
     scene_glb = "every character" if o.glb and len(built) <= SCENE_GLB_MAX_CHARACTERS else None
     if o.glb and scene_glb is None:
         scene_glb = f"not written: {len(built)} characters > {SCENE_GLB_MAX_CHARACTERS} (see glb/<name>.glb)"
+    settings = AssemblySettings(o.usd_mode, o.glb, o.report, scales)
+    entries, chairs, matrices, worker_peaks, seconds = {}, {}, {}, {}, []
+    body_seconds = 0.0
+    order = [j.prim_name for j in built]
     with contextlib.ExitStack() as stack:
-        writer = stack.enter_context(CrowdStageWriter(staging, fmt=o.fmt, mode=o.usd_mode, model=model,
-                                                      scales=scales))
-        glb = stack.enter_context(SceneGlbWriter(staging / "scene.glb")) if scene_glb == "every character" else None
-        renderer = stack.enter_context(FaceRenderer(model, 224)) if o.report else None
-        for j in built:
-            res = results[j.name]
-            res = res.load() if isinstance(res, StoredResult) else res
-            t_body = time.perf_counter()
-            character = _character(j, specs[j.name], res, model, body_model, template,
-                                   cached=any(j.name in r.cached for r in reports))
-            if character.seating is not None:
-                chairs.extend(character.seating.chair)
-            body_seconds += time.perf_counter() - t_body
-            (staging / "characters" / f"{j.prim_name}.json").write_text(
-                json.dumps(character.record(), indent=1) + "\n")
-            ch = character.stage_character()
-            writer.add(ch)
-            if glb is not None:
-                glb.add(ch)
-            if o.glb:
-                write_character_glb(ch, staging / "glb" / f"{ch.name}.glb")
-                for level, lod in enumerate(ch.lods, 1):  # one file per level of detail
-                    write_character_glb(dataclasses.replace(ch, parts=list(lod.parts), body=lod, lods=()),
-                                        staging / "glb" / f"{ch.name}_lod{level}.glb")
-            entries.append(character.report_entry(_thumbnail(res, renderer) if renderer is not None else None))
-            del res, character, ch
-        template = dataclasses.replace(template, boxes=template.boxes + tuple(chairs))  # the seated characters' chairs
-        written = writer.finish(template, stage_info)
-        if glb is not None:
-            glb.finish(template)
+        asset = body_asset(scales) if o.usd_mode == "blendshapes" else None
+        writer = stack.enter_context(CrowdStageWriter(staging, fmt=o.fmt, mode=o.usd_mode, asset=asset))
+        bar = stack.enter_context(tqdm(total=len(built), desc="assembling", unit="char", disable=not o.progress,
+                                       file=sys.stderr, dynamic_ncols=True))
+        tasks = _assembly_tasks(built, specs, results, reports, template, settings)
+        try:
+            for name, done in map_tasks(assemble, tasks, n_jobs=o.n_jobs, scheduler=o.scheduler):
+                if isinstance(done, Failure):
+                    raise CrowdgenError(f"character {name} could not be assembled: {done.message}",
+                                        where=name, hint="its result is cached: rerunning redoes only the export")
+                writer.add_layer(done.layer)
+                for rel, data in done.files.items():
+                    (staging / rel).write_bytes(data)
+                entries[name], chairs[name], matrices[name] = done.entry, done.chairs, done.matrix
+                worker_peaks[worker_key(done.worker)] = done.worker.get("peak_rss_mb", 0.0)
+                body_seconds += done.body_seconds
+                seconds.append(done.seconds)
+                bar.update(1)
+                del done
+        except _worker_died_errors() as exc:
+            raise CrowdgenError(f"a worker process died assembling the characters: {str(exc).splitlines()[0][:200]}",
+                                hint="finished characters are cached: rerunning redoes only the export") from None
+        boxes = tuple(box for j in built for box in chairs[j.name])  # the seated characters' chairs
+        template = dataclasses.replace(template, boxes=template.boxes + boxes)
+        written = writer.finish(template, stage_info, order=order)
+        if scene_glb == "every character":
+            with SceneGlbWriter(staging / "scene.glb") as glb:
+                for j in built:
+                    glb.add_glb((staging / "glb" / f"{j.prim_name}.glb").read_bytes(), matrices[j.name])
+                glb.finish(template)
     stage = next(p for p in written if p.name.startswith("scene."))
-    return entries, body_seconds, stage, scene_glb
-
-
-def _character(j: CharacterJob, spec: JobSpec, res: CharacterResult, model, body_model, template, *,
-               cached: bool) -> BuiltCharacter:
-    """One finished character: its body, levels of detail, clips and, where its spot is for sitting,
-    its chair."""
-    body = character_body(j.role, j.seed, spec.face.macro, res.vertices, res.texture, face_model=model,
-                          model=body_model, appearance=appearance_for(spec.face), outfit=j.outfit, pose=j.pose)
-    body = with_face_rig(body, model, spec.face.macro, res.vertices, res.expression)
-    lods = tuple(lod_body(body, level) for level in LOD_BUDGETS)
-    clips = (idle_clip(body, j.seed), *(bvh_clip(body, name) for name in CROWD_CLIPS))
-    seating = _seat(j, body, template)
-    if seating is not None:
-        body.metrics.update(pushed_back_m=seating.pushed_m, penetration_m=seating.penetration_m)
-    return BuiltCharacter(j, spec, res, body, cached=cached, seating=seating, template=template, lods=lods,
-                          clips=clips)
+    assembly = {"peak_rss_mb": {k: round(v) for k, v in sorted(worker_peaks.items())},
+                "median_seconds": round(float(np.median(seconds)), 3) if seconds else None,
+                "max_seconds": round(max(seconds), 3) if seconds else None}
+    return [entries[j.name] for j in built], body_seconds, stage, scene_glb, assembly

@@ -26,9 +26,10 @@ import functools
 import os
 import sys
 import time
+import traceback
 from collections import Counter
 from dataclasses import dataclass, field
-from typing import Callable, Iterable, Iterator, Mapping, Sequence
+from typing import Callable, Iterable, Iterator, Mapping
 
 from crowdgen.errors import CrowdgenError
 from crowdgen.jobs.cache import ResultCache
@@ -67,9 +68,18 @@ def check_n_jobs(n_jobs: int) -> None:
         raise CrowdgenError(f"--jobs must be between 1 and {MAX_JOBS}, got {n_jobs}")
 
 
-def _sequential(fn: Callable, specs: Sequence[JobSpec]) -> Iterator[tuple[str, object]]:
+def _sequential(fn: Callable, specs: Iterable, run: Callable = execute) -> Iterator[tuple[str, object]]:
     for spec in specs:
-        yield execute(fn, spec)
+        yield run(fn, spec)
+
+
+def call_task(fn: Callable, task) -> tuple[str, object]:
+    """``(task.name, fn(task))`` in a worker; an exception becomes a :class:`Failure` naming the task."""
+    try:
+        return task.name, fn(task)
+    except Exception as exc:  # noqa: BLE001 - reported per task
+        return task.name, Failure(task.name, f"{type(exc).__name__}: {exc}".splitlines()[0][:500],
+                                  traceback.format_exc(limit=8))
 
 
 def worker_leak_limit_mb() -> int:
@@ -95,13 +105,13 @@ def _loky_worker_init(limit_bytes: int) -> None:
         pass
 
 
-def _loky(fn: Callable, specs: Sequence[JobSpec], n_jobs: int) -> Iterator[tuple[str, object]]:
+def _loky(fn: Callable, specs: Iterable, n_jobs: int, run: Callable = execute) -> Iterator[tuple[str, object]]:
     from joblib import Parallel, delayed, parallel_config
 
     limit = worker_leak_limit_mb() * 1024 * 1024
     with parallel_config(backend="loky", initializer=_loky_worker_init, initargs=(limit,)):
         parallel = Parallel(n_jobs=n_jobs, return_as="generator_unordered")
-        yield from parallel(delayed(execute)(fn, spec) for spec in specs)
+        yield from parallel(delayed(run)(fn, spec) for spec in specs)
 
 
 def _worker_died_errors() -> tuple[type, ...]:
@@ -154,7 +164,7 @@ def _untrim_malloc() -> None:
         pass
 
 
-def _dask_execute(fn: Callable, spec: JobSpec, versions: dict | None = None):
+def _dask_execute(fn: Callable, spec: JobSpec, versions: dict | None = None, run: Callable = execute):
     """One job on a Dask worker. ``versions``: the client's :func:`model_versions`; a worker whose
     code or data differ fails the job (its result would be cached under the client's key)."""
     _untrim_malloc()
@@ -166,7 +176,7 @@ def _dask_execute(fn: Callable, spec: JobSpec, versions: dict | None = None):
             return spec.name, Failure(spec.name, f"worker {here} has other crowdgen code or data than the client "
                                                  f"({', '.join(differ)} differ); install the same crowdgen version "
                                                  f"and build the same face model on every worker")
-    name, outcome = execute(fn, spec)
+    name, outcome = run(fn, spec)
     if isinstance(outcome, CharacterResult):
         outcome.worker["address"] = here
     return name, outcome
@@ -213,7 +223,7 @@ class _Slots:
         return self.n
 
 
-def _dask(fn: Callable, specs: Sequence[JobSpec], scheduler) -> Iterator[tuple[str, object]]:
+def _dask(fn: Callable, specs: Iterable, scheduler, run: Callable = execute) -> Iterator[tuple[str, object]]:
     """Jobs on a Dask cluster, handed out as threads come free (at most one per worker thread): a
     worker that dies then had only its running job, so only that job is counted against
     ``allowed-failures`` (the scheduler assigns up front all tasks of a small batch, and blames a dead
@@ -227,15 +237,18 @@ def _dask(fn: Callable, specs: Sequence[JobSpec], scheduler) -> Iterator[tuple[s
     client, own = _dask_client(scheduler)
     tag = uuid.uuid4().hex[:8]
     versions = model_versions()
-    waiting = list(reversed(specs))
+    waiting = iter(specs)  # taken as threads come free: a task's payload is made only then
     pending: dict = {}  # future → name
     done = as_completed(loop=client.loop)
     slots = _Slots(client)
 
     def submit() -> None:
-        while waiting and len(pending) < slots() and client.status == "running":  # not once the scheduler is lost
-            spec = waiting.pop()
-            future = client.submit(_dask_execute, fn, spec, versions, key=f"crowdgen-{spec.name}-{tag}", pure=False)
+        while len(pending) < slots() and client.status == "running":  # not once the scheduler is lost
+            spec = next(waiting, None)
+            if spec is None:
+                return
+            future = client.submit(_dask_execute, fn, spec, versions, run, key=f"crowdgen-{spec.name}-{tag}",
+                                   pure=False)
             pending[future] = spec.name
             done.add(future)
 
@@ -250,7 +263,7 @@ def _dask(fn: Callable, specs: Sequence[JobSpec], scheduler) -> Iterator[tuple[s
                 outcome = name, _dask_failure(name, exc)
             del future
             yield outcome
-        for spec in reversed(waiting):  # the client lost its scheduler: its futures were cancelled
+        for spec in waiting:  # the client lost its scheduler: its futures were cancelled
             yield spec.name, Failure(spec.name, f"not run: the connection to the Dask scheduler was lost "
                                                 f"(client {client.status})")
     finally:
@@ -259,6 +272,19 @@ def _dask(fn: Callable, specs: Sequence[JobSpec], scheduler) -> Iterator[tuple[s
         pending.clear()
         if own:
             client.close()
+
+
+def map_tasks(fn: Callable, tasks: Iterable, *, n_jobs: int = 1, scheduler=None) -> Iterator[tuple[str, object]]:
+    """``(task.name, fn(task) or Failure)`` of each task (any picklable object with a ``name``) as it
+    finishes: in this process, on ``n_jobs`` loky workers or on a Dask cluster, like the character
+    jobs. ``tasks`` is read lazily (a task is made when a worker is about to take it). A worker that
+    dies raises (loky's ``TerminatedWorkerError``); Dask reschedules its task."""
+    check_n_jobs(n_jobs)
+    if scheduler is not None:
+        return _dask(fn, tasks, scheduler, run=call_task)
+    if n_jobs > 1:
+        return _loky(fn, tasks, n_jobs, run=call_task)
+    return _sequential(fn, tasks, run=call_task)
 
 
 #: The bar: count, elapsed time, ETA, tqdm's (smoothed) rate, then :func:`progress_postfix`.
