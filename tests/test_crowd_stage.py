@@ -3,6 +3,7 @@ that streams its characters (one in memory at a time, results kept as light hand
 from __future__ import annotations
 
 import json
+import os
 
 import numpy as np
 import pytest
@@ -184,3 +185,25 @@ def test_streamed_scene_glb_holds_every_character_and_box(crowd):
     assert manifest["scene_glb"] == "every character"
     own, _ = read_glb((tmp / "usda" / "glb" / f"{NAMES[0]}.glb").read_bytes())
     assert {m["name"] for m in own["meshes"]} <= {m["name"] for m in doc["meshes"]}
+
+
+def test_characters_assembled_on_two_workers_give_the_same_files(crowd, tmp_path):
+    """The characters are assembled (bodies, layers, .glb files) in worker processes when the build has
+    several jobs, out of order; every file but the timings in build.json and report.md is the same as
+    the in-process build's, byte for byte, scene.glb (merged from the workers' .glb files) included."""
+    import hashlib
+
+    tmp, stages = crowd
+    summary = build(parse_text(PHRASE), tmp_path / "two", BuildOptions(
+        job_fn=make_preview_job(), cache_dir=tmp / "cache", fmt="usda", report=False, max_iterations=5, n_jobs=2))
+    assert summary.exit_code == 0
+    one, two = stages["usda"].parent, tmp_path / "two"
+
+    def digests(folder):
+        return {str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest()
+                for p in folder.rglob("*") if p.is_file() and p.name != "build.json"}
+
+    assert digests(one) == digests(two)
+    assembly = json.loads((two / "build.json").read_text())["assembly"]
+    assert assembly["peak_rss_mb"] and str(os.getpid()) not in assembly["peak_rss_mb"]  # made in the workers
+    assert assembly["median_seconds"] > 0
