@@ -172,6 +172,12 @@ def build_character(j: CharacterJob, spec: JobSpec, res: CharacterResult, model,
                           clips=clips)
 
 
+def glb_variants(ch: StageCharacter) -> list[tuple[str, StageCharacter]]:
+    """``(suffix, character)`` of each ``glb/<name><suffix>.glb``: full detail, then ``_lod1``, ``_lod2``."""
+    return [("", ch)] + [(f"_lod{level}", dataclasses.replace(ch, parts=list(lod.parts), body=lod, lods=()))
+                         for level, lod in enumerate(ch.lods, 1)]
+
+
 def thumbnail(result: CharacterResult, renderer) -> np.ndarray:
     """The front render (the one its scores were read from, else a fresh one) at
     :data:`THUMBNAIL_SIZE` pixels: what the report's contact sheet shows."""
@@ -217,10 +223,8 @@ def _assemble(task: AssemblyTask) -> Assembled:
     layer = component_layer(ch, asset)
     files = {f"characters/{ch.name}.json": (json.dumps(character.record(), indent=1) + "\n").encode()}
     if st.glb:
-        files[f"glb/{ch.name}.glb"] = character_glb_bytes(ch)
-        for level, lod in enumerate(ch.lods, 1):  # one file per level of detail
-            files[f"glb/{ch.name}_lod{level}.glb"] = character_glb_bytes(
-                dataclasses.replace(ch, parts=list(lod.parts), body=lod, lods=()))
+        for suffix, variant in glb_variants(ch):
+            files[f"glb/{ch.name}{suffix}.glb"] = character_glb_bytes(variant)
     front = thumbnail(task.result, _renderer()) if st.thumbnail else None
     chairs = tuple(character.seating.chair) if character.seating is not None else ()
     return Assembled(task.name, layer, files, character.report_entry(front), chairs, ch.matrix, body_seconds,

@@ -120,7 +120,8 @@ class BuildSummary:
         return 1 if self.failures else 0
 
 
-def _spec(job, model, max_iterations: int | None, seed: int | None = None) -> JobSpec:
+def job_spec(job, model, max_iterations: int | None, seed: int | None = None) -> JobSpec:
+    """The spec :func:`build` runs for a character job (its input face, targets, budget, locks)."""
     seed = job.seed if seed is None else seed
     return JobSpec(name=job.name, face=input_face(job, model, seed), impressions=dict(job.impressions), lam=job.lam,
                    seed=seed, max_iterations=job.max_iterations if max_iterations is None else max_iterations,
@@ -131,7 +132,8 @@ def recipe_specs(recipe, max_iterations: int | None = None, *, allow_outside: bo
     """The job specs of a recipe, in recipe order (what :func:`build` runs)."""
     recipe = validate_recipe(recipe, allow_outside=allow_outside)
     model = load_face_model()
-    return [_spec(j, model, max_iterations) for j in expand(recipe, recipe_scene(recipe, allow_outside=allow_outside))]
+    jobs = expand(recipe, recipe_scene(recipe, allow_outside=allow_outside))
+    return [job_spec(j, model, max_iterations) for j in jobs]
 
 
 def _grade(staging: Path, entries: list[dict]) -> dict | None:
@@ -278,7 +280,7 @@ def _build_into(folder: OutputDir, recipe, template, jobs, o: BuildOptions, t0: 
     data_files = data_checks(model)
     warn_unusable(data_files)  # before any job: on stderr, and listed in build.json and report.md
     cache = ResultCache(o.cache_dir) if o.use_cache else None
-    specs = {j.name: _spec(j, model, o.max_iterations) for j in jobs}
+    specs = {j.name: job_spec(j, model, o.max_iterations) for j in jobs}
     key = build_key(jobs, specs, template, recipe, o, o.job_fn or synthesis_job)
     previous = None if (o.force or not o.use_cache) else _previous_build(folder, key)
     if previous is not None:  # this exact build is already there
@@ -384,7 +386,7 @@ def _run_with_variety(jobs, specs: dict, model, recipe, o: BuildOptions, run_kw:
         redo = []
         for a, b, d in close:
             variety_notes.append(f"{a} was {d:.3f} from {b}: resampled with a derived seed (round {attempt})")
-            redo.append(_spec(by_name[a], model, o.max_iterations, seed_from(by_name[a].seed, "variety", attempt)))
+            redo.append(job_spec(by_name[a], model, o.max_iterations, seed_from(by_name[a].seed, "variety", attempt)))
         again = run_jobs(redo, o.job_fn, **run_kw)
         reports.append(again)
         for spec in redo:
