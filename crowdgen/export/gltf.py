@@ -165,6 +165,21 @@ class _SpooledBuffer(_Buffer):
         return len(self.views) - 1
 
 
+class _RawJson(str):
+    """A JSON value already serialised: :func:`_json_text` writes it as it is."""
+
+
+def _json_text(value) -> str:
+    """``json.dumps(value, separators=(",", ":"))`` with :class:`_RawJson` values written as they are."""
+    if isinstance(value, _RawJson):
+        return value
+    if isinstance(value, dict):
+        return "{" + ",".join(json.dumps(str(k)) + ":" + _json_text(v) for k, v in value.items()) + "}"
+    if isinstance(value, (list, tuple)):
+        return "[" + ",".join(_json_text(v) for v in value) + "]"
+    return json.dumps(value, separators=(",", ":"))
+
+
 class SceneGlbWriter:
     """``scene.glb`` written one character at a time: :meth:`add` puts a character's buffers into a
     spool file beside ``path`` (only the JSON, a few KB a character, stays in memory); :meth:`finish`
@@ -187,11 +202,23 @@ class SceneGlbWriter:
 
     def add(self, ch) -> None:
         add_character(self.builder, ch, ch.matrix)
+        self._freeze()
 
     def add_glb(self, data: bytes, transform: np.ndarray) -> None:
         """A character's own .glb (:func:`character_glb_bytes`) placed by ``transform`` (its
         ``matrix``): the same character as :meth:`add` gives, from bytes a worker made."""
         self.builder.add_glb(data, transform)
+        self._freeze()
+
+    def _freeze(self) -> None:
+        """The accessors, buffer views and animation channels added so far held as JSON text (~1,500
+        small dicts a character, ~2 MB of Python objects: a quarter of that as text)."""
+        b = self.builder
+        for items in (b.buf.accessors, b.buf.views, *(a[k] for a in b.animations for k in ("samplers", "channels"))):
+            for i in range(len(items) - 1, -1, -1):
+                if isinstance(items[i], _RawJson):
+                    break
+                items[i] = _RawJson(json.dumps(items[i], separators=(",", ":")))
 
     def finish(self, template=None) -> Path:
         for box in getattr(template, "boxes", ()):
@@ -204,7 +231,7 @@ class SceneGlbWriter:
         buf.chunks = []  # document() asks the buffer for its bytes: the spool is copied below instead
         doc, _ = self.builder.document(getattr(template, "name", None) or "scene", generator="crowdgen")
         doc["buffers"] = [{"byteLength": buf.size}]
-        text = json.dumps(doc, separators=(",", ":")).encode()
+        text = _json_text(doc).encode()
         text += b" " * ((-len(text)) % 4)
         total = 12 + 8 + len(text) + 8 + buf.size
         if total >= 2**32:
