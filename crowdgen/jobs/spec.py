@@ -179,16 +179,17 @@ def job_key(spec: JobSpec, fn: Callable) -> str:
 
 
 # ------------------------------------------------------------- running
-def synthesis_job(spec: JobSpec):
+def synthesis_job(spec: JobSpec, observe=None):
     """The default job: ``crowdgen.synthesis.synthesize``.
 
     A character without target impressions, or with a budget of 0 iterations, keeps
-    its input face (with locked attributes applied) and is only scored.
+    its input face (with locked attributes applied) and is only scored. ``observe`` is
+    passed to ``synthesize`` (crowdgen studio's live progress; it does not change the result).
     """
     if spec.impressions and spec.max_iterations > 0:
         return synthesize(spec.face, dict(spec.impressions), lam=spec.lam, seed=spec.seed,
                           locked=dict(spec.locked) or None, config=SynthesisConfig(max_iterations=spec.max_iterations),
-                          strength=spec.strength, expression=spec.expression)
+                          strength=spec.strength, expression=spec.expression, observe=observe)
     return kept_face(spec)
 
 

@@ -276,13 +276,15 @@ def _verified_change(evaluator: FaceEvaluator, before: Evaluation, after: Evalua
 
 def synthesize(face, impressions, lam: float = 0.5, seed: int = 0, locked: dict[str, float] | None = None,
                config: SynthesisConfig | None = None, *, strength=None, expression: str = "resting",
-               progress=None) -> SynthesisResult:
+               progress=None, observe=None) -> SynthesisResult:
     """Optimise a face toward ``impressions`` at ``strength`` (see the module docstring for the cost).
 
     ``strength`` is a :class:`~crowdgen.synthesis.targets.Strength`, a name (``subtle``, ``clear``,
     ``strong``), a number of population SDs above the input or a percentile (``"p90"``);
     ``expression`` is ``"resting"`` (the search may also set a mild resting expression, kept
-    apart from the identity) or ``"none"``."""
+    apart from the identity) or ``"none"``. ``progress(iteration, cost)`` and
+    ``observe(iteration, cost, best_cost, best_theta, best_evaluation)`` are called after every
+    iteration (an exception raised in either ends the run; crowdgen studio streams ``observe``)."""
     t_start = time.perf_counter()
     config = config or SynthesisConfig()
     lam, seed = _check_arguments(lam, seed, locked, config, expression)
@@ -292,7 +294,7 @@ def synthesize(face, impressions, lam: float = 0.5, seed: int = 0, locked: dict[
     unusable = warn_unusable(data_checks(model))  # loud: on stderr through the CLI, and in the result
     theta_input, input_face = resolve_input(model, face, config.photo_demographics)
     search = _Search(model, theta_input, input_face, weights, strength, expression, dict(locked or {}), lam, config)
-    best, trace, stats = search.anneal(seed, progress)
+    best, trace, stats = search.anneal(seed, progress, observe)
     return search.result(best, trace, stats, seed, unusable, time.perf_counter() - t_start)
 
 
@@ -454,7 +456,7 @@ class _Search:
             return None
         return _State(c_new, proposal.theta, proposal.betas, proposal.expression, candidate, tp, parts_new, c1_new)
 
-    def anneal(self, seed: int, progress=None) -> tuple[_State, list[float], dict]:
+    def anneal(self, seed: int, progress=None, observe=None) -> tuple[_State, list[float], dict]:
         """Annealed Metropolis–Hastings over the sampler's moves; a retry (when the level is not
         reached) starts from the best state with its own seed and half the budget."""
         config, evaluator = self.config, self.evaluator
@@ -487,6 +489,8 @@ class _Search:
                 trace.append(state.cost)
                 if progress:
                     progress(stats["iterations"] + n, state.cost)
+                if observe:
+                    observe(stats["iterations"] + n, state.cost, best.cost, best.theta, best.evaluation)
                 if should_stop(trace[len(trace) - n - 1:], n, round_config):
                     break
             stats["iterations"] += n + 1
