@@ -20,6 +20,7 @@ COMMAND_MODULES = (
     "crowdgen.recipe.cli",
     "crowdgen.export.cli",
     "crowdgen.cli.doctor",
+    "crowdgen.studio.cli",
 )
 
 

@@ -1,0 +1,165 @@
+"""The studio's editing rules and mesh updates, as pure functions over faces and arrays.
+
+A character being edited is its *inputs* (the start :class:`~crowdgen.face.Face`, the locked
+attributes and the synthesis settings: what a recipe group holds) and the face on screen (θ and
+the resting expression). A slider sets an attribute's *effective* β: its lock value when locked,
+else the start face's β plus what the last synthesis moved it by. Dragging it by Δ moves the start
+face (or the lock) and the face on screen by the same Δ; locking keeps the effective value as
+the lock (the paper's interactive editing: keep what you like, synthesize the rest again).
+"""
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from crowdgen.errors import CrowdgenError
+from crowdgen.face import BETA_RANGE, REGIONS, Face
+from crowdgen.face.expressions import RESTING_CHANNELS, resting_deltas
+from crowdgen.face.topology import vertex_normals
+from crowdgen.mesh import METRES_PER_UNIT, PARTS, hair_sheets, part_sources
+from crowdgen.mesh.part import NO_NORMAL
+
+#: Rows whose position or normal moved less than this (metres, unit normal) are not sent.
+CHANGE_EPS = 1e-7
+
+
+@dataclass(frozen=True)
+class Inputs:
+    """What a recipe group says about one character (and what a build runs from)."""
+
+    face: Face
+    locked: dict[str, float] = field(default_factory=dict)
+    impressions: dict[str, float] = field(default_factory=dict)  # type → weight, in the recipe's order
+    strength: str | float = "clear"
+    lam: float = 0.5
+    expression: str = "resting"
+
+
+def attribute_table(model) -> list[dict]:
+    """Every named attribute, by region in the model's order: name, label, region, kind."""
+    rank = {r: i for i, r in enumerate(REGIONS)}
+    specs = [model.attribute(n) for n in model.attribute_names]
+    specs.sort(key=lambda s: (rank.get(s.region, len(rank)), s.kind != "geometry"))
+    return [{"name": s.name, "label": s.label, "region": s.region, "kind": s.kind} for s in specs]
+
+
+def check_beta(name: str, value) -> float:
+    """A β from a request: a finite number in BETA_RANGE, else an error naming the attribute."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value):
+        raise CrowdgenError(f"value must be a number, got {value!r}", where=f"attribute {name!r}")
+    lo, hi = BETA_RANGE
+    if not lo <= value <= hi:
+        raise CrowdgenError(f"value {value:g} is outside [{lo:g}, {hi:g}]", where=f"attribute {name!r}")
+    return float(value)
+
+
+def effective(inputs: Inputs, moved: dict[str, float], name: str) -> float:
+    """The β a slider shows: the lock, else the start face's β plus the synthesis's move ``moved``."""
+    if name in inputs.locked:
+        return inputs.locked[name]
+    return inputs.face.attributes.get(name, 0.0) + moved.get(name, 0.0)
+
+
+def set_attribute(inputs: Inputs, moved: dict[str, float], name: str, value: float) -> tuple[Inputs, float]:
+    """``(inputs with the slider of name at value, Δβ to add to the face on screen)``. The start
+    face's own β stays in BETA_RANGE (a value the synthesis moved far is clipped there)."""
+    lo, hi = BETA_RANGE
+    d = value - effective(inputs, moved, name)
+    if name in inputs.locked:
+        return replace(inputs, locked={**inputs.locked, name: value}), d
+    start = inputs.face.attributes.get(name, 0.0)
+    new = float(np.clip(start + d, lo, hi))
+    return replace(inputs, face=_with_beta(inputs.face, name, new)), d + (new - (start + d))
+
+
+def set_lock(inputs: Inputs, moved: dict[str, float], name: str, on: bool) -> Inputs:
+    """Lock at the effective β (the face on screen does not move), or unlock (the start face takes the
+    value back, less the synthesis's move, so the slider still shows the same)."""
+    lo, hi = BETA_RANGE
+    if on == (name in inputs.locked):
+        return inputs
+    if on:
+        value = float(np.clip(effective(inputs, moved, name), lo, hi))
+        return replace(inputs, face=_with_beta(inputs.face, name, 0.0),
+                       locked={**inputs.locked, name: value})
+    locked = dict(inputs.locked)
+    value = locked.pop(name)
+    start = float(np.clip(value - moved.get(name, 0.0), lo, hi))
+    return replace(inputs, face=_with_beta(inputs.face, name, start), locked=locked)
+
+
+def _with_beta(face: Face, name: str, beta: float) -> Face:
+    attributes = {k: v for k, v in face.attributes.items() if k != name}
+    if beta != 0.0:
+        attributes[name] = beta
+    return replace(face, attributes=attributes)
+
+
+def start_theta(model, theta_face: np.ndarray, locked: dict[str, float]) -> np.ndarray:
+    """θ of the start face with the locked attributes applied (where a synthesis starts)."""
+    theta = np.asarray(theta_face, dtype=np.float64)
+    for name, beta in locked.items():
+        theta = theta + model.check_beta(name, beta) * model.attribute_delta_theta(name)
+    return theta
+
+
+def shown_vertices(model, theta: np.ndarray, macro, expression: dict[str, float]) -> np.ndarray:
+    """Head vertices (decimetres) of θ with the resting expression applied (what renders show)."""
+    vertices = model.decode_geometry(theta)
+    if expression:
+        weights = np.array([expression.get(n, 0.0) for n in RESTING_CHANNELS])
+        vertices = vertices + np.tensordot(weights, resting_deltas(model, macro), axes=1)
+    return vertices
+
+
+def head_arrays(model, vertices: np.ndarray, appearance, sources: dict | None = None) -> dict[str, np.ndarray]:
+    """Per exported head part (skin, eyes, teeth, hair), ``(k, 6)`` float32 position (metres) and
+    normal of each vertex, in the order of the face .glb (``crowdgen.mesh.face_parts``). ``sources``:
+    ``crowdgen.mesh.part_sources(model)``, passed in by callers that ask often (it takes ~20 ms)."""
+    normals = vertex_normals(vertices, model.triangles, fallback=NO_NORMAL)
+    out = {}
+    for name, src in (sources or part_sources(model)).items():
+        out[name] = np.hstack([vertices[src] * METRES_PER_UNIT, normals[src]]).astype(np.float32)
+    sheets = hair_sheets(model, vertices, appearance) if appearance is not None else None
+    if sheets is not None:
+        out["hair"] = np.hstack([sheets[1] * METRES_PER_UNIT, sheets[2]]).astype(np.float32)
+    return out
+
+
+def changed_rows(old: np.ndarray | None, new: np.ndarray, eps: float = CHANGE_EPS) -> np.ndarray:
+    """Indices of the rows of ``new`` that differ from ``old`` (all of them without ``old``)."""
+    if old is None or old.shape != new.shape:
+        return np.arange(len(new), dtype=np.uint32)
+    return np.flatnonzero(np.abs(new - old).max(axis=1) > eps).astype(np.uint32)
+
+
+def pack_delta(old: dict[str, np.ndarray] | None, new: dict[str, np.ndarray]) -> bytes:
+    """The changed rows of each part, little-endian: ``u32 parts``, then per part ``u32 name length,
+    name (padded to 4 bytes), u32 count, u32 indices[count], f32 rows[count][6]`` (position, normal)."""
+    chunks = [struct.pack("<I", len(new))]
+    for name, rows in new.items():
+        index = changed_rows(None if old is None else old.get(name), rows)
+        raw = name.encode()
+        chunks += [struct.pack("<I", len(raw)), raw + b"\0" * (-len(raw) % 4), struct.pack("<I", len(index)),
+                   index.tobytes(), np.ascontiguousarray(rows[index], dtype="<f4").tobytes()]
+    return b"".join(chunks)
+
+
+def unpack_delta(data: bytes) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """The inverse of :func:`pack_delta`: part → (indices, rows) (for tests and the benchmark)."""
+    (n,), at, out = struct.unpack_from("<I", data), 4, {}
+    for _ in range(n):
+        (length,) = struct.unpack_from("<I", data, at)
+        name = data[at + 4: at + 4 + length].decode()
+        at += 4 + length + (-length % 4)
+        (count,) = struct.unpack_from("<I", data, at)
+        index = np.frombuffer(data, "<u4", count, at + 4)
+        rows = np.frombuffer(data, "<f4", count * 6, at + 4 + 4 * count).reshape(count, 6)
+        out[name] = (index, rows)
+        at += 4 + 4 * count + 24 * count
+    return out
+
+
+HEAD_PARTS = tuple(name for name, _ in PARTS) + ("hair",)
