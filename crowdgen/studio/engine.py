@@ -19,6 +19,7 @@ import numpy as np
 from crowdgen.body import load_body_model
 from crowdgen.errors import CrowdgenError
 from crowdgen.impression import IMPRESSION_TYPES
+from crowdgen.jobs.cache import decode_result, encode_result
 from crowdgen.jobs.spec import CharacterResult, job_key, kept_face, synthesis_job
 from crowdgen.validation import load_validator
 
@@ -109,7 +110,8 @@ class Engine:
             run.add("started", budget=spec.max_iterations, seed=spec.seed)
             raw = self.job_fn(spec, observe=observe) if self.job_fn is synthesis_job else self.job_fn(spec)
             run.phase = "finishing"
-            result = CharacterResult.from_result(raw)
+            # as a build holds it: through the cache's encoding (outcome keys sorted, dtypes fixed)
+            result = decode_result(encode_result(CharacterResult.from_result(raw)))
             validator = _validator_change(raw, result)
             if p.cache is not None:  # the build finds it under its own key
                 p.cache.put(job_key(spec, self.job_fn), result)

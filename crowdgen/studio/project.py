@@ -55,6 +55,7 @@ class Snapshot:
     result: CharacterResult | None = None
     validator: dict | None = None  # type → the independent validator's change (SD) input → result
     label: str = ""
+    betas: dict = field(default_factory=dict)  # the result's attribute βs as the search left them (locks included)
 
 
 class Character:
@@ -134,8 +135,9 @@ class Project:
 
     def result_snapshot(self, inputs: edit.Inputs, result: CharacterResult, *, moved=None, validator=None,
                         label: str = "synthesized") -> Snapshot:
+        moved = dict(moved or {})
         return Snapshot(inputs, np.asarray(result.theta, dtype=np.float64), dict(result.expression),
-                        {k: v for k, v in (moved or {}).items() if k not in inputs.locked}, result, validator, label)
+                        {k: v for k, v in moved.items() if k not in inputs.locked}, result, validator, label, moved)
 
     def character(self, name: str) -> Character:
         if name not in self.characters:
@@ -378,7 +380,8 @@ class Project:
                 "synthesized": r is not None, "label": s.label, "edited": ch.edited,
                 "saveable": ch.group_count == 1,
                 "scores_before": r.scores_before if r else None, "scores_after": r.scores_after if r else None,
-                "validator": s.validator, "cost_trace": r.cost_trace if r else [], "iterations": r.iterations if r
-                else 0, "reached": r.reached if r else None,
+                "validator": s.validator, "result_betas": s.betas if r else None,
+                "cost_trace": r.cost_trace if r else [], "iterations": r.iterations if r else 0,
+                "reached": r.reached if r else None,
                 "history": {"pos": ch.pos, "labels": [h.label for h in ch.history]}}
 

@@ -298,7 +298,8 @@ def create_app(project, *, job_fn=None, port_ref: dict | None = None) -> Starlet
 
     c = "/api/characters/{name}"
     routes = [
-        Route("/", index), Route("/favicon.ico", favicon), Route("/api/health", health), Route("/api/project", project_info),
+        Route("/", index), Route("/favicon.ico", favicon), Route("/api/health", health),
+        Route("/api/project", project_info),
         Route(c, character), Route(c + "/face.glb", face_glb), Route(c + "/mesh", mesh),
         Route(c + "/attribute", attribute, methods=["POST"]), Route(c + "/lock", lock, methods=["POST"]),
         Route(c + "/settings", settings, methods=["POST"]), Route(c + "/synthesize", synthesize, methods=["POST"]),
