@@ -1,17 +1,18 @@
 #!/usr/bin/env bash
 # Set up crowdgen on a fresh Debian machine: system libraries, a project-local
 # virtual environment with pinned packages, Blender's Python module (its own venv,
-# .venv/blender), the glTF validator, and the face model cache. Idempotent: a
-# second run with nothing changed takes ~1 s.
+# .venv/blender), the glTF validator, the studio's three.js bundle, and the face model
+# cache. Idempotent: a second run with nothing changed takes ~1 s.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
 log() { printf '[setup] %s\n' "$*" >&2; }
 
 # --- system packages: OSMesa (CPU rendering), EGL (GPU rendering), node for the glTF validator,
-# Godot 3 and a virtual X server to check that an engine imports the .glb files (tests/test_dcc.py)
+# Godot 3 and a virtual X server to check that an engine imports the .glb files (tests/test_dcc.py),
+# Chromium for the studio's browser test (tests/test_studio_browser.py, driven by Playwright)
 missing=()
-for pkg in libosmesa6 libegl1 libegl-mesa0 godot3 xvfb xauth; do
+for pkg in libosmesa6 libegl1 libegl-mesa0 godot3 xvfb xauth chromium; do
   dpkg -s "$pkg" >/dev/null 2>&1 || missing+=("$pkg")
 done
 command -v node >/dev/null 2>&1 || missing+=(nodejs npm)
@@ -74,6 +75,19 @@ fi
 if [ -f tools/gltf-validator/package.json ] && [ ! -d tools/gltf-validator/node_modules/gltf-validator ]; then
   log "npm: installing the glTF validator"
   npm install --silent --no-audit --no-fund --prefix tools/gltf-validator >/dev/null
+fi
+
+# --- crowdgen studio's three.js bundle (tools/studio-web: pinned three + esbuild), built into the
+# package (gitignored) when missing or older than its inputs, so the page works offline
+bundle=crowdgen/studio/static/vendor/three-bundle.js
+web=tools/studio-web
+if [ ! -f "$bundle" ] || [ -n "$(find "$web/package.json" "$web/package-lock.json" "$web/vendor.js" -newer "$bundle")" ]; then
+  if [ ! -x "$web/node_modules/.bin/esbuild" ] || [ -n "$(find "$web/package-lock.json" -newer "$web/node_modules")" ]; then
+    log "npm: installing three.js and esbuild for the studio"
+    npm ci --silent --no-audit --no-fund --prefix "$web" >/dev/null
+  fi
+  log "building the studio's three.js bundle"
+  npm run --silent --prefix "$web" build >/dev/null
 fi
 
 # --- face model cache (built once, ~10 s; verified by checksum on every load)
