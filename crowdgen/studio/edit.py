@@ -114,14 +114,20 @@ def shown_vertices(model, theta: np.ndarray, macro, expression: dict[str, float]
     return vertices
 
 
-def head_arrays(model, vertices: np.ndarray, appearance, sources: dict | None = None) -> dict[str, np.ndarray]:
+def head_arrays(model, vertices: np.ndarray, appearance, sources: dict | None = None,
+                previous: dict | None = None) -> dict[str, np.ndarray]:
     """Per exported head part (skin, eyes, teeth, hair), ``(k, 6)`` float32 position (metres) and
     normal of each vertex, in the order of the face .glb (``crowdgen.mesh.face_parts``). ``sources``:
-    ``crowdgen.mesh.part_sources(model)``, passed in by callers that ask often (it takes ~20 ms)."""
+    ``crowdgen.mesh.part_sources(model)``, passed in by callers that ask often (it takes ~20 ms).
+    With ``previous`` arrays, the hair is taken from them instead of placed again (a slider drag
+    moves it on release: placing it is half the cost of an update)."""
     normals = vertex_normals(vertices, model.triangles, fallback=NO_NORMAL)
     out = {}
     for name, src in (sources or part_sources(model)).items():
         out[name] = np.hstack([vertices[src] * METRES_PER_UNIT, normals[src]]).astype(np.float32)
+    if previous is not None and "hair" in previous:
+        out["hair"] = previous["hair"]
+        return out
     sheets = hair_sheets(model, vertices, appearance) if appearance is not None else None
     if sheets is not None:
         out["hair"] = np.hstack([sheets[1] * METRES_PER_UNIT, sheets[2]]).astype(np.float32)

@@ -156,8 +156,11 @@ class Project:
         s = snapshot or ch.current
         return edit.shown_vertices(self.model, s.theta if theta is None else theta, s.inputs.face.macro, s.expression)
 
-    def head_arrays(self, ch: Character, snapshot: Snapshot | None = None, theta=None) -> dict[str, np.ndarray]:
-        return edit.head_arrays(self.model, self.vertices(ch, snapshot, theta), ch.appearance, self.sources)
+    def head_arrays(self, ch: Character, snapshot: Snapshot | None = None, theta=None, *,
+                    keep_hair: bool = False) -> dict[str, np.ndarray]:
+        """The head on screen as mesh rows (``keep_hair``: the hair as the page has it, during a drag)."""
+        return edit.head_arrays(self.model, self.vertices(ch, snapshot, theta), ch.appearance, self.sources,
+                                ch.sent if keep_hair else None)
 
     def face_glb(self, ch: Character) -> bytes:
         """The head on screen as the toolkit exports a face (``crowdgen.mesh.face_parts`` → .glb); the

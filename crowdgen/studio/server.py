@@ -32,8 +32,9 @@ from crowdgen.studio.engine import Busy, Engine
 
 STATIC = Path(__file__).parent / "static"
 MAX_BODY = 64 * 1024  # bytes of a request body (the largest, settings, is ~300 bytes)
-#: How often (s) the event stream reports while nothing else happens (so the page sees it alive).
-TICK_S = 0.25
+#: How often (s) the event stream looks for new events, and reports the phase when there are none.
+TICK_S = 0.1
+QUIET_S = 0.25  # a 'tick' event after this long without one
 
 
 class LimitsMiddleware:
@@ -172,10 +173,13 @@ def create_app(project, *, job_fn=None, port_ref: dict | None = None) -> Starlet
             name = data.get("name")
             if not isinstance(name, str):
                 raise CrowdgenError(f"must be an attribute name, got {name!r}", where="name")
-            snapshot, value = p.set_attribute(ch, name, data.get("value"), commit=bool(data.get("commit", True)))
+            commit = bool(data.get("commit", True))
+            snapshot, value = p.set_attribute(ch, name, data.get("value"), commit=commit)
             kind = p.model.attribute(name).kind
             base = data.get("base", -1)
-            return mesh_response(ch, base if isinstance(base, int) else -1, p.head_arrays(ch),
+            base = base if isinstance(base, int) else -1
+            arrays = p.head_arrays(ch, keep_hair=not commit and base == ch.version)
+            return mesh_response(ch, base, arrays,
                                  **{"X-Value": repr(value), "X-Reload": "texture" if kind == "texture" else ""})
 
     async def lock(request):
@@ -221,7 +225,7 @@ def create_app(project, *, job_fn=None, port_ref: dict | None = None) -> Starlet
         start = _int(request, "after", 0)
 
         async def stream():
-            sent = start
+            sent, last = start, time.perf_counter()
             while True:
                 new = run.events[sent:]
                 for event in new:
@@ -229,8 +233,11 @@ def create_app(project, *, job_fn=None, port_ref: dict | None = None) -> Starlet
                 sent += len(new)
                 if run.over and sent >= len(run.events):
                     return
-                if not new:
-                    yield (f"data: {json.dumps({'type': 'tick', 'phase': run.phase, 't': _elapsed(run)})}\n\n")
+                if new:
+                    last = time.perf_counter()
+                elif time.perf_counter() - last >= QUIET_S:  # the page sees the run alive while it prepares
+                    last = time.perf_counter()
+                    yield f"data: {json.dumps({'type': 'tick', 'phase': run.phase, 't': _elapsed(run)})}\n\n"
                 await asyncio.sleep(TICK_S)
 
         return StreamingResponse(stream(), media_type="text/event-stream",

@@ -6,12 +6,23 @@ const $ = (sel) => document.querySelector(sel);
 const state = { project: null, name: null, char: null, version: -1, meshes: {}, mode: "head", lod: 0,
                 running: false, source: null, trace: [], best: [] };
 // What the browser test and the benchmark read back (docs/studio.md).
-const studio = window.studio = { ready: false, latencies: [], events: [], firstView: null, loads: 0 };
+const studio = window.studio = { ready: false, latencies: [], parts: [], renderMs: [], events: [], firstView: null, loads: 0 };
 
 // ------------------------------------------------------------------ 3D view
 const canvas = $("#three");
-const renderer = new THREE.WebGLRenderer({ canvas, antialias: true, preserveDrawingBuffer: true });
-renderer.setPixelRatio(Math.min(window.devicePixelRatio, 2));
+// no MSAA: without a GPU the browser draws with SwiftShader on the CPU, where 4× samples cost most of a frame
+const renderer = new THREE.WebGLRenderer({ canvas, antialias: false, preserveDrawingBuffer: false });
+const fullRatio = Math.min(window.devicePixelRatio, 2);
+renderer.setPixelRatio(fullRatio);
+// Without a GPU (SwiftShader draws on the CPU, ~150-200 ms a frame at full size on a busy 2-core machine)
+// a drag renders at a third of the resolution, full again on release.
+const gl = renderer.getContext(), info = gl.getExtension("WEBGL_debug_renderer_info");
+const software = /swiftshader|llvmpipe|software/i.test(info ? gl.getParameter(info.UNMASKED_RENDERER_WEBGL) : "");
+studio.software = software;
+function dragResolution(on) {
+  const ratio = on && software ? fullRatio / 3 : fullRatio;
+  if (renderer.getPixelRatio() !== ratio) { renderer.setPixelRatio(ratio); requestRender(); }
+}
 renderer.outputColorSpace = THREE.SRGBColorSpace;
 const scene = new THREE.Scene();
 scene.background = new THREE.Color(0xd9dde3);
@@ -34,7 +45,9 @@ function requestRender(done) {
   requestAnimationFrame(() => {
     pending = false;
     resize();
+    const t = performance.now();
     renderer.render(scene, camera);
+    studio.renderMs.push(performance.now() - t);
     const calls = afterFrame.splice(0);
     // the frame is on screen by the next animation frame
     if (calls.length) requestAnimationFrame(() => calls.forEach((f) => f()));
@@ -145,7 +158,7 @@ async function loadHead() {
   $("#rig").hidden = true;
   requestRender(() => {
     studio.loads += 1;
-    if (studio.firstView === null) studio.firstView = performance.now() - t0;
+    if (studio.firstView === null) { studio.firstView = performance.now() - t0; studio.readyAt = performance.now(); }
     studio.ready = true;
   });
 }
@@ -159,10 +172,12 @@ studio.positionSum = (part = "skin") => {
   return s;
 };
 studio.character = () => state.name;
+studio.three = { renderer, requestRender, meshes: () => state.meshes };  // for the benchmark's frame timings
 
 // ------------------------------------------------------------------ attributes
 const sliders = {};
 let inFlight = false, queued = null;
+const inputs = [];  // times of slider input events whose mesh is not on screen yet
 
 function buildAttributes(list) {
   const root = $("#attributes");
@@ -209,7 +224,10 @@ $("#search").addEventListener("input", (e) => {
 
 function drag(name, value, commit) {
   sliders[name].val.textContent = value.toFixed(2);
-  queued = { name, value, commit: commit || (queued && queued.commit && queued.name === name), t0: performance.now() };
+  dragResolution(!commit);
+  const t0 = performance.now();
+  if (!commit) inputs.push(t0);
+  queued = { name, value, commit: commit || (queued && queued.commit && queued.name === name), t0 };
   if (!inFlight) sendDrag();
 }
 
@@ -221,9 +239,17 @@ async function sendDrag() {
     const r = await call(charPath("/attribute"), { name: q.name, value: q.value, commit: q.commit, base: state.version },
                          { binary: true });
     state.version = Number(r.headers.get("X-Mesh-Version"));
+    const tReply = performance.now();
     if (state.mode === "head") {
       applyDelta(await r.arrayBuffer());
-      requestRender(() => studio.latencies.push(performance.now() - q.t0));
+      // every input event up to this request's is now on screen: its drag → screen latency
+      const shown = inputs.filter((t) => t <= q.t0);
+      inputs.splice(0, shown.length);
+      requestRender(() => {
+        const now = performance.now();
+        shown.forEach((t) => studio.latencies.push(now - t));
+        studio.parts.push({ request: tReply - q.t0, screen: now - tReply, superseded: shown.length - 1 });
+      });
     }
     if (q.commit) {
       state.char = await call(charPath());
