@@ -79,6 +79,7 @@ def main(recipe: Path, drags: int) -> dict:
                 out["first_view_ms"]["switch_character"] = round((time.perf_counter() - t) * 1000, 1)
                 page.click(f'#characters li[data-name="{names[0]}"]')
                 page.wait_for_function("studio.loads >= 3", timeout=30_000)
+            page.wait_for_function("studio.warmed === true", timeout=120_000)  # the input's scores read
             for attribute in ("nose-base-down", "mouth-angles-up", "chin-jaw-drop-incr")[:drags]:
                 drag(page, attribute)
             out["drag_to_screen_ms"] = percentiles(page.evaluate("studio.latencies"))

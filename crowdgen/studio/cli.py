@@ -35,6 +35,7 @@ def cmd_studio(args) -> int:
     sock = _bind(args.port)
     print("crowdgen studio: opening the project (models load in a few seconds)…", file=sys.stderr)
     project = Project(args.recipe, cache_dir=args.cache, use_cache=not args.no_cache)
+    project.face_glb(next(iter(project.characters.values())))  # the first view is ready when the page asks
     port = sock.getsockname()[1]
     app = create_app(project, port_ref={"port": port})
     url = f"http://{HOST}:{port}/"

@@ -70,6 +70,8 @@ class Character:
         self.version = 0
         self.dragging: str | None = None  # the attribute whose drag is folded into the current entry
         self.built: tuple | None = None  # (snapshot, BuiltCharacter) of the last body made
+        self.glb: tuple | None = None  # (snapshot, face .glb bytes, its head arrays) of the last head sent
+        self.scored: tuple | None = None  # (snapshot, the 8 scores of its start face) once read
 
     @property
     def current(self) -> Snapshot:
@@ -166,10 +168,12 @@ class Project:
         """The head on screen as the toolkit exports a face (``crowdgen.mesh.face_parts`` → .glb); the
         page's mesh updates are deltas against it from here on."""
         s = ch.current
-        vertices = self.vertices(ch)
-        parts = face_parts(self.model, vertices, self.model.decode_texture(s.theta), appearance=ch.appearance)
-        ch.sent, ch.version = edit.head_arrays(self.model, vertices, ch.appearance, self.sources), ch.version + 1
-        return glb_bytes(parts)
+        if ch.glb is None or ch.glb[0] is not s:  # the same state asked again (another tab, a reload): kept
+            vertices = self.vertices(ch)
+            parts = face_parts(self.model, vertices, self.model.decode_texture(s.theta), appearance=ch.appearance)
+            ch.glb = (s, glb_bytes(parts), edit.head_arrays(self.model, vertices, ch.appearance, self.sources))
+        ch.sent, ch.version = ch.glb[2], ch.version + 1
+        return ch.glb[1]
 
     # ----------------------------------------------------------------- editing
     def set_attribute(self, ch: Character, name: str, value, *, commit: bool) -> tuple[Snapshot, float]:
@@ -376,7 +380,7 @@ class Project:
         values = {n: round(edit.effective(i, s.moved, n), 4) for n in
                   set(i.face.attributes) | set(i.locked) | set(s.moved)}
         r = s.result
-        return {"name": ch.job.name, "group": ch.job.group, "role": ch.job.role, "seed": ch.job.seed,
+        return {"name": ch.job.name, "prim_name": ch.job.prim_name, "group": ch.job.group, "role": ch.job.role, "seed": ch.job.seed,
                 "position": list(ch.job.position), "yaw": ch.job.yaw, "max_iterations": ch.job.max_iterations,
                 "impressions": i.impressions, "strength": i.strength, "lambda": i.lam, "expression": i.expression,
                 "values": {k: v for k, v in values.items() if v != 0.0}, "locked": i.locked,

@@ -285,12 +285,17 @@ def create_app(project, *, job_fn=None, port_ref: dict | None = None) -> Starlet
         busy = [n for n, r in engine.runs.items() if not r.over]
         if busy:
             raise Busy(f"a synthesis of {busy[0]} is running: wait for it before saving", where="save")
-        return JSONResponse(await asyncio.to_thread(p.save))
+        try:
+            return JSONResponse(await asyncio.to_thread(p.save))
+        except OSError as exc:  # a full disk, a read-only folder: the machine's state, said in one line
+            raise CrowdgenError(f"cannot save: {exc.strerror or exc}", where=exc.filename or "save") from None
 
     async def warm(request):
-        name = request.path_params["name"]
-        scores = await asyncio.wrap_future(engine.warm(name))
-        return JSONResponse({"scores": scores})
+        ch = p.character(request.path_params["name"])
+        snapshot = ch.current
+        if ch.scored is None or ch.scored[0] is not snapshot:  # scored once per state
+            ch.scored = (snapshot, await asyncio.wrap_future(engine.warm(ch.job.name)))
+        return JSONResponse({"scores": ch.scored[1]})
 
     async def on_crowdgen_error(request, exc: CrowdgenError):
         status = 409 if isinstance(exc, Busy) else 404 if exc.message.startswith("no character") else 400

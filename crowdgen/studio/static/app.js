@@ -370,8 +370,11 @@ async function select(name) {
   state.char = await call(charPath());
   refresh();
   if (state.mode === "head") await loadHead(); else await loadMode();
-  call(charPath("/warm"), {}).then((r) => { if (state.char && !state.char.synthesized && state.name === name) scoresTable(r.scores, null, null); })
-    .catch(() => {});
+  // the input face's scores; loads what the first synthesis needs meanwhile
+  call(charPath("/warm"), {}).then((r) => {
+    studio.warmed = true;
+    if (state.char && !state.char.synthesized && state.name === name) scoresTable(r.scores, null, null);
+  }).catch(() => {});
 }
 
 // ------------------------------------------------------------------ synthesis
@@ -472,7 +475,7 @@ async function loadMode() {
   const r = await call(charPath(`/character.glb?lod=${state.lod}`), undefined, { binary: true });
   const gltf = await parse(await r.arrayBuffer());
   show(gltf.scene, 2.6);
-  $("#view-note").textContent = `character ${state.name}, ${state.lod ? "LOD " + state.lod : "full detail"}: glb/${state.name}${state.lod ? "_lod" + state.lod : ""}.glb as the build writes it`;
+  $("#view-note").textContent = `character ${state.name}, ${state.lod ? "LOD " + state.lod : "full detail"}: glb/${state.char.prim_name}${state.lod ? "_lod" + state.lod : ""}.glb as the build writes it`;
   rig(gltf.scene);
 }
 
@@ -497,8 +500,7 @@ function rig(root) {
 
 function loadScene() {
   const g = new THREE.Group();
-  const floor = new THREE.Mesh(new THREE.PlaneGeometry(20, 20), new THREE.MeshStandardMaterial({ color: 0xb8b4ac }));
-  floor.rotation.x = -Math.PI / 2; g.add(floor);
+  $("#rig").hidden = true;
   for (const b of state.project.boxes) {
     const m = new THREE.Mesh(new THREE.BoxGeometry(...b.size), new THREE.MeshStandardMaterial({ color: new THREE.Color(...b.colour) }));
     m.position.set(...b.center); m.rotation.y = (b.yaw || 0) * Math.PI / 180; g.add(m);
@@ -511,8 +513,12 @@ function loadScene() {
     m.position.set(c.position[0], 0.82, c.position[2]); m.userData.name = c.name;
     g.add(m); pickable.push(m);
   }
-  show(g, 1.2);
-  camera.position.set(0, 8, 9); controls.target.set(0, 0.5, 0); controls.update();
+  show(g, 1.2);  // framed on the furniture and the characters, seen from above the camera's side
+  const box = new THREE.Box3().setFromObject(g), centre = box.getCenter(new THREE.Vector3());
+  const r = box.getSize(new THREE.Vector3()).length();
+  camera.position.set(centre.x, centre.y + r * 0.6, centre.z + r * 0.75); controls.target.copy(centre); controls.update();
+  const floor = new THREE.Mesh(new THREE.PlaneGeometry(r * 3, r * 3), new THREE.MeshStandardMaterial({ color: 0xb8b4ac }));
+  floor.rotation.x = -Math.PI / 2; floor.position.set(centre.x, 0, centre.z); g.add(floor);
   $("#view-note").textContent = "scene: click a character to pick it";
   canvas.onclick = guard(async (ev) => {
     if (state.mode !== "scene") return;
