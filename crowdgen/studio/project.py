@@ -380,7 +380,8 @@ class Project:
         values = {n: round(edit.effective(i, s.moved, n), 4) for n in
                   set(i.face.attributes) | set(i.locked) | set(s.moved)}
         r = s.result
-        return {"name": ch.job.name, "prim_name": ch.job.prim_name, "group": ch.job.group, "role": ch.job.role, "seed": ch.job.seed,
+        return {"name": ch.job.name, "prim_name": ch.job.prim_name, "group": ch.job.group, "role": ch.job.role,
+                "seed": ch.job.seed,
                 "position": list(ch.job.position), "yaw": ch.job.yaw, "max_iterations": ch.job.max_iterations,
                 "impressions": i.impressions, "strength": i.strength, "lambda": i.lam, "expression": i.expression,
                 "values": {k: v for k, v in values.items() if v != 0.0}, "locked": i.locked,
