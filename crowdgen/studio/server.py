@@ -9,6 +9,7 @@ since the mesh the page holds (``X-Mesh-Version``), or all of them when it holds
 from __future__ import annotations
 
 import asyncio
+import html
 import json
 import math
 import sys
@@ -19,7 +20,7 @@ from pathlib import Path
 
 from starlette.applications import Starlette
 from starlette.requests import Request
-from starlette.responses import FileResponse, JSONResponse, Response, StreamingResponse
+from starlette.responses import HTMLResponse, JSONResponse, Response, StreamingResponse
 from starlette.routing import Mount, Route
 from starlette.staticfiles import StaticFiles
 
@@ -113,7 +114,9 @@ def create_app(project, *, job_fn=None, port_ref: dict | None = None) -> Starlet
                         headers={"X-Mesh-Version": str(ch.version), "Cache-Control": "no-store", **headers})
 
     async def index(request):
-        return FileResponse(STATIC / "index.html", headers={"Cache-Control": "no-store"})
+        first = html.escape(next(iter(p.characters)), quote=True)  # names are [A-Za-z0-9_-]: escaped anyway
+        page = (STATIC / "index.html").read_text(encoding="utf-8").replace("{{first}}", first)
+        return HTMLResponse(page, headers={"Cache-Control": "no-store"})
 
     async def favicon(request):
         return Response(status_code=204)

@@ -105,6 +105,11 @@ async function call(path, body, { binary = false } = {}) {
   }
   return binary ? r : r.json();
 }
+async function checked(pending) {
+  const r = await pending;
+  if (!r.ok) { let text = `${r.status}`; try { text = (await r.json()).error || text; } catch (e) { /* not JSON */ } throw new Error(text); }
+  return r;
+}
 const charPath = (suffix = "") => `/api/characters/${encodeURIComponent(state.name)}${suffix}`;
 const guard = (f) => async (...a) => { try { return await f(...a); } catch (e) { message(e.message); } };
 
@@ -144,7 +149,9 @@ async function fetchMesh(query) {
 
 async function loadHead() {
   const t0 = performance.now();
-  const r = await call(charPath("/face.glb"), undefined, { binary: true });
+  const booted = window.boot && window.boot.glb;  // the first face, asked for by the page's inline script
+  window.boot.glb = null;
+  const r = booted ? await checked(booted) : await call(charPath("/face.glb"), undefined, { binary: true });
   state.version = Number(r.headers.get("X-Mesh-Version"));
   const gltf = await parse(await r.arrayBuffer());
   state.meshes = {};
@@ -367,9 +374,10 @@ function drawCost(trace, best) {
 
 async function select(name) {
   state.name = name;
+  const head = state.mode === "head" ? loadHead() : null;  // the .glb and the state load side by side
   state.char = await call(charPath());
   refresh();
-  if (state.mode === "head") await loadHead(); else await loadMode();
+  if (head) await head; else await loadMode();
   // the input face's scores; loads what the first synthesis needs meanwhile
   call(charPath("/warm"), {}).then((r) => {
     studio.warmed = true;
@@ -440,7 +448,7 @@ compare.addEventListener("pointerleave", after);
 
 $("#save").addEventListener("click", guard(async () => {
   const r = await call("/api/save", {});
-  state.project = await call("/api/project");
+  state.project = await (await checked(window.boot.project)).json();
   state.char = await call(charPath());
   refresh();
   message(r.saved.length ? `saved ${r.saved.join(", ")} into ${r.recipe} (previous version: ${r.backup})` : "nothing edited to save", true);
@@ -533,11 +541,13 @@ function loadScene() {
 
 // ------------------------------------------------------------------ start
 guard(async () => {
-  state.project = await call("/api/project");
+  state.project = await (await checked(window.boot.project)).json();
   $("#recipe-name").textContent = `${state.project.recipe} — scene ${state.project.scene}` + (state.project.file ? ` (${state.project.file})` : " (no recipe file: save is off)");
   $("#save").disabled = !state.project.can_save;
   buildCharacters();
   buildImpressions(state.project.impression_types);
+  const first = select(state.project.characters[0].name);  // requests out while the sliders are built
   buildAttributes(state.project.attributes);
-  await select(state.project.characters[0].name);
+  await first;
+  refresh();
 })();
