@@ -524,9 +524,9 @@ function loadScene() {
   show(g, 1.2);  // framed on the furniture and the characters, seen from above the camera's side
   const box = new THREE.Box3().setFromObject(g), centre = box.getCenter(new THREE.Vector3());
   const r = box.getSize(new THREE.Vector3()).length();
-  camera.position.set(centre.x, centre.y + r * 0.6, centre.z + r * 0.75); controls.target.copy(centre); controls.update();
+  camera.position.set(centre.x, centre.y + r * 0.9, centre.z + r * 0.55); controls.target.copy(centre); controls.update();
   const floor = new THREE.Mesh(new THREE.PlaneGeometry(r * 3, r * 3), new THREE.MeshStandardMaterial({ color: 0xb8b4ac }));
-  floor.rotation.x = -Math.PI / 2; floor.position.set(centre.x, 0, centre.z); g.add(floor);
+  floor.rotation.x = -Math.PI / 2; floor.position.set(centre.x, -0.002, centre.z); g.add(floor);  // under the scene's own
   $("#view-note").textContent = "scene: click a character to pick it";
   canvas.onclick = guard(async (ev) => {
     if (state.mode !== "scene") return;
