@@ -8,10 +8,11 @@ for the page's event stream, and is stopped by raising out of the optimizer's ``
 from __future__ import annotations
 
 import functools
+import multiprocessing
 import threading
 import time
 import traceback
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -21,7 +22,7 @@ from crowdgen.errors import CrowdgenError
 from crowdgen.impression import IMPRESSION_TYPES
 from crowdgen.jobs.cache import decode_result, encode_result
 from crowdgen.jobs.spec import CharacterResult, job_key, kept_face, synthesis_job
-from crowdgen.validation import load_validator
+from crowdgen.studio import reader
 
 #: How often (s) a run hands the page the current best face (each one a mesh delta).
 FACE_EVERY_S = 0.25
@@ -149,15 +150,16 @@ def _body_model():
 
 
 @functools.lru_cache(maxsize=1)
-def _validator():
-    return load_validator()
+def _validator_process() -> ProcessPoolExecutor:
+    """The validator's process (``crowdgen.studio.reader``), started on first use."""
+    return ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"))
 
 
 def _warm(spec) -> dict:
     """Score the first character's input face (loads the models, the renderer and the scoring network
-    the synthesis uses) and the validator: the input's 8 scores."""
+    the synthesis uses) and start the validator's process: the input's 8 scores."""
     scores = kept_face(spec).scores_after
-    _validator()
+    _validator_process().submit(reader.load)  # loads it there meanwhile
     return scores
 
 
@@ -166,5 +168,6 @@ def _validator_change(raw, result: CharacterResult) -> dict | None:
     renders = getattr(raw, "renders", None)
     if not isinstance(renders, dict) or renders.get("input_front") is None or result.front is None:
         return None
-    change = _validator().change([renders["input_front"]], [result.front])[0]
-    return {t: round(float(c), 3) for t, c in zip(IMPRESSION_TYPES, change)}
+    pending = _validator_process().submit(reader.validator_change, renders["input_front"], result.front)
+    change = pending.result(timeout=300)
+    return {t: round(c, 3) for t, c in zip(IMPRESSION_TYPES, change)}
