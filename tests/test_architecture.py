@@ -7,7 +7,8 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1] / "crowdgen"
 #: docs/architecture.md, top to bottom: a package may import only packages before it here.
 LAYERS = ("errors", "checked_npz", "datacheck", "fileio", "blas", "data", "face", "render", "mesh", "impression",
-          "similarity", "validation", "reconstruct", "synthesis", "body", "export", "report", "recipe", "jobs", "studio", "cli")
+          "similarity", "validation", "reconstruct", "synthesis", "body", "export", "report", "recipe", "jobs", "studio",
+          "cli")
 COMMON = {"errors", "checked_npz", "datacheck", "fileio", "blas", "data"}
 
 
