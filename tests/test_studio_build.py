@@ -37,8 +37,7 @@ def test_build_reproduces_the_studio_edit_byte_for_byte(tmp_path):
     assert run.finished.wait(120) and run.phase == "done", run.events[-1]
     assert [e for e in run.events if e["type"] == "progress"]
     assert ch.current.betas["mouth-angles-up"] == 0.3  # the lock held through the search
-    body = engine.body_model()
-    shown_glb, shown_json = p.character_glb(ch, body), p.character_json(ch, body)
+    shown_glb, shown_json = p.character_glb(ch), p.character_json(ch)
     saved = p.save()
     assert saved["saved"] == ["hero-0"]
 

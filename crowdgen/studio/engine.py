@@ -17,7 +17,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from crowdgen.body import load_body_model
 from crowdgen.errors import CrowdgenError
 from crowdgen.impression import IMPRESSION_TYPES
 from crowdgen.jobs.cache import decode_result, encode_result
@@ -62,9 +61,6 @@ class Engine:
 
     def submit(self, fn, *args) -> Future:
         return self.pool.submit(fn, *args)
-
-    def body_model(self):
-        return _body_model()
 
     def warm(self, name: str) -> Future:
         """Load what the first synthesis needs while the user looks; the future gives the input's scores."""
@@ -142,11 +138,6 @@ class Engine:
 
 class Busy(CrowdgenError):
     """A second synthesis of a character that is being synthesized (HTTP 409)."""
-
-
-@functools.lru_cache(maxsize=1)
-def _body_model():
-    return load_body_model()
 
 
 @functools.lru_cache(maxsize=1)

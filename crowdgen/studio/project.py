@@ -18,12 +18,13 @@ from pathlib import Path
 import numpy as np
 
 from crowdgen.errors import CrowdgenError
-from crowdgen.export.gltf import character_glb_bytes, glb_bytes
+from crowdgen.export.gltf import glb_bytes
 from crowdgen.face import load_face_model
 from crowdgen.face.model import appearance_for
 from crowdgen.fileio import write_atomic
 from crowdgen.impression import IMPRESSION_TYPES
-from crowdgen.jobs.build import built_character, glb_variants, job_spec
+from crowdgen.jobs.assemble import AssemblySettings, AssemblyTask, assemble
+from crowdgen.jobs.build import job_spec
 from crowdgen.jobs.cache import ResultCache
 from crowdgen.jobs.spec import CharacterResult, JobSpec, job_key, synthesis_job
 from crowdgen.mesh import face_parts, part_sources
@@ -69,7 +70,7 @@ class Character:
         self.sent: dict | None = None  # head arrays the page holds (mesh deltas are against these)
         self.version = 0
         self.dragging: str | None = None  # the attribute whose drag is folded into the current entry
-        self.built: tuple | None = None  # (snapshot, BuiltCharacter) of the last body made
+        self.built: tuple | None = None  # (snapshot, the build's files of it) of the last one assembled
         self.glb: tuple | None = None  # (snapshot, face .glb bytes, its head arrays) of the last head sent
         self.scored: tuple | None = None  # (snapshot, the 8 scores of its start face) once read
 
@@ -251,28 +252,33 @@ class Project:
                             hint="the page lists them; so does `crowdgen attributes list`")
 
     # ----------------------------------------------------------------- outputs
-    def built(self, ch: Character, body_model):
-        """The current state as the build assembles it (body, LODs, rig), or an error when the face on
-        screen is not a synthesis result of the current inputs (what a build would make is unknown then)."""
+    def files(self, ch: Character) -> dict[str, bytes]:
+        """What ``crowdgen build`` writes for the current state, by build-relative path
+        (``crowdgen.jobs.assemble.assemble``: ``characters/<name>.json``, ``glb/<name>.glb`` and its LOD
+        files); an error when the face on screen is not a synthesis result of the current inputs (what a
+        build would make of them is unknown until then). Runs on the studio's worker thread."""
         s = ch.current
         if s.result is None:
             raise CrowdgenError("this face is edited since the last synthesis: press Synthesize to make what "
                                 "`crowdgen build` makes of it", where=ch.job.name)
         if ch.built is None or ch.built[0] is not s:
-            job = ch.job_for(s.inputs)
-            ch.built = (s, built_character(job, self.spec(ch), s.result, self.model, body_model, self.template))
+            task = AssemblyTask(ch.job.name, ch.job_for(s.inputs), self.spec(ch), s.result, self.template, False,
+                                AssemblySettings(thumbnail=False))
+            ch.built = (s, assemble(task).files)
         return ch.built[1]
 
-    def character_glb(self, ch: Character, body_model, lod: int = 0) -> bytes:
+    def character_glb(self, ch: Character, lod: int = 0) -> bytes:
         """``glb/<name>.glb`` (``lod`` 1, 2: ``_lod1``, ``_lod2``) exactly as ``crowdgen build`` writes it."""
-        variants = glb_variants(self.built(ch, body_model).stage_character())
-        if not 0 <= lod < len(variants):
-            raise CrowdgenError(f"level of detail must be 0 … {len(variants) - 1}, got {lod}", where="lod")
-        return character_glb_bytes(variants[lod][1])
+        files = self.files(ch)
+        path = f"glb/{ch.job.prim_name}{f'_lod{lod}' if lod else ''}.glb"
+        if path not in files:
+            levels = sum(1 for f in files if f.startswith("glb/"))
+            raise CrowdgenError(f"level of detail must be 0 … {levels - 1}, got {lod}", where="lod")
+        return files[path]
 
-    def character_json(self, ch: Character, body_model) -> bytes:
+    def character_json(self, ch: Character) -> bytes:
         """``characters/<name>.json`` exactly as ``crowdgen build`` writes it."""
-        return (json.dumps(self.built(ch, body_model).record(), indent=1) + "\n").encode()
+        return self.files(ch)[f"characters/{ch.job.prim_name}.json"]
 
     # -------------------------------------------------------------------- save
     def save(self) -> dict:

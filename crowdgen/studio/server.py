@@ -262,7 +262,7 @@ def create_app(project, *, job_fn=None, port_ref: dict | None = None) -> Starlet
     async def character_glb(request):
         name, lod = request.path_params["name"], _int(request, "lod", 0)
         ch = p.character(name)
-        data = await _on_engine(engine, lambda: p.character_glb(ch, engine.body_model(), lod))
+        data = await _on_engine(engine, lambda: p.character_glb(ch, lod))
         return Response(data, media_type="model/gltf-binary", headers={"Cache-Control": "no-store"})
 
     async def export(request):
@@ -270,10 +270,10 @@ def create_app(project, *, job_fn=None, port_ref: dict | None = None) -> Starlet
         ch = p.character(name)
         stem = ch.job.prim_name
         if kind == "glb":
-            data = await _on_engine(engine, lambda: p.character_glb(ch, engine.body_model(), 0))
+            data = await _on_engine(engine, lambda: p.character_glb(ch, 0))
             filename, media = f"{stem}.glb", "model/gltf-binary"
         elif kind == "json":
-            data = await _on_engine(engine, lambda: p.character_json(ch, engine.body_model()))
+            data = await _on_engine(engine, lambda: p.character_json(ch))
             filename, media = f"{stem}.json", "application/json"
         elif kind == "usd":
             data = await _on_engine(engine, lambda: _face_usdz(p, ch))
