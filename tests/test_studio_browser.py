@@ -2,8 +2,9 @@
 not used). The studio runs as the CLI runs it, on a free localhost port; the test opens the page, waits
 for the 3D view, moves a slider and reads the mesh back from the three.js scene, locks the attribute,
 runs a short synthesis and follows its progress to a result that kept the locked value, downloads the
-.glb and runs the Khronos validator on it, and keeps a screenshot (``$CROWDGEN_TEST_ARTIFACTS``, default
-``out/test-artifacts/``). On CI a missing Chromium, Playwright or three.js bundle fails; elsewhere it skips."""
+.glb and runs the Khronos validator on it, saves into the recipe, and keeps a screenshot
+(``$CROWDGEN_TEST_ARTIFACTS``, default ``out/test-artifacts/``). On CI a missing Chromium, Playwright or
+three.js bundle fails; elsewhere it skips."""
 import json
 import os
 import re
@@ -11,6 +12,7 @@ import shutil
 import subprocess
 import sys
 import time
+import tomllib
 import urllib.request
 from pathlib import Path
 
@@ -83,7 +85,7 @@ def browser_studio(tmp_path):
     recipe = tmp_path / "browser.toml"
     recipe.write_text(RECIPE)
     proc, base = start_studio(recipe, "--no-cache")
-    yield base
+    yield base, recipe
     stop_studio(proc)
 
 
@@ -92,7 +94,7 @@ def test_studio_in_chromium(browser_studio, tmp_path):
 
     from crowdgen.export import validate_glb
 
-    base = browser_studio
+    base, recipe = browser_studio
     with sync_playwright() as pw:
         browser = launch(pw)
         page = browser.new_page(viewport={"width": 1400, "height": 860}, accept_downloads=True)
@@ -134,6 +136,11 @@ def test_studio_in_chromium(browser_studio, tmp_path):
         download.value.save_as(glb)
         report = validate_glb(glb)
         assert report["numErrors"] == 0, report["messages"][:5]
+
+        page.click("#save")  # into the recipe: its face file and lock list
+        page.wait_for_function("document.querySelector('#message').textContent.startsWith('saved')", timeout=30_000)
+        group = tomllib.loads(recipe.read_text())["group"][0]
+        assert group["locked"] == {"nose-base-down": 0.7} and group["face"] == "faces/browser-hero-0.json"
 
         ARTIFACTS.mkdir(parents=True, exist_ok=True)
         page.screenshot(path=str(ARTIFACTS / "studio.png"))

@@ -448,7 +448,7 @@ compare.addEventListener("pointerleave", after);
 
 $("#save").addEventListener("click", guard(async () => {
   const r = await call("/api/save", {});
-  state.project = await (await checked(window.boot.project)).json();
+  state.project = await call("/api/project");
   state.char = await call(charPath());
   refresh();
   message(r.saved.length ? `saved ${r.saved.join(", ")} into ${r.recipe} (previous version: ${r.backup})` : "nothing edited to save", true);
