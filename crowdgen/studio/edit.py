@@ -18,7 +18,7 @@ from crowdgen.errors import CrowdgenError
 from crowdgen.face import BETA_RANGE, REGIONS, Face
 from crowdgen.face.expressions import RESTING_CHANNELS, resting_deltas
 from crowdgen.face.topology import vertex_normals
-from crowdgen.mesh import METRES_PER_UNIT, PARTS, hair_sheets, part_sources
+from crowdgen.mesh import METRES_PER_UNIT, hair_sheets, part_sources
 from crowdgen.mesh.part import NO_NORMAL
 
 #: Rows whose position or normal moved less than this (metres, unit normal) are not sent.
@@ -167,5 +167,3 @@ def unpack_delta(data: bytes) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         at += 4 + 4 * count + 24 * count
     return out
 
-
-HEAD_PARTS = tuple(name for name, _ in PARTS) + ("hair",)
