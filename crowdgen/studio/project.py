@@ -106,9 +106,9 @@ class Project:
         self.model = load_face_model()
         self.sources = part_sources(self.model)
         if recipe is not None and Path(recipe).is_dir():
-            raise CrowdgenError("a build folder cannot be edited on its own: open the recipe it was built from "
-                                "(crowdgen studio RECIPE.toml); the studio shows its built characters from the cache",
-                                where=recipe)
+            raise CrowdgenError("the studio opens a recipe file, not a folder (for a finished build, open the "
+                                "recipe it was built from: its built characters come from the character cache)",
+                                where=recipe, hint="crowdgen studio RECIPE.toml")
         loaded = load_recipe(recipe if recipe is not None else DEFAULT_PHRASE)
         self.path = Path(loaded.source).resolve() if loaded.source else None
         self.root = self.path.parent if self.path else Path.cwd().resolve()
