@@ -23,6 +23,7 @@ from crowdgen.face import load_face_model
 from crowdgen.face.model import appearance_for
 from crowdgen.fileio import write_atomic
 from crowdgen.impression import IMPRESSION_TYPES
+from crowdgen.impression.labels import opposites_in
 from crowdgen.jobs.assemble import AssemblySettings, AssemblyTask, assemble
 from crowdgen.jobs.build import job_spec
 from crowdgen.jobs.cache import ResultCache
@@ -224,10 +225,10 @@ class Project:
         if unknown:
             raise CrowdgenError(f"unknown impression type {unknown[0]!r}", where="impressions",
                                 hint=f"types: {', '.join(IMPRESSION_TYPES)}")
-        for a, b in (("smart", "silly"), ("friendly", "hostile"), ("humorous", "boring"),
-                     ("confident", "unconfident")):
-            if a in clean and b in clean:
-                raise CrowdgenError(f"contradictory impressions {a!r} and {b!r} (opposites)", where="impressions")
+        pair = opposites_in(clean)
+        if pair:
+            raise CrowdgenError(f"contradictory impressions {pair[0]!r} and {pair[1]!r} (opposites)",
+                                where="impressions")
         strength = data.get("strength", i.strength)
         try:
             parse_strength(strength)
