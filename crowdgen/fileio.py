@@ -29,6 +29,16 @@ def write_atomic(path: str | os.PathLike, data: bytes) -> Path:
     return path
 
 
+def write_files(folder: str | os.PathLike, files: dict[str, bytes]) -> None:
+    """Write ``files`` (relative path → bytes) under ``folder``, making their folders (a private
+    staging folder: no atomic rename needed)."""
+    folder = Path(folder)
+    for rel, data in sorted(files.items()):
+        target = folder / rel
+        target.parent.mkdir(parents=True, exist_ok=True)
+        target.write_bytes(data)
+
+
 #: The last encoded images (pixel digest → PNG bytes): a character's textures go into its USD layer,
 #: its .glb, each level of detail's .glb and scene.glb, and encoding is most of what writing costs.
 _PNG_CACHE: OrderedDict[bytes, bytes] = OrderedDict()

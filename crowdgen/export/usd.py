@@ -36,7 +36,7 @@ from crowdgen.export.usd_stage import (MODES, TEXTURE_DIR, author_character_mesh
                                        define_material, define_mesh, export_layer, gf_matrix, metric_stage,
                                        move_into_place, new_stage, package_usdz, save_stage, set_custom_data,
                                        texture_files)
-from crowdgen.fileio import png_bytes, prim_name
+from crowdgen.fileio import png_bytes, prim_name, write_files
 from crowdgen.mesh.part import MeshPart, srgb_to_linear
 
 #: Keys of the ``crowdgen`` customData dictionary on a character prim (stable).
@@ -325,13 +325,11 @@ class CrowdStageWriter:
         """Write a component layer's files (a shared look's texture once); keep its placement."""
         if layer.name in self.placed:
             raise CrowdgenError("character names in a stage must be unique")
-        for rel, data in sorted(layer.files.items()):
-            if rel in self.files and rel.startswith(f"{TEXTURE_DIR}/shared_"):
-                continue  # a shared look's texture: the same bytes (its name is its content)
-            target = self.staging / rel
-            target.parent.mkdir(parents=True, exist_ok=True)
-            target.write_bytes(data)
-            self.files.add(rel)
+        shared = {look.texture[2:] for look in layer.looks if look.texture is not None}
+        fresh = {rel: data for rel, data in layer.files.items()  # a shared look's texture once (named by content)
+                 if not (rel in shared and rel in self.files)}
+        write_files(self.staging, fresh)
+        self.files.update(fresh)
         for look in layer.looks:
             self.looks.setdefault(look.stem, look)
         self.placed[layer.name] = dataclasses.replace(layer, files={})

@@ -57,7 +57,7 @@ from crowdgen.export.usd_assets import blend_shape_scales
 from crowdgen.export.usd_stage import MODES, check_format
 from crowdgen.face import load_face_model
 from crowdgen.face.sampling import seed_from
-from crowdgen.fileio import prim_name
+from crowdgen.fileio import prim_name, write_files
 from crowdgen.jobs.assemble import AssemblySettings, AssemblyTask, assemble, body_asset
 from crowdgen.jobs.cache import ResultCache, decode_result, encode_result
 from crowdgen.jobs.runner import RunReport, _worker_died_errors, check_n_jobs, map_tasks, run_jobs, worker_key
@@ -470,8 +470,6 @@ def _export(staging: Path, built, specs: dict, results: dict, reports, model, te
     comes back; then the stage (payloads of the layers, recipe order) and ``scene.glb`` (the
     characters' .glb files merged, recipe order). Returns ``(entries, seconds spent on bodies,
     stage path, what scene.glb holds, assembly figures: seconds per character, workers' peak MB)``."""
-    (staging / "characters").mkdir(exist_ok=True)
-    (staging / "glb").mkdir(exist_ok=True)
     scales = None
     if o.usd_mode == "blendshapes" and built:
         scales = blend_shape_scales(model, [results[j.name].theta for j in built])
@@ -494,8 +492,7 @@ def _export(staging: Path, built, specs: dict, results: dict, reports, model, te
                     raise CrowdgenError(f"character {name} could not be assembled: {done.message}",
                                         where=name, hint="its result is cached: rerunning redoes only the export")
                 writer.add_layer(done.layer)
-                for rel, data in done.files.items():
-                    (staging / rel).write_bytes(data)
+                write_files(staging, done.files)
                 entries[name], chairs[name], matrices[name] = done.entry, done.chairs, done.matrix
                 worker_peaks[worker_key(done.worker)] = done.worker.get("peak_rss_mb", 0.0)
                 body_seconds += done.body_seconds
