@@ -17,6 +17,7 @@ import urllib.request
 from pathlib import Path
 
 import pytest
+from studio_recipes import one_character_recipe
 
 ROOT = Path(__file__).resolve().parents[1]
 BUNDLE = ROOT / "crowdgen" / "studio" / "static" / "vendor" / "three-bundle.js"
@@ -24,15 +25,7 @@ CHROMIUM = os.environ.get("CROWDGEN_CHROMIUM") or shutil.which("chromium")
 #: Headless Chromium draws WebGL with SwiftShader (no GPU here); running as root needs --no-sandbox.
 CHROMIUM_ARGS = ["--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--no-sandbox"]
 ARTIFACTS = Path(os.environ.get("CROWDGEN_TEST_ARTIFACTS") or ROOT / "out" / "test-artifacts")
-RECIPE = """name = "browser"
-scene = "office"
-max_iterations = 3
-
-[[group]]
-name = "hero"
-role = "man"
-impressions = { smart = 1.0 }
-"""
+RECIPE = one_character_recipe("browser")
 
 
 def _need(available: bool, what: str) -> None:

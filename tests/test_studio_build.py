@@ -5,6 +5,8 @@ import shutil
 import tomllib
 from pathlib import Path
 
+from studio_recipes import one_character_recipe
+
 from crowdgen.jobs import BuildOptions, build
 from crowdgen.jobs.preview import preview_job
 from crowdgen.recipe import load_recipe
@@ -12,15 +14,7 @@ from crowdgen.studio.engine import Engine
 from crowdgen.studio.project import Project
 
 ROOT = Path(__file__).resolve().parents[1]
-TINY = """name = "tiny"
-scene = "office"
-max_iterations = 3
-
-[[group]]
-name = "hero"
-role = "man"
-impressions = { smart = 1.0 }
-"""
+TINY = one_character_recipe("tiny")
 
 
 def test_build_reproduces_the_studio_edit_byte_for_byte(tmp_path):
