@@ -99,6 +99,15 @@ def resting_deltas(model, macro: Macro) -> np.ndarray:
     return channel_deltas(model, RESTING_CHANNELS, macro)
 
 
+def with_resting_expression(model, vertices: np.ndarray, macro: Macro, expression: dict[str, float]) -> np.ndarray:
+    """Head vertices with resting-expression channel weights (channel → weight) applied: what the
+    renders show of a face whose expression is kept apart from its identity. Unchanged without any."""
+    if not expression:
+        return vertices
+    weights = np.array([expression.get(n, 0.0) for n in RESTING_CHANNELS])
+    return vertices + np.tensordot(weights, resting_deltas(model, macro), axes=1)
+
+
 def resting_units(weights: dict[str, float]) -> dict[str, float]:
     """Expression-unit weights of resting-channel weights (channel → weight)."""
     units: dict[str, float] = {}

@@ -16,7 +16,6 @@ import numpy as np
 
 from crowdgen.errors import CrowdgenError
 from crowdgen.face import BETA_RANGE, REGIONS, Face
-from crowdgen.face.expressions import RESTING_CHANNELS, resting_deltas
 from crowdgen.face.topology import vertex_normals
 from crowdgen.mesh import METRES_PER_UNIT, hair_sheets, part_sources
 from crowdgen.mesh.part import NO_NORMAL
@@ -95,23 +94,6 @@ def _with_beta(face: Face, name: str, beta: float) -> Face:
     if beta != 0.0:
         attributes[name] = beta
     return replace(face, attributes=attributes)
-
-
-def start_theta(model, theta_face: np.ndarray, locked: dict[str, float]) -> np.ndarray:
-    """θ of the start face with the locked attributes applied (where a synthesis starts)."""
-    theta = np.asarray(theta_face, dtype=np.float64)
-    for name, beta in locked.items():
-        theta = theta + model.check_beta(name, beta) * model.attribute_delta_theta(name)
-    return theta
-
-
-def shown_vertices(model, theta: np.ndarray, macro, expression: dict[str, float]) -> np.ndarray:
-    """Head vertices (decimetres) of θ with the resting expression applied (what renders show)."""
-    vertices = model.decode_geometry(theta)
-    if expression:
-        weights = np.array([expression.get(n, 0.0) for n in RESTING_CHANNELS])
-        vertices = vertices + np.tensordot(weights, resting_deltas(model, macro), axes=1)
-    return vertices
 
 
 def head_arrays(model, vertices: np.ndarray, appearance, sources: dict | None = None,

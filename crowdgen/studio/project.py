@@ -20,6 +20,7 @@ import numpy as np
 from crowdgen.errors import CrowdgenError
 from crowdgen.export.gltf import glb_bytes
 from crowdgen.face import load_face_model
+from crowdgen.face.expressions import EXPRESSION_MODES, with_resting_expression
 from crowdgen.face.model import appearance_for
 from crowdgen.fileio import write_atomic
 from crowdgen.impression import IMPRESSION_TYPES
@@ -34,7 +35,7 @@ from crowdgen.recipe.parse import parse_toml, validate_recipe
 from crowdgen.recipe.scenes import recipe_scene
 from crowdgen.recipe.schema import LAMBDA_RANGE, NAME_RE, WEIGHT_RANGE
 from crowdgen.studio import edit, recipe_text
-from crowdgen.synthesis.api import face_theta
+from crowdgen.synthesis.api import face_theta, locked_theta
 from crowdgen.synthesis.targets import parse_strength
 
 STUDIO_MARK = "crowdgen studio"
@@ -42,7 +43,6 @@ FACES_DIR = "faces"
 BACKUP_SUFFIX = ".studio-bak"
 #: Opened when no recipe is given: one character to edit (nothing to save into).
 DEFAULT_PHRASE = "office: 1 person"
-EXPRESSION_MODES = ("resting", "none")
 
 
 @dataclass
@@ -134,7 +134,7 @@ class Project:
     # ------------------------------------------------------------------ states
     def input_snapshot(self, inputs: edit.Inputs, label: str) -> Snapshot:
         """The inputs' start face on screen (the locked attributes applied), not yet synthesized."""
-        theta = edit.start_theta(self.model, face_theta(self.model, inputs.face), inputs.locked)
+        theta = locked_theta(self.model, face_theta(self.model, inputs.face), inputs.locked)
         return Snapshot(inputs, theta, label=label)
 
     def result_snapshot(self, inputs: edit.Inputs, result: CharacterResult, *, moved=None, validator=None,
@@ -158,7 +158,8 @@ class Project:
     def vertices(self, ch: Character, snapshot: Snapshot | None = None, theta=None) -> np.ndarray:
         """Head vertices on screen (decimetres): a snapshot's θ, or ``theta`` with its expression."""
         s = snapshot or ch.current
-        return edit.shown_vertices(self.model, s.theta if theta is None else theta, s.inputs.face.macro, s.expression)
+        return with_resting_expression(self.model, self.model.decode_geometry(s.theta if theta is None else theta),
+                                       s.inputs.face.macro, s.expression)
 
     def head_arrays(self, ch: Character, snapshot: Snapshot | None = None, theta=None, *,
                     keep_hair: bool = False) -> dict[str, np.ndarray]:

@@ -22,7 +22,8 @@ import numpy as np
 from crowdgen.datacheck import DataCheck, warn_unusable
 from crowdgen.errors import CrowdgenError, ValueRangeError, check_seed
 from crowdgen.face import Face, load_face_model
-from crowdgen.face.expressions import EXPRESSION_MODES, RESTING_CHANNELS, resting_bounds, resting_deltas
+from crowdgen.face.expressions import (EXPRESSION_MODES, RESTING_CHANNELS, resting_bounds, resting_deltas,
+                                       with_resting_expression)
 from crowdgen.face.macro import Macro
 from crowdgen.face.model import FaceModel, appearance_for
 from crowdgen.face.signature import check_landmarks
@@ -76,11 +77,8 @@ class SynthesisResult:
         """The vertices with the resting expression applied (what the renders show)."""
         if not self.expression:
             return self.vertices
-        model = load_face_model()
         macro = self.input_face.macro if self.input_face is not None else Macro()
-        deltas = resting_deltas(model, macro)
-        weights = np.array([self.expression.get(n, 0.0) for n in RESTING_CHANNELS])
-        return self.vertices + np.tensordot(weights, deltas, axes=1)
+        return with_resting_expression(load_face_model(), self.vertices, macro, self.expression)
 
     def to_json(self) -> dict:
         return {
@@ -298,6 +296,14 @@ def synthesize(face, impressions, lam: float = 0.5, seed: int = 0, locked: dict[
     return search.result(best, trace, stats, seed, unusable, time.perf_counter() - t_start)
 
 
+def locked_theta(model, theta: np.ndarray, locked: dict[str, float]) -> np.ndarray:
+    """θ with the locked attributes applied (``V + β·ΔV_a`` for each, in θ): where a synthesis starts."""
+    theta = np.asarray(theta, dtype=np.float64).copy()
+    for name, beta in locked.items():
+        theta = theta + model.check_beta(name, beta) * model.attribute_delta_theta(name)
+    return theta
+
+
 def _check_arguments(lam, seed, locked, config, expression) -> tuple[float, int]:
     """λ and the seed as numbers, after checking every argument of :func:`synthesize` that is not parsed elsewhere."""
     try:
@@ -329,11 +335,9 @@ class _Search:
         names = model.attribute_names
         index = {n: i for i, n in enumerate(names)}
         self.betas = np.zeros(len(names))
-        self.theta = theta_input.copy()  # the input with the locked attributes applied
+        self.theta = locked_theta(model, theta_input, locked)  # the input with the locked attributes applied
         for name, beta in locked.items():
-            value = model.check_beta(name, beta)
-            self.theta = self.theta + value * model.attribute_delta_theta(name)
-            self.betas[index[name]] = value
+            self.betas[index[name]] = model.check_beta(name, beta)
         movable = np.ones(len(names), dtype=bool)
         movable[[index[n] for n in locked]] = False
 
