@@ -45,6 +45,10 @@ BACKUP_SUFFIX = ".studio-bak"
 DEFAULT_PHRASE = "office: 1 person"
 
 
+class UnknownCharacter(CrowdgenError):
+    """A character name the recipe does not have (HTTP 404)."""
+
+
 @dataclass
 class Snapshot:
     """One state of a character: its inputs and the face on screen. ``result`` is the build's result for
@@ -145,7 +149,7 @@ class Project:
 
     def character(self, name: str) -> Character:
         if name not in self.characters:
-            raise CrowdgenError(f"no character {name!r} in recipe {self.recipe.name!r}", where="character")
+            raise UnknownCharacter(f"no character {name!r} in recipe {self.recipe.name!r}", where="character")
         return self.characters[name]
 
     def spec(self, ch: Character, inputs: edit.Inputs | None = None) -> JobSpec:
@@ -167,14 +171,19 @@ class Project:
         return edit.head_arrays(self.model, self.vertices(ch, snapshot, theta), ch.appearance, self.sources,
                                 ch.sent if keep_hair else None)
 
+    def head_parts(self, ch: Character, vertices: np.ndarray | None = None) -> list:
+        """The head on screen as the toolkit's exported face parts (``crowdgen.mesh.face_parts``)."""
+        vertices = self.vertices(ch) if vertices is None else vertices
+        return face_parts(self.model, vertices, self.model.decode_texture(ch.current.theta), appearance=ch.appearance)
+
     def face_glb(self, ch: Character) -> bytes:
         """The head on screen as the toolkit exports a face (``crowdgen.mesh.face_parts`` → .glb); the
         page's mesh updates are deltas against it from here on."""
         s = ch.current
         if ch.glb is None or ch.glb[0] is not s:  # the same state asked again (another tab, a reload): kept
             vertices = self.vertices(ch)
-            parts = face_parts(self.model, vertices, self.model.decode_texture(s.theta), appearance=ch.appearance)
-            ch.glb = (s, glb_bytes(parts), edit.head_arrays(self.model, vertices, ch.appearance, self.sources))
+            ch.glb = (s, glb_bytes(self.head_parts(ch, vertices)),
+                      edit.head_arrays(self.model, vertices, ch.appearance, self.sources))
         ch.sent, ch.version = ch.glb[2], ch.version + 1
         return ch.glb[1]
 

@@ -27,9 +27,9 @@ from starlette.staticfiles import StaticFiles
 from crowdgen.errors import CrowdgenError
 from crowdgen.export.usd import write_face_usd
 from crowdgen.impression import IMPRESSION_TYPES
-from crowdgen.mesh import face_parts
 from crowdgen.studio import edit
 from crowdgen.studio.engine import Busy, Engine
+from crowdgen.studio.project import UnknownCharacter
 
 STATIC = Path(__file__).parent / "static"
 MAX_BODY = 64 * 1024  # bytes of a request body (the largest, settings, is ~300 bytes)
@@ -301,7 +301,7 @@ def create_app(project, *, job_fn=None, port_ref: dict | None = None) -> Starlet
         return JSONResponse({"scores": ch.scored[1]})
 
     async def on_crowdgen_error(request, exc: CrowdgenError):
-        status = 409 if isinstance(exc, Busy) else 404 if exc.message.startswith("no character") else 400
+        status = 409 if isinstance(exc, Busy) else 404 if isinstance(exc, UnknownCharacter) else 400
         return _error(exc.format(), status)
 
     async def on_other(request, exc: Exception):
@@ -349,7 +349,7 @@ def _plain(value):
 def _face_usdz(p, ch) -> bytes:
     """The head on screen as a self-contained face stage (``crowdgen.export.usd.write_face_usd``, .usdz)."""
     s = ch.current
-    parts = face_parts(p.model, p.vertices(ch), p.model.decode_texture(s.theta), appearance=ch.appearance)
+    parts = p.head_parts(ch)
     custom = {"crowdgen:impressions": s.inputs.impressions, "crowdgen:seed": ch.job.seed,
               "crowdgen:lambda": s.inputs.lam, "crowdgen:synthesized": s.result is not None}
     if s.result is not None:
