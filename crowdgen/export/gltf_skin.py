@@ -343,9 +343,8 @@ class GltfBuilder:
             acc = json.loads(json.dumps(acc))  # a deep copy
             if "bufferView" in acc:
                 acc["bufferView"] = views[acc["bufferView"]]
-            for key in ("indices", "values"):
-                if "sparse" in acc:
-                    acc["sparse"][key]["bufferView"] = views[acc["sparse"][key]["bufferView"]]
+            for part in (acc["sparse"]["indices"], acc["sparse"]["values"]) if "sparse" in acc else ():
+                part["bufferView"] = views[part["bufferView"]]
             self.buf.accessors.append(acc)
             accessors.append(len(self.buf.accessors) - 1)
         images = []
