@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -46,7 +47,14 @@ def build_once(n: int, job: str, mode: str, args, tmp: Path) -> dict:
     if proc.returncode != 0:
         raise SystemExit(f"build of {n} failed:\n{log[-3000:]}")
     manifest = json.loads((out / "build.json").read_text())
+    # seconds per face of this build's own jobs (report.md's time line): the issue bounds the run by
+    # 1.2 × n × median ÷ jobs
+    found = re.search(r"seconds per computed character \(\d+\): median ([0-9.]+)",
+                      (out / "report.md").read_text(encoding="utf-8"))
+    median = float(found.group(1)) if found else None
     return {"n": n, "mode": mode, "job": job, "wall_s": round(wall, 1),
+            "face_median_s": round(median, 2) if median is not None else None,
+            "run_bound_s": round(1.2 * n * median / args.jobs, 1) if median is not None else None,
             "main_peak_rss_mb": manifest["main_peak_rss_mb"], "worker_peak_rss_mb": manifest.get("worker_peak_rss_mb"),
             "assembly_peak_rss_mb": max(manifest["assembly"]["peak_rss_mb"].values(), default=None),
             "assembly_median_s": manifest["assembly"]["median_seconds"], "load_avg": round(os.getloadavg()[0], 1),
