@@ -1,13 +1,18 @@
 """What the studio saves, ``crowdgen build`` reproduces: the edited character's .glb and record byte for
 byte (a real synthesis, a budget of 3, no cache), and a phrase recipe written out as [[group]] tables
 rebuilds the characters nobody edited exactly as the phrase did."""
+import json
 import shutil
 import tomllib
 from pathlib import Path
 
+import pytest
+
 from studio_recipes import one_character_recipe
 
+from crowdgen.errors import CrowdgenError
 from crowdgen.jobs import BuildOptions, build
+from crowdgen.jobs.build import built_recipe
 from crowdgen.jobs.preview import preview_job
 from crowdgen.recipe import load_recipe
 from crowdgen.studio.engine import Engine
@@ -46,7 +51,8 @@ def test_a_saved_phrase_recipe_rebuilds_the_unedited_characters_identically(tmp_
     options = dict(use_cache=False, report=False, job_fn=preview_job)
     build(load_recipe(str(tmp_path / "office.toml")), tmp_path / "before", BuildOptions(**options))
 
-    p = Project(str(tmp_path / "office.toml"), use_cache=False)
+    p = Project(str(tmp_path / "before"), use_cache=False)  # the build folder opens its recipe
+    assert p.path == (tmp_path / "office.toml").resolve() and not p.recipe_changed_since_build
     p.set_attribute(p.characters["silly-man-0"], "nose-base-down", 0.5, commit=True)
     p.save()
     assert "phrase" not in tomllib.loads((tmp_path / "office.toml").read_text())
@@ -57,3 +63,18 @@ def test_a_saved_phrase_recipe_rebuilds_the_unedited_characters_identically(tmp_
             assert (tmp_path / "before" / kind).read_bytes() == (tmp_path / "after" / kind).read_bytes(), kind
     edited = "glb/silly_man_0.glb"
     assert (tmp_path / "before" / edited).read_bytes() != (tmp_path / "after" / edited).read_bytes()
+    _, changed = built_recipe(tmp_path / "before")  # the recipe was saved over since that build
+    assert changed
+
+
+def test_a_folder_that_is_not_a_build_of_a_recipe_file_is_a_clear_error(tmp_path):
+    with pytest.raises(CrowdgenError, match="not a finished build"):
+        Project(str(tmp_path))
+    (tmp_path / "build.json").write_text(json.dumps({"format": "crowdgen.build/1", "recipe": "office",
+                                                     "recipe_file": None}))
+    with pytest.raises(CrowdgenError, match="made from a phrase") as err:
+        Project(str(tmp_path))
+    assert "recipe_file" in str(err.value)
+    (tmp_path / "build.json").write_text(json.dumps({"format": "crowdgen.build/1", "recipe_file": "../gone.toml"}))
+    with pytest.raises(CrowdgenError, match="not there any more"):
+        Project(str(tmp_path))

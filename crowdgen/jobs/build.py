@@ -307,7 +307,8 @@ def _build_into(folder: OutputDir, recipe, template, jobs, o: BuildOptions, t0: 
         body_seconds += seconds
         export_seconds = time.perf_counter() - t0 - run_seconds
         report = reports[0]
-        summary = {"recipe": recipe.name, "scene": template.name, "n_characters": len(jobs), "n_ok": len(built),
+        summary = {"recipe": recipe.name, **recipe_record(recipe, out),
+                   "scene": template.name, "n_characters": len(jobs), "n_ok": len(built),
                    "n_computed": sum(len(r.computed) for r in reports), "n_cached": len(report.cached),
                    "backend": report.backend, "seconds": time.perf_counter() - t0, "run_seconds": run_seconds,
                    "export_seconds": export_seconds, "body_seconds": body_seconds, "stage": stage.name,
@@ -346,6 +347,45 @@ def _new_staging(out: Path) -> Path:
         return Path(tempfile.mkdtemp(prefix=f"{STAGING_PREFIX}{os.getpid()}-", dir=out))
     except OSError as exc:
         raise CrowdgenError(f"cannot write into the output directory: {exc.strerror or exc}", where=str(out)) from exc
+
+
+def recipe_record(recipe, out: Path) -> dict:
+    """Where the build's recipe is, for whoever opens the build (crowdgen studio): the file relative to the
+    build folder and a digest of its text then (None for a recipe given as a phrase)."""
+    if not recipe.source or not Path(recipe.source).is_file():
+        return {"recipe_file": None, "recipe_sha256": None}
+    path = Path(recipe.source).resolve()
+    return {"recipe_file": Path(os.path.relpath(path, Path(out).resolve())).as_posix(),
+            "recipe_sha256": hashlib.sha256(path.read_bytes()).hexdigest()}
+
+
+def built_recipe(folder: str | os.PathLike) -> tuple[Path, bool]:
+    """The recipe file a finished build in ``folder`` was made from, and whether its text has changed since
+    (its characters then come back from the cache only where their inputs are the same)."""
+    folder = Path(folder)
+    manifest_path = folder / MANIFEST
+    if not manifest_path.is_file():
+        raise CrowdgenError("is a folder but not a finished build (no build.json)", where=str(folder),
+                            hint="open a recipe .toml, or a folder `crowdgen build` wrote")
+    try:
+        manifest = json.loads(manifest_path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise CrowdgenError(f"cannot read it: {exc}", where=str(manifest_path)) from None
+    if not isinstance(manifest, dict) or manifest.get("format") != "crowdgen.build/1":
+        raise CrowdgenError("is not a crowdgen build manifest", where=str(manifest_path))
+    if "recipe_file" not in manifest:
+        raise CrowdgenError("was written by an older crowdgen that did not record its recipe file",
+                            where=f"{manifest_path}: recipe_file", hint="open the recipe itself, or build again")
+    relative = manifest["recipe_file"]
+    if relative is None:
+        raise CrowdgenError(f"this build of {manifest.get('recipe')!r} was made from a phrase, not a recipe file",
+                            where=f"{manifest_path}: recipe_file", hint="open the phrase itself: crowdgen studio 'PHRASE'")
+    path = (folder / relative).resolve()
+    if not path.is_file():
+        raise CrowdgenError(f"the recipe this build was made from is not there any more ({path})",
+                            where=f"{manifest_path}: recipe_file", hint="open the recipe where it is now")
+    changed = hashlib.sha256(path.read_bytes()).hexdigest() != manifest.get("recipe_sha256")
+    return path, changed
 
 
 def _manifest(summary: dict, key: str, reports, entries) -> dict:

@@ -1,4 +1,4 @@
-"""CLI: ``crowdgen studio [RECIPE] [--port 8765] [--no-browser]``."""
+"""CLI: ``crowdgen studio [RECIPE_OR_BUILD_DIR] [--port 8765] [--no-browser]``."""
 from __future__ import annotations
 
 import socket
@@ -35,6 +35,9 @@ def cmd_studio(args) -> int:
     sock = _bind(args.port)
     print("crowdgen studio: opening the project (models load in a few seconds)…", file=sys.stderr)
     project = Project(args.recipe, cache_dir=args.cache, use_cache=not args.no_cache)
+    if project.recipe_changed_since_build:
+        print(f"crowdgen studio: {project.path} has changed since this build; characters whose inputs changed "
+              "open unbuilt", file=sys.stderr)
     project.face_glb(next(iter(project.characters.values())))  # the first view is ready when the page asks
     port = sock.getsockname()[1]
     app = create_app(project, port_ref={"port": port})
@@ -51,8 +54,9 @@ def cmd_studio(args) -> int:
 def register(sub) -> None:
     s = sub.add_parser("studio", help="the interactive editor in the browser: a recipe's characters, sliders, "
                                       "locks, live synthesis, save back (docs/studio.md)")
-    s.add_argument("recipe", nargs="?", default=None, metavar="RECIPE",
-                   help="a recipe .toml (or phrase); without one, a single character to try things on")
+    s.add_argument("recipe", nargs="?", default=None, metavar="RECIPE_OR_BUILD_DIR",
+                   help="a recipe .toml (or phrase), or a folder `crowdgen build` wrote (its recipe is opened); "
+                        "without one, a single character to try things on")
     s.add_argument("--port", type=int, default=DEFAULT_PORT,
                    help=f"port on {HOST} (default {DEFAULT_PORT}; 0: any free one)")
     s.add_argument("--no-browser", action="store_true", help="do not open a browser (print the address only)")

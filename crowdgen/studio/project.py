@@ -26,7 +26,7 @@ from crowdgen.fileio import write_atomic
 from crowdgen.impression import IMPRESSION_TYPES
 from crowdgen.impression.labels import opposites_in
 from crowdgen.jobs.assemble import AssemblySettings, AssemblyTask, assemble
-from crowdgen.jobs.build import job_spec
+from crowdgen.jobs.build import built_recipe, job_spec
 from crowdgen.jobs.cache import ResultCache
 from crowdgen.jobs.spec import CharacterResult, JobSpec, job_key, synthesis_job
 from crowdgen.mesh import face_parts, part_sources
@@ -108,12 +108,13 @@ class Project:
     """The recipe opened in the studio and its characters (by name, in recipe order)."""
 
     def __init__(self, recipe: str | None = None, *, cache_dir=None, use_cache: bool = True):
+        # a finished build opens the recipe it was made from; its characters come from the character cache
+        self.recipe_changed_since_build = False
+        if recipe is not None and Path(recipe).is_dir():
+            path, self.recipe_changed_since_build = built_recipe(recipe)
+            recipe = str(path)
         self.model = load_face_model()
         self.sources = part_sources(self.model)
-        if recipe is not None and Path(recipe).is_dir():
-            raise CrowdgenError("the studio opens a recipe file, not a folder (for a finished build, open the "
-                                "recipe it was built from: its built characters come from the character cache)",
-                                where=recipe, hint="crowdgen studio RECIPE.toml")
         loaded = load_recipe(recipe if recipe is not None else DEFAULT_PHRASE)
         self.path = Path(loaded.source).resolve() if loaded.source else None
         self.root = self.path.parent if self.path else Path.cwd().resolve()
