@@ -145,6 +145,19 @@ def test_editing_one_group_keeps_the_other_seeds():
     assert len(set(after.values())) == len(after)  # every character its own seed
 
 
+def test_a_group_seed_draws_other_characters_and_leaves_the_other_groups_alone():
+    plain = 'name = "r"\nscene = "office"\n[[group]]\nname = "a"\ncount = 2\n[[group]]\nname = "b"\n'
+    salted = plain.replace('name = "a"\n', 'name = "a"\nseed = 7\n')
+    before = {j.name: j.seed for j in jobs_of(plain)}
+    after = {j.name: j.seed for j in jobs_of(salted)}
+    assert after["b-0"] == before["b-0"]
+    assert after["a-0"] != before["a-0"] and after["a-1"] != before["a-1"] and after["a-0"] != after["a-1"]
+    assert {j.name: j.seed for j in jobs_of(salted.replace("seed = 7", "seed = 0"))} == before
+    with pytest.raises(RecipeError) as info:
+        parse_text(salted.replace("seed = 7", "seed = -1"), file="r.toml")
+    assert info.value.line == 5 and "seed" in str(info.value)
+
+
 def test_placement_uses_spawns_then_region_with_spacing():
     jobs = jobs_of("office: 10 people")
     assert [j.spawn for j in jobs[:8]] == ["desk-1", "desk-2", "desk-3", "desk-4", "meeting-1", "meeting-2",

@@ -180,6 +180,8 @@ def test_bad_requests_get_a_message_naming_the_field(client):
     assert r.status_code == 400 and r.json()["error"].startswith("impressions: contradictory")
     r = c.post("/api/characters/hero-0/settings", json={"lambda": "big"})
     assert r.status_code == 400 and r.json()["error"].startswith("lambda: must be a number")
+    r = c.post("/api/characters/hero-0/settings", json={"seed": 1.5})
+    assert r.status_code == 400 and r.json()["error"].startswith("seed: must be a whole number")
     r = c.request("POST", "/api/characters/hero-0/attribute", content=b"value=1",
                   headers={"Content-Type": "text/plain"})
     assert r.status_code == 400 and "JSON" in r.json()["error"]

@@ -31,7 +31,8 @@ def test_build_reproduces_the_studio_edit_byte_for_byte(tmp_path):
     p.set_attribute(ch, "nose-base-down", 0.6, commit=True)  # a slider
     p.set_lock(ch, "mouth-angles-up", True)  # a lock, at a value the slider sets
     p.set_attribute(ch, "mouth-angles-up", 0.3, commit=True)
-    p.set_settings(ch, {"impressions": {"smart": 1.5}, "strength": "strong"})  # a stronger impression
+    p.set_settings(ch, {"impressions": {"smart": 1.5}, "strength": "strong", "seed": 7})  # stronger; another chain
+    assert p.spec(ch).seed != ch.job.seed
     run = engine.start("hero-0")
     assert run.finished.wait(120) and run.phase == "done", run.events[-1]
     assert [e for e in run.events if e["type"] == "progress"]
@@ -39,6 +40,7 @@ def test_build_reproduces_the_studio_edit_byte_for_byte(tmp_path):
     shown_glb, shown_json = p.character_glb(ch), p.character_json(ch)
     saved = p.save()
     assert saved["saved"] == ["hero-0"]
+    assert tomllib.loads(recipe.read_text())["group"][0]["seed"] == 7
 
     summary = build(load_recipe(str(recipe)), tmp_path / "out", BuildOptions(use_cache=False, report=False))
     assert summary.exit_code == 0

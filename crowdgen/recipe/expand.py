@@ -1,8 +1,8 @@
 """Recipe → one :class:`CharacterJob` per character, with stable names, seeds and places.
 
 A character is named ``<group>-<index>`` and seeded with
-``seed_from(recipe name, group name, index)`` (plus the recipe's ``seed`` salt
-when it is not 0), so editing, adding or removing one group leaves every other
+``seed_from(recipe name, group name, index)`` (plus the recipe's and the group's ``seed`` salts
+where they are not 0), so editing, adding or removing one group leaves every other
 character's face unchanged. Placement: a group's named spawn points in order,
 else its region, else the template's unused spawn points in template order,
 else the template's region (seeded positions at least ``spacing`` apart).
@@ -53,8 +53,10 @@ class CharacterJob:
         return prim_name(self.name)
 
 
-def character_seed(recipe: Recipe, group: str, index: int) -> int:
-    parts = (recipe.name, group, index) + ((recipe.seed,) if recipe.seed else ())
+def character_seed(recipe: Recipe, group: str, index: int, salt: int = 0) -> int:
+    """A character's seed: from the recipe's and group's names and its index, salted by the recipe's
+    ``seed`` and its group's ``seed`` (``salt``) where they are not 0."""
+    parts = (recipe.name, group, index) + ((recipe.seed,) if recipe.seed else ()) + (("group", salt) if salt else ())
     return seed_from(*parts)
 
 
@@ -140,7 +142,7 @@ def expand(recipe: Recipe, template=None) -> list[CharacterJob]:
         for i in range(g.count):
             position, yaw, spawn = places[(g.name, i)]
             jobs.append(CharacterJob(
-                name=f"{g.name}-{i}", group=g.name, index=i, seed=character_seed(recipe, g.name, i), role=g.role,
+                name=f"{g.name}-{i}", group=g.name, index=i, seed=character_seed(recipe, g.name, i, g.seed), role=g.role,
                 impressions=dict(g.impressions), lam=recipe.lam if g.lam is None else g.lam,
                 max_iterations=recipe.max_iterations if g.max_iterations is None else g.max_iterations,
                 face_file=g.face, locked=g.locked, strength="clear" if g.strength is None else g.strength,

@@ -32,7 +32,7 @@ from crowdgen.impression.strength import parse_strength
 from crowdgen.recipe import roles as roles_mod
 from crowdgen.recipe.schema import (DEFAULT_ITERATIONS, DEFAULT_LAMBDA, DEFAULT_VARIETY, LAMBDA_RANGE, MAX_CHARACTERS,
                                     MAX_GROUP_COUNT, MAX_GROUPS, MAX_ITERATIONS, MAX_PHRASE_CHARS, MAX_RECIPE_BYTES,
-                                    NAME_RE, WEIGHT_RANGE, Group, Placement, Recipe, RecipeError)
+                                    MAX_SEED, NAME_RE, WEIGHT_RANGE, Group, Placement, Recipe, RecipeError)
 
 PROJECT_ROOT = Path(__file__).resolve().parents[2]
 REGION_LIMIT = 1e4  # metres from the scene origin
@@ -46,7 +46,7 @@ _PHRASE_CHARS = re.compile(r"[A-Za-z0-9 \t,;:'\-.]*")
 _TOKEN = re.compile(r"[A-Za-z0-9.'\-]+")
 TOP_KEYS = ("name", "scene", "phrase", "lambda", "seed", "max_iterations", "variety", "group")
 GROUP_KEYS = ("name", "count", "role", "impressions", "strength", "expression", "outfit", "lambda",
-              "max_iterations", "face", "locked", "spawn", "region", "spacing", "facing", "grow")
+              "max_iterations", "seed", "face", "locked", "spawn", "region", "spacing", "facing", "grow")
 #: A phrase whose impression words all carry one kind of modifier asks for this strength.
 MODIFIER_STRENGTH = {1.5: "strong", 0.5: "subtle"}
 
@@ -346,7 +346,7 @@ def parse_toml(text: str, file: str | None = None, *, base: Path | None = None,
     if scene is None:
         raise loc.error("a recipe needs a scene (scene = \"office\" or a 'scene:' phrase prefix)", "scene")
     lam = _number(loc, data.get("lambda", DEFAULT_LAMBDA), "lambda", None, *LAMBDA_RANGE)
-    seed = _number(loc, data.get("seed", 0), "seed", None, 0, 2**62, integer=True)
+    seed = _number(loc, data.get("seed", 0), "seed", None, 0, MAX_SEED, integer=True)
     iters = _number(loc, data.get("max_iterations", DEFAULT_ITERATIONS), "max_iterations", None, 0, MAX_ITERATIONS,
                     integer=True)
     variety = _number(loc, data.get("variety", DEFAULT_VARIETY), "variety", None, 0.0, 10.0)
@@ -382,6 +382,7 @@ def _group(loc: Locator, g: dict, k: int, base: Path | None, allow_outside: bool
     lam = _number(loc, g["lambda"], "lambda", k, *LAMBDA_RANGE) if "lambda" in g else None
     iters = _number(loc, g["max_iterations"], "max_iterations", k, 0, MAX_ITERATIONS,
                     integer=True) if "max_iterations" in g else None
+    seed = _number(loc, g.get("seed", 0), "seed", k, 0, MAX_SEED, integer=True)
     face = None
     if "face" in g:
         try:
@@ -433,7 +434,7 @@ def _group(loc: Locator, g: dict, k: int, base: Path | None, allow_outside: bool
     if not isinstance(grow, bool):
         raise loc.error(f"must be true or false, got {grow!r}", "grow", k)
     return Group(name=name, count=count, role=role, impressions=impressions, lam=lam, max_iterations=iters,
-                 face=face, locked=locked, strength=strength, expression=expression, outfit=outfit,
+                 face=face, locked=locked, strength=strength, expression=expression, outfit=outfit, seed=seed,
                  placement=Placement(tuple(spawn), region, spacing, facing, grow),
                  line=loc.groups[k] if k < len(loc.groups) else None)
 
@@ -495,7 +496,7 @@ def validate_recipe(recipe, *, allow_outside: bool = False) -> Recipe:
         raise loc.error(f"must be a scene name or a scene .toml path, got {scene!r}", "scene")
     scene = str(scene) if ("/" in str(scene) or str(scene).endswith(".toml")) else _name(loc, scene, "scene", None)
     lam = _number(loc, recipe.lam, "lambda", None, *LAMBDA_RANGE)
-    seed = _number(loc, recipe.seed, "seed", None, 0, 2**62, integer=True)
+    seed = _number(loc, recipe.seed, "seed", None, 0, MAX_SEED, integer=True)
     iters = _number(loc, recipe.max_iterations, "max_iterations", None, 0, MAX_ITERATIONS, integer=True)
     variety = _number(loc, recipe.variety, "variety", None, 0.0, 10.0)
     if not isinstance(recipe.groups, (tuple, list)):
@@ -528,6 +529,8 @@ def _group_data(loc: Locator, g, k: int) -> dict:
         data["expression"] = g.expression
     if g.outfit is not None:
         data["outfit"] = g.outfit
+    if g.seed:
+        data["seed"] = g.seed
     if g.face is not None:
         data["face"] = os.fspath(g.face) if isinstance(g.face, os.PathLike) else g.face
     try:

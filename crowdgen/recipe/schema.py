@@ -15,6 +15,7 @@ MAX_GROUP_COUNT = 10_000
 MAX_CHARACTERS = 10_000
 MAX_GROUPS = 64
 MAX_ITERATIONS = 2000
+MAX_SEED = 2**62  # the recipe's and a group's seed salt
 DEFAULT_ITERATIONS = 60
 DEFAULT_LAMBDA = 0.5
 LAMBDA_RANGE = (0.0, 10.0)
@@ -81,6 +82,7 @@ class Group:
     strength: str | float | None = None  # subtle, clear, strong, SDs or "p90"; None → clear
     expression: str | None = None  # "resting" or "none"; None → resting
     outfit: str | None = None  # a MakeHuman outfit or helper style (crowdgen.body.clothing); None → the role's
+    seed: int = 0  # extra salt for this group's character seeds; 0 → names (and the recipe's seed) only
     placement: Placement = field(default_factory=Placement)
     line: int | None = None  # where the group was written (for messages)
 

@@ -34,6 +34,7 @@ class Inputs:
     strength: str | float = "clear"
     lam: float = 0.5
     expression: str = "resting"
+    seed: int = 0  # the group's seed salt (crowdgen.recipe.expand.character_seed); 0: the names alone
 
 
 def attribute_table(model) -> list[dict]:

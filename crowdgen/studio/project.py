@@ -10,10 +10,12 @@ atomically, the previous text kept as ``<recipe>.studio-bak``).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import threading
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
@@ -31,9 +33,10 @@ from crowdgen.jobs.cache import ResultCache
 from crowdgen.jobs.spec import CharacterResult, JobSpec, job_key, synthesis_job
 from crowdgen.mesh import face_parts, part_sources
 from crowdgen.recipe import expand, load_recipe
+from crowdgen.recipe.expand import character_seed
 from crowdgen.recipe.parse import parse_toml, validate_recipe
 from crowdgen.recipe.scenes import recipe_scene
-from crowdgen.recipe.schema import LAMBDA_RANGE, NAME_RE, WEIGHT_RANGE
+from crowdgen.recipe.schema import LAMBDA_RANGE, MAX_SEED, NAME_RE, WEIGHT_RANGE
 from crowdgen.studio import edit, recipe_text
 from crowdgen.synthesis.api import face_theta, locked_theta
 from crowdgen.synthesis.targets import parse_strength
@@ -67,8 +70,9 @@ class Snapshot:
 class Character:
     """A character of the recipe: its job, history (undo/redo) and what the page holds of its mesh."""
 
-    def __init__(self, job, group_count: int, snapshot: Snapshot):
+    def __init__(self, job, group_count: int, snapshot: Snapshot, seed_of: Callable[[int], int]):
         self.job, self.group_count = job, group_count
+        self.seed_of = seed_of  # the group's seed salt → this character's seed
         self.original = snapshot.inputs  # as the recipe has it
         self.history, self.pos = [snapshot], 0
         self.appearance = appearance_for(snapshot.inputs.face)
@@ -101,7 +105,8 @@ class Character:
     def job_for(self, inputs: edit.Inputs):
         """The character's recipe job with these inputs (what the build expands it to once saved)."""
         return replace(self.job, impressions=dict(inputs.impressions), lam=inputs.lam, strength=inputs.strength,
-                       expression=inputs.expression, locked=tuple(sorted(inputs.locked.items())))
+                       expression=inputs.expression, locked=tuple(sorted(inputs.locked.items())),
+                       seed=self.seed_of(inputs.seed))
 
 
 class Project:
@@ -125,16 +130,18 @@ class Project:
     def _open(self, recipe) -> None:
         self.recipe = validate_recipe(recipe)
         self.template = recipe_scene(self.recipe)
-        counts = {g.name: g.count for g in self.recipe.groups}
+        groups = {g.name: g for g in self.recipe.groups}
         self.characters: dict[str, Character] = {}
         for job in expand(self.recipe, self.template):
             spec = job_spec(job, self.model, None)
             inputs = edit.Inputs(face=spec.face, locked=dict(spec.locked), impressions=dict(job.impressions),
-                                 strength=job.strength, lam=job.lam, expression=job.expression)
+                                 strength=job.strength, lam=job.lam, expression=job.expression,
+                                 seed=groups[job.group].seed)
             cached = self.cache.get(job_key(spec, synthesis_job)) if self.cache is not None else None
             snap = self.result_snapshot(inputs, cached, label="built (from the cache)") if cached is not None \
                 else self.input_snapshot(inputs, "opened")
-            self.characters[job.name] = Character(job, counts[job.group], snap)
+            self.characters[job.name] = Character(job, groups[job.group].count, snap,
+                                                  functools.partial(character_seed, self.recipe, job.group, job.index))
 
     # ------------------------------------------------------------------ states
     def input_snapshot(self, inputs: edit.Inputs, label: str) -> Snapshot:
@@ -156,7 +163,7 @@ class Project:
     def spec(self, ch: Character, inputs: edit.Inputs | None = None) -> JobSpec:
         """The job the build runs for ``ch`` with these inputs (default: its current ones)."""
         i = inputs or ch.current.inputs
-        return JobSpec(name=ch.job.name, face=i.face, impressions=dict(i.impressions), lam=i.lam, seed=ch.job.seed,
+        return JobSpec(name=ch.job.name, face=i.face, impressions=dict(i.impressions), lam=i.lam, seed=ch.seed_of(i.seed),
                        max_iterations=ch.job.max_iterations, locked=tuple(sorted(i.locked.items())),
                        strength=i.strength, expression=i.expression)
 
@@ -253,7 +260,11 @@ class Project:
         if expression not in EXPRESSION_MODES:
             raise CrowdgenError(f"must be one of {', '.join(EXPRESSION_MODES)}, got {expression!r}",
                                 where="expression")
-        inputs = replace(i, impressions=clean, strength=strength, lam=float(lam), expression=expression)
+        seed = data.get("seed", i.seed)
+        if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed <= MAX_SEED:
+            raise CrowdgenError(f"must be a whole number in [0, {MAX_SEED}], got {seed!r}", where="seed",
+                                hint="0 seeds the character from its name alone; another number draws another chain")
+        inputs = replace(i, impressions=clean, strength=strength, lam=float(lam), expression=expression, seed=seed)
         if inputs != i:
             s = ch.current
             ch.push(Snapshot(inputs, s.theta, s.expression, s.moved, None, s.validator, "settings"))
@@ -351,6 +362,8 @@ class Project:
             keys["strength"] = i.strength
         if i.expression != job.expression or i.expression != "resting":
             keys["expression"] = i.expression
+        if i.seed or ch.original.seed:
+            keys["seed"] = i.seed
         return keys
 
     def _write_face(self, ch: Character) -> str:
@@ -399,7 +412,7 @@ class Project:
                   set(i.face.attributes) | set(i.locked) | set(s.moved)}
         r = s.result
         return {"name": ch.job.name, "prim_name": ch.job.prim_name, "group": ch.job.group, "role": ch.job.role,
-                "seed": ch.job.seed,
+                "seed": ch.seed_of(i.seed), "seed_salt": i.seed,
                 "position": list(ch.job.position), "yaw": ch.job.yaw, "max_iterations": ch.job.max_iterations,
                 "impressions": i.impressions, "strength": i.strength, "lambda": i.lam, "expression": i.expression,
                 "values": {k: v for k, v in values.items() if v != 0.0}, "locked": i.locked,

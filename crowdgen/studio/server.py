@@ -350,7 +350,7 @@ def _face_usdz(p, ch) -> bytes:
     """The head on screen as a self-contained face stage (``crowdgen.export.usd.write_face_usd``, .usdz)."""
     s = ch.current
     parts = p.head_parts(ch)
-    custom = {"crowdgen:impressions": s.inputs.impressions, "crowdgen:seed": ch.job.seed,
+    custom = {"crowdgen:impressions": s.inputs.impressions, "crowdgen:seed": p.spec(ch).seed,
               "crowdgen:lambda": s.inputs.lam, "crowdgen:synthesized": s.result is not None}
     if s.result is not None:
         custom["crowdgen:scores"] = s.result.scores_after

@@ -300,7 +300,8 @@ function settings() {
     if (Number(r.value) > 0) impressions[r.dataset.impression] = Number(r.value);
   }
   const strength = $("#strength").value;
-  return { impressions, strength, lambda: Number($("#lambda").value), expression: $("#expression").checked ? "resting" : "none" };
+  return { impressions, strength, lambda: Number($("#lambda").value), expression: $("#expression").checked ? "resting" : "none",
+           seed: Number($("#seed-salt").value) };
 }
 
 function refresh() {
@@ -324,6 +325,7 @@ function refresh() {
   strength.value = String(c.strength);
   $("#lambda").value = c.lambda;
   $("#expression").checked = c.expression !== "none";
+  $("#seed-salt").value = c.seed_salt;
   $("#seed").textContent = `seed ${c.seed} · ${c.max_iterations} iterations`;
   $("#undo").disabled = state.running || c.history.pos === 0;
   $("#redo").disabled = state.running || c.history.pos >= c.history.labels.length - 1;
