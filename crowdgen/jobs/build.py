@@ -379,7 +379,8 @@ def built_recipe(folder: str | os.PathLike) -> tuple[Path, bool]:
     relative = manifest["recipe_file"]
     if relative is None:
         raise CrowdgenError(f"this build of {manifest.get('recipe')!r} was made from a phrase, not a recipe file",
-                            where=f"{manifest_path}: recipe_file", hint="open the phrase itself: crowdgen studio 'PHRASE'")
+                            where=f"{manifest_path}: recipe_file",
+                            hint="open the phrase itself: crowdgen studio 'PHRASE'")
     path = (folder / relative).resolve()
     if not path.is_file():
         raise CrowdgenError(f"the recipe this build was made from is not there any more ({path})",

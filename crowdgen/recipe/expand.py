@@ -142,7 +142,8 @@ def expand(recipe: Recipe, template=None) -> list[CharacterJob]:
         for i in range(g.count):
             position, yaw, spawn = places[(g.name, i)]
             jobs.append(CharacterJob(
-                name=f"{g.name}-{i}", group=g.name, index=i, seed=character_seed(recipe, g.name, i, g.seed), role=g.role,
+                name=f"{g.name}-{i}", group=g.name, index=i, seed=character_seed(recipe, g.name, i, g.seed),
+                role=g.role,
                 impressions=dict(g.impressions), lam=recipe.lam if g.lam is None else g.lam,
                 max_iterations=recipe.max_iterations if g.max_iterations is None else g.max_iterations,
                 face_file=g.face, locked=g.locked, strength="clear" if g.strength is None else g.strength,

@@ -163,7 +163,8 @@ class Project:
     def spec(self, ch: Character, inputs: edit.Inputs | None = None) -> JobSpec:
         """The job the build runs for ``ch`` with these inputs (default: its current ones)."""
         i = inputs or ch.current.inputs
-        return JobSpec(name=ch.job.name, face=i.face, impressions=dict(i.impressions), lam=i.lam, seed=ch.seed_of(i.seed),
+        return JobSpec(name=ch.job.name, face=i.face, impressions=dict(i.impressions), lam=i.lam,
+                       seed=ch.seed_of(i.seed),
                        max_iterations=ch.job.max_iterations, locked=tuple(sorted(i.locked.items())),
                        strength=i.strength, expression=i.expression)
 
