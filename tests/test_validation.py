@@ -215,3 +215,23 @@ def test_validate_hand_made_record(tmp_path, model, capsys):
     code, out, err = run_cli(["impressions", "validate", tmp_path, "--json"], capsys)
     assert code == 0, err
     assert json.loads(out)["summary"]["runs"] == 1
+
+
+def test_records_are_graded_a_chunk_at_a_time_with_the_same_numbers(tmp_path, model, monkeypatch):
+    # a crowd's records are rendered and read in chunks (bounded memory); results keep their order
+    from crowdgen.validation import records as records_mod
+
+    for k, amount in enumerate((0.1, 0.3, 0.5)):
+        theta = np.zeros(model.theta_size)
+        theta[k::5] = amount
+        rec = {"format": "crowdgen.synthesis/1", "theta_input": [0.0] * model.theta_size, "theta": theta.tolist(),
+               "expression": {}, "input_face": None, "impressions": {"smart": 1.0}}
+        (tmp_path / f"r{k}").mkdir()
+        (tmp_path / f"r{k}" / "face.json").write_text(json.dumps(rec))
+    folders = [tmp_path / f"r{k}" for k in range(3)]
+    whole = validate_records(folders, face_model=model)
+    monkeypatch.setattr(records_mod, "RECORDS_PER_CHUNK", 2)
+    chunked = validate_records(folders, face_model=model)
+    assert [r["name"] for r in chunked] == ["r0", "r1", "r2"] == [r["name"] for r in whole]
+    for a, b in zip(whole, chunked):
+        assert all(abs(a["change"][t] - b["change"][t]) < 1e-9 for t in IMPRESSION_TYPES)

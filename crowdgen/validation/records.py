@@ -30,6 +30,8 @@ from crowdgen.validation.model import Validator, load_validator
 SYNTHESIS_FORMAT = "crowdgen.synthesis/1"
 CHARACTER_FORMAT = "crowdgen.character/1"
 RESOLUTION = 256
+#: records rendered and read together by validate_records (bounds its memory for a crowd of any size)
+RECORDS_PER_CHUNK = 32
 
 
 @dataclass(frozen=True)
@@ -172,13 +174,24 @@ def validate_records(paths: Iterable[str | os.PathLike], validator: Validator | 
     records = [read_record(f, model.theta_size) for f in files]
     validator = validator if validator is not None else load_validator()
     renderer = FaceRenderer(model, RESOLUTION)
+    types = validator.types
+    out = []
     try:
-        pairs = [render_pair(rec, model, renderer) for rec in records]
+        # a chunk at a time: a crowd's renders (~0.7 MB a record) are never all held at once
+        for first in range(0, len(records), RECORDS_PER_CHUNK):
+            chunk = records[first:first + RECORDS_PER_CHUNK]
+            pairs = [render_pair(rec, model, renderer) for rec in chunk]
+            before, src_before = validator.read([b for b, _ in pairs])
+            after, src_after = validator.read([a for _, a in pairs])
+            del pairs
+            out += _graded(chunk, before, after, src_before, src_after, types)
     finally:
         renderer.close()
-    before, src_before = validator.read([b for b, _ in pairs])
-    after, src_after = validator.read([a for _, a in pairs])
-    types = validator.types
+    return out
+
+
+def _graded(records, before, after, src_before, src_after, types) -> list[dict]:
+    """Each record's result dict from its validator scores before and after (rows in record order)."""
     out = []
     for n, rec in enumerate(records):
         change = after[n] - before[n]
