@@ -11,6 +11,7 @@ import pytest
 from studio_recipes import one_character_recipe
 
 from crowdgen.errors import CrowdgenError
+from crowdgen.export.outdir import seal_manifest
 from crowdgen.jobs import BuildOptions, build
 from crowdgen.jobs.build import built_recipe
 from crowdgen.jobs.preview import preview_job
@@ -72,11 +73,16 @@ def test_a_saved_phrase_recipe_rebuilds_the_unedited_characters_identically(tmp_
 def test_a_folder_that_is_not_a_build_of_a_recipe_file_is_a_clear_error(tmp_path):
     with pytest.raises(CrowdgenError, match="not a finished build"):
         Project(str(tmp_path))
-    (tmp_path / "build.json").write_text(json.dumps({"format": "crowdgen.build/1", "recipe": "office",
-                                                     "recipe_file": None}))
+    def write_manifest(record: dict) -> None:  # as a build seals it
+        (tmp_path / "build.json").write_text(json.dumps(seal_manifest(record, tmp_path, [])))
+
+    write_manifest({"format": "crowdgen.build/1", "recipe": "office", "recipe_file": None})
     with pytest.raises(CrowdgenError, match="made from a phrase") as err:
         Project(str(tmp_path))
     assert "recipe_file" in str(err.value)
-    (tmp_path / "build.json").write_text(json.dumps({"format": "crowdgen.build/1", "recipe_file": "../gone.toml"}))
+    (tmp_path / "build.json").write_text(json.dumps({"format": "crowdgen.build/1", "recipe_file": None}))
+    with pytest.raises(CrowdgenError, match="not a crowdgen build manifest"):  # not sealed by a build
+        Project(str(tmp_path))
+    write_manifest({"format": "crowdgen.build/1", "recipe_file": "../gone.toml"})
     with pytest.raises(CrowdgenError, match="not there any more"):
         Project(str(tmp_path))

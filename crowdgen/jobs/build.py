@@ -51,7 +51,7 @@ from crowdgen.body.model import default_model_path as body_model_path
 from crowdgen.datacheck import warn_unusable
 from crowdgen.errors import CrowdgenError, unknown_name
 from crowdgen.export.gltf import SceneGlbWriter
-from crowdgen.export.outdir import OutputDir, claim_output_dir, seal_manifest
+from crowdgen.export.outdir import OutputDir, claim_output_dir, read_manifest, seal_manifest
 from crowdgen.export.usd import CrowdStageWriter
 from crowdgen.export.usd_assets import blend_shape_scales
 from crowdgen.export.usd_stage import MODES, check_format
@@ -367,12 +367,10 @@ def built_recipe(folder: str | os.PathLike) -> tuple[Path, bool]:
     if not manifest_path.is_file():
         raise CrowdgenError("is a folder but not a finished build (no build.json)", where=str(folder),
                             hint="open a recipe .toml, or a folder `crowdgen build` wrote")
-    try:
-        manifest = json.loads(manifest_path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise CrowdgenError(f"cannot read it: {exc}", where=str(manifest_path)) from None
-    if not isinstance(manifest, dict) or manifest.get("format") != "crowdgen.build/1":
-        raise CrowdgenError("is not a crowdgen build manifest", where=str(manifest_path))
+    manifest = read_manifest(manifest_path)  # None unless crowdgen wrote it (checksum verified)
+    if manifest is None or manifest.get("format") != "crowdgen.build/1":
+        raise CrowdgenError("is not a crowdgen build manifest (or was changed since the build wrote it)",
+                            where=str(manifest_path))
     if "recipe_file" not in manifest:
         raise CrowdgenError("was written by an older crowdgen that did not record its recipe file",
                             where=f"{manifest_path}: recipe_file", hint="open the recipe itself, or build again")
