@@ -14,6 +14,7 @@ can use the arrays as animation samplers (times ``Clip.times``) or as a UsdSkel
 """
 from __future__ import annotations
 
+import functools
 import os
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -438,9 +439,64 @@ def bvh_clip(body, clip: str | os.PathLike, folder: str | os.PathLike | None = N
         if str(clip) not in names:
             raise unknown_name("BVH clip", str(clip), names, where=str(_poses_folder(folder)))
         path = _poses_folder(folder) / f"{clip}.bvh"
-    bvh = read_bvh(path)
+    bvh = _read_bvh_cached(str(path), *_file_stamp(path))
     local = retarget_bvh(body, bvh)
     return _make_clip(path.stem, bvh.fps, body, local, {}, loop=False)
+
+
+def _file_stamp(path: Path) -> tuple[int, int]:
+    """(mtime in ns, size) of a file, so that a cached parse is dropped when the file changes."""
+    try:
+        st = path.stat()
+    except OSError:
+        return (0, 0)  # read_bvh then says what is wrong
+    return (st.st_mtime_ns, st.st_size)
+
+
+@functools.lru_cache(maxsize=32)
+def _read_bvh_cached(path: str, mtime_ns: int, size: int) -> Bvh:
+    """:func:`read_bvh`, parsed once per file version: every character of a crowd plays the same clips."""
+    return read_bvh(path)
+
+
+@dataclass(frozen=True)
+class _RigTurns:
+    """What retargeting a BVH onto a rig takes from the BVH alone (no body's proportions): per frame,
+    each BVH joint's turn from rest, its posed joint origins and rest origins, and each rig joint's
+    turn in the body frame (``delta``, applied to the joint's bind orientation by :func:`retarget_bvh`)."""
+
+    g: np.ndarray  # (F, B, 3, 3)
+    posed: np.ndarray  # (F, B, 3)
+    rest: np.ndarray  # (B, 3)
+    delta: np.ndarray  # (F, J, 3, 3)
+
+
+@functools.lru_cache(maxsize=32)
+def _rig_turns(bvh: Bvh, joints: tuple[str, ...], parents: tuple[int, ...]) -> _RigTurns:
+    """:class:`_RigTurns` of ``bvh`` on a rig of ``joints`` and ``parents`` (cached per BVH object and
+    rig: a crowd's bodies share both). A rig joint spanning several BVH joints takes their mean turn,
+    swung so it points where its BVH chain points; one the file lacks turns with its parent."""
+    g = bvh.world_rotations()  # (F, B, 3, 3): each BVH joint's turn from rest, file frame
+    posed = bvh.posed_positions(g)
+    rest = bvh.rest_positions()
+    c = BVH_TO_BODY
+    n_frames = bvh.n_frames
+    delta = np.empty((n_frames, len(joints), 3, 3))
+    for j, name in enumerate(joints):
+        p = parents[j]
+        src, head, tail = BVH_JOINT_MAP.get(name, ((), None, None))
+        have = [bvh.joints.index(s) for s in src if s in bvh.joints]
+        if not have:  # Root, or a joint the file lacks: turns with its parent
+            delta[:, j] = np.eye(3) if p < 0 else delta[:, p]
+            continue
+        turn = _mean_rotation(g[:, have])
+        if head is not None and head in bvh.joints and tail in bvh.joints:
+            h, k = bvh.joints.index(head), bvh.joints.index(tail)
+            turn = _turns(np.einsum("fij,j->fi", turn, rest[k] - rest[h]), posed[:, k] - posed[:, h]) @ turn
+        delta[:, j] = c @ turn @ c.T
+    for a in (g, posed, rest, delta):
+        a.setflags(write=False)
+    return _RigTurns(g, posed, rest, delta)
 
 
 def retarget_bvh(body, bvh: Bvh) -> np.ndarray:
@@ -450,26 +506,11 @@ def retarget_bvh(body, bvh: Bvh) -> np.ndarray:
         raise AssetError(f"not a MakeHuman default-skeleton BVH: no joint {', '.join(missing[:5])}"
                          + (" …" if len(missing) > 5 else ""), where=bvh.path)
     skel = body.skeleton
-    g = bvh.world_rotations()  # (F, B, 3, 3): each BVH joint's turn from rest, file frame
-    posed = bvh.posed_positions(g)
-    rest = bvh.rest_positions()
+    turns = _rig_turns(bvh, tuple(skel.joints), tuple(int(p) for p in skel.parents))
+    g, posed, rest = turns.g, turns.posed, turns.rest
     c = BVH_TO_BODY
-    n_frames, n_joints = bvh.n_frames, len(skel.joints)
-    bind_rot = skel.bind[:, :3, :3]
-    world_rot = np.empty((n_frames, n_joints, 3, 3))
-    for j, name in enumerate(skel.joints):
-        p = int(skel.parents[j])
-        src, head, tail = BVH_JOINT_MAP.get(name, ((), None, None))
-        have = [bvh.joints.index(s) for s in src if s in bvh.joints]
-        if not have:  # Root, or a joint the file lacks: turns with its parent
-            delta = np.tile(np.eye(3), (n_frames, 1, 1)) if p < 0 else world_rot[:, p] @ bind_rot[p].T
-        else:
-            turn = _mean_rotation(g[:, have])
-            if head is not None and head in bvh.joints and tail in bvh.joints:
-                h, k = bvh.joints.index(head), bvh.joints.index(tail)
-                turn = _turns(np.einsum("fij,j->fi", turn, rest[k] - rest[h]), posed[:, k] - posed[:, h]) @ turn
-            delta = c @ turn @ c.T
-        world_rot[:, j] = delta @ bind_rot[j]
+    n_frames = bvh.n_frames
+    world_rot = turns.delta @ skel.bind[None, :, :3, :3]  # each joint's turn on its bind orientation
     rest_local = skel.rest_local
     local = np.tile(rest_local, (n_frames, 1, 1, 1))
     for j, p in enumerate(skel.parents):
