@@ -8,7 +8,7 @@ from scipy.spatial import cKDTree
 
 from crowdgen.body import BodyParams, build_body, load_body_model
 from crowdgen.body.clothing import make_clothing
-from crowdgen.body.lod import LOD_BUDGETS, decimate, lod_body
+from crowdgen.body.lod import LOD_BUDGETS, decimate, lod_body, lod_levels
 from crowdgen.face import Face, Macro
 from crowdgen.face.model import appearance_for
 
@@ -20,7 +20,7 @@ def body(request, model):
     body = build_body(face.macro, BodyParams(clothing=make_clothing(outfit, np.random.default_rng(0)), pose="idle"),
                       model.geometry(face), 0, albedo=model.texture(face), face_model=model, model=load_body_model(),
                       appearance=appearance_for(face))
-    return body, {level: lod_body(body, level) for level in LOD_BUDGETS}
+    return body, dict(zip(sorted(LOD_BUDGETS), lod_levels(body)))  # as a build makes them
 
 
 def _open_edges(part) -> int:

@@ -6,7 +6,9 @@ keeping every border (UV seams, a sleeve's hem, the neck cut) where the budget a
 otherwise welding the seams shut first, so they never open (:func:`decimate`). Every vertex of a
 level stands for one vertex of LOD0 (its source in the collapse), from which it takes its UV,
 skin weights and hm08 source, so the level is skinned by the same skeleton, carries the same
-textures, and the face's blend shapes apply to it (``Body.head_rows``).
+textures, and the face's blend shapes apply to it (``Body.head_rows``). :func:`lod_levels` makes
+each level from the one before (LOD2 from LOD1's 10,000 triangles instead of the body's ~36,000:
+half the time, the same triangle counts).
 """
 from __future__ import annotations
 
@@ -101,3 +103,13 @@ def lod_body(body, level: int):
     metrics = {**body.metrics, "lod": level, "triangles": int(sum(len(p.triangles) for p in parts))}
     return replace(body, parts=tuple(parts), sources=tuple(sources), joints=tuple(joints), weights=tuple(weights),
                    metrics=metrics)
+
+
+def lod_levels(body) -> tuple:
+    """The body at every level of :data:`LOD_BUDGETS` (ascending), each decimated from the previous
+    level (:func:`lod_body`); every level's vertices still stand for LOD0 vertices."""
+    levels, previous = [], body
+    for level in sorted(LOD_BUDGETS):
+        previous = lod_body(previous, level)
+        levels.append(previous)
+    return tuple(levels)

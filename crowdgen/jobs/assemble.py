@@ -23,7 +23,7 @@ from crowdgen.blas import single_thread_blas
 from crowdgen.body import load_body_model
 from crowdgen.body.animation import CROWD_CLIPS, bvh_clip, idle_clip
 from crowdgen.body.crowd import body_custom_data, character_body, standing_point, with_face_rig
-from crowdgen.body.lod import LOD_BUDGETS, lod_body
+from crowdgen.body.lod import lod_levels
 from crowdgen.export.character import StageCharacter
 from crowdgen.export.gltf import character_glb_bytes
 from crowdgen.export.usd import ComponentLayer, component_layer
@@ -163,7 +163,7 @@ def build_character(j: CharacterJob, spec: JobSpec, res: CharacterResult, model,
     body = character_body(j.role, j.seed, spec.face.macro, res.vertices, res.texture, face_model=model,
                           model=body_model, appearance=appearance_for(spec.face), outfit=j.outfit, pose=j.pose)
     body = with_face_rig(body, model, spec.face.macro, res.vertices, res.expression)
-    lods = tuple(lod_body(body, level) for level in LOD_BUDGETS)
+    lods = lod_levels(body)
     clips = (idle_clip(body, j.seed), *(bvh_clip(body, name) for name in CROWD_CLIPS))
     seating = _seat(j, body, template)
     if seating is not None:
