@@ -45,6 +45,11 @@ _PNG_CACHE: OrderedDict[bytes, bytes] = OrderedDict()
 _PNG_CACHE_ENTRIES = 48
 
 
+#: zlib level of the PNGs a build writes: on a crowd's textures level 2 encodes 3.4× faster than
+#: PIL's default 6 for files 14 % larger (measured on the 30 textures of six plaza characters).
+PNG_COMPRESS_LEVEL = 2
+
+
 def png_bytes(image: np.ndarray) -> bytes:
     """An (H, W, 3 or 4) uint8 image encoded as PNG by PIL (the same bytes for the same pixels)."""
     pixels = np.ascontiguousarray(image, dtype=np.uint8)
@@ -56,7 +61,7 @@ def png_bytes(image: np.ndarray) -> bytes:
         _PNG_CACHE.move_to_end(key)
         return hit
     buffer = io.BytesIO()
-    Image.fromarray(pixels).save(buffer, format="PNG")
+    Image.fromarray(pixels).save(buffer, format="PNG", compress_level=PNG_COMPRESS_LEVEL)
     data = _PNG_CACHE[key] = buffer.getvalue()
     if len(_PNG_CACHE) > _PNG_CACHE_ENTRIES:
         _PNG_CACHE.popitem(last=False)
