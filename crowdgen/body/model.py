@@ -333,13 +333,19 @@ class Body:
         """(C, k, 3) metres: each expression channel's offset at every render vertex of part ``name``
         (zero off the head); (0, k, 3) without an expression."""
         k = len(self.parts[self.part_index(name)].positions)
-        if not self.expression:
-            return np.zeros((0, k, 3))
-        rows = self.head_rows(name)
-        out = np.zeros((len(self.expression), k, 3))
-        on = rows >= 0
-        out[:, on] = self.expression_offsets[:, rows[on]]
+        rows, offsets = self.expression_rows(name)
+        out = np.zeros((len(offsets), k, 3))
+        out[:, rows] = offsets
         return out
+
+    def expression_rows(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+        """The sparse form of :meth:`expression_targets`: ``(rows (m,), offsets (C, m, 3))``, the part's
+        render vertices on the head (ascending; the others never move) and each channel's offset at
+        them, metres. Exporters read this: a body's skin has ~8,000 vertices, ~4,500 on the head."""
+        on = np.flatnonzero(self.head_rows(name) >= 0) if self.expression else np.zeros(0, dtype=np.int64)
+        if not self.expression:
+            return on, np.zeros((0, 0, 3))
+        return on, self.expression_offsets[:, self.head_rows(name)[on]]
 
     @property
     def joint_names(self) -> tuple[str, ...]:

@@ -92,15 +92,33 @@ class _Buffer:
         """A FLOAT VEC3 accessor of (n, 3) ``array`` stored sparsely (only its non-zero rows): a morph
         target moves a few hundred of a body part's thousands of vertices."""
         array = np.ascontiguousarray(array, dtype=np.float32)
-        rows = np.flatnonzero(np.abs(array).max(axis=1) > 0).astype(np.uint32)
-        acc = {"componentType": _FLOAT, "count": int(len(array)), "type": "VEC3",
-               "min": array.min(axis=0).tolist(), "max": array.max(axis=0).tolist()}
-        if len(rows):
-            acc["sparse"] = {"count": int(len(rows)),
-                             "indices": {"bufferView": self.view(rows.tobytes()), "componentType": _UINT},
-                             "values": {"bufferView": self.view(array[rows].tobytes())}}
-        self.accessors.append(acc)
-        return len(self.accessors) - 1
+        return self.sparse_vec3_targets(len(array), np.arange(len(array)), array[None])[0]
+
+    def sparse_vec3_targets(self, count: int, rows: np.ndarray, values: np.ndarray) -> list[int]:
+        """One sparse FLOAT VEC3 accessor (see :meth:`sparse_vec3`) per target of ``values`` (T, m, 3):
+        each an array of ``count`` rows that is zero except at ``rows`` (m,), ascending. The same
+        accessors as :meth:`sparse_vec3` of the dense arrays, read in one pass over the m rows."""
+        values = np.ascontiguousarray(values, dtype=np.float32)
+        rows = np.asarray(rows, dtype=np.int64)
+        if not len(rows):
+            values = np.zeros((len(values), 1, 3), np.float32)  # bounds of an all-zero target
+        moved = np.abs(values).max(axis=2) > 0  # (T, m)
+        lo, hi = values.min(axis=1), values.max(axis=1)
+        if len(rows) < count:  # the rows not given are zero
+            lo, hi = np.minimum(lo, 0.0), np.maximum(hi, 0.0)
+        out = []
+        for t in range(len(values)):
+            acc = {"componentType": _FLOAT, "count": int(count), "type": "VEC3", "min": lo[t].tolist(),
+                   "max": hi[t].tolist()}
+            hit = np.flatnonzero(moved[t]) if len(rows) else np.zeros(0, dtype=np.int64)
+            if len(hit):
+                acc["sparse"] = {"count": int(len(hit)),
+                                 "indices": {"bufferView": self.view(rows[hit].astype(np.uint32).tobytes()),
+                                             "componentType": _UINT},
+                                 "values": {"bufferView": self.view(values[t, hit].tobytes())}}
+            self.accessors.append(acc)
+            out.append(len(self.accessors) - 1)
+        return out
 
     def bytes(self) -> bytes:
         data = b"".join(self.chunks)
@@ -195,7 +213,8 @@ class GltfBuilder:
 
     def _primitive(self, positions, normals, triangles, material: int, uv=None, joints=None, weights=None,
                    targets=None, tangents=None) -> dict:
-        """One primitive; ``targets`` (T, k, 3) are morph-target position offsets, ``tangents`` (k, 4)
+        """One primitive; ``targets`` ``(rows (m,), offsets (T, m, 3))`` are morph-target position offsets
+        at the rows that may move (:meth:`~crowdgen.body.model.Body.expression_rows`), ``tangents`` (k, 4)
         the TANGENT attribute of a normal-mapped material."""
         buf = self.buf
         attributes = {
@@ -215,8 +234,9 @@ class GltfBuilder:
         primitive = {"attributes": attributes, "material": material, "mode": 4,
                      "indices": buf.accessor(indices, _USHORT if indices.dtype == np.uint16 else _UINT,
                                              _ELEMENT_ARRAY_BUFFER)}
-        if targets is not None and len(targets):
-            primitive["targets"] = [{"POSITION": buf.sparse_vec3(t)} for t in targets]
+        if targets is not None and len(targets[1]):
+            rows, offsets = targets
+            primitive["targets"] = [{"POSITION": a} for a in buf.sparse_vec3_targets(len(positions), rows, offsets)]
         return primitive
 
     def add_body(self, body, name_prefix: str | None = None, parent: int | None = None, clips=()) -> None:
@@ -246,8 +266,8 @@ class GltfBuilder:
             name = part_name(part, name_prefix)
             textured = part.texture is not None
             material = self._part_material(name, part)
-            targets = body.expression_targets(part.name)
-            moved = bool(np.abs(targets).max(initial=0.0) > 0)
+            targets = body.expression_rows(part.name)
+            moved = bool(np.abs(targets[1]).max(initial=0.0) > 0)
             primitive = self._primitive(part.positions, part.normals, part.triangles, material,
                                         part.uv if textured else None, joints, weights, targets if moved else None,
                                         _tangents(part))
@@ -311,8 +331,9 @@ class GltfBuilder:
             wraps = texture is not None and uv is not None and len(uv) > 0 and bool(
                 np.min(uv) < -1e-6 or np.max(uv) > 1.0 + 1e-6)  # hair strands repeat around the head
             material = self._material(name, colour, texture, wraps)
+        sparse = None if targets is None else (np.arange(len(positions)), np.asarray(targets))
         primitive = self._primitive(positions, normals, triangles, material, uv if texture is not None else None,
-                                    targets=targets, tangents=None if part is None else _tangents(part))
+                                    targets=sparse, tangents=None if part is None else _tangents(part))
         mesh = {"name": name, "primitives": [primitive]}
         if targets is not None and len(targets):
             mesh["weights"] = [float(w) for w in target_weights]

@@ -221,7 +221,8 @@ def _author_parts(stage, prim_path: str, body, pattern: str, skel, expression, m
                              skel, with_uv=part.texture is not None and part.uv is not None)
         if expression:
             binding = UsdSkel.BindingAPI(mesh.GetPrim())
-            sparse_blend_shapes(stage, mesh, binding, [n for n, _ in expression], body.expression_targets(part.name))
+            rows, offsets = body.expression_rows(part.name)
+            sparse_blend_shapes(stage, mesh, binding, [n for n, _ in expression], offsets, rows)
         material = UsdShade.Material(stage.GetPrimAtPath(material_paths[part.name]))
         UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim()).Bind(material)
 
@@ -257,17 +258,22 @@ def expression_shape_name(channel: str) -> str:
     return channel if channel in ARKIT_SHAPES else "expr_" + channel.replace("-", "_")
 
 
-def sparse_blend_shapes(stage, mesh, binding, names: list[str], offsets: np.ndarray) -> list[str]:
+def sparse_blend_shapes(stage, mesh, binding, names: list[str], offsets: np.ndarray,
+                        rows: np.ndarray | None = None) -> list[str]:
     """BlendShapes under ``mesh``, one per name whose offsets (k, 3) for the mesh's k points move
-    any point (only those points are stored), bound with ``skel:blendShapes``; returns the names used."""
+    any point (only those points are stored), bound with ``skel:blendShapes``; returns the names used.
+    With ``rows`` (m,), ``offsets`` (S, m, 3) are the offsets at those points only (the others stay)."""
+    offsets = np.asarray(offsets, dtype=np.float64)
+    rows = np.arange(offsets.shape[1]) if rows is None else np.asarray(rows, dtype=np.int64)
+    moving = np.abs(offsets).max(axis=2) > 0 if offsets.shape[1] else np.zeros(offsets.shape[:2], dtype=bool)
     used, paths = [], []
-    for shape_name, shape_offsets in zip(names, offsets):
-        hit = np.flatnonzero(np.abs(shape_offsets).max(axis=1) > 0)
+    for shape_name, shape_offsets, shape_moving in zip(names, offsets, moving):
+        hit = np.flatnonzero(shape_moving)
         if not len(hit):
             continue
         shape = UsdSkel.BlendShape.Define(stage, f"{mesh.GetPath()}/{shape_name}")
         shape.CreateOffsetsAttr(Vt.Vec3fArray.FromNumpy(shape_offsets[hit].astype(np.float32)))
-        shape.CreatePointIndicesAttr(Vt.IntArray.FromNumpy(hit.astype(np.int32)))
+        shape.CreatePointIndicesAttr(Vt.IntArray.FromNumpy(rows[hit].astype(np.int32)))
         used.append(shape_name)
         paths.append(shape.GetPath())
     if used:
