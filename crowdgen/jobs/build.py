@@ -67,7 +67,7 @@ from crowdgen.recipe.expand import expand, input_face
 from crowdgen.recipe.parse import validate_recipe
 from crowdgen.recipe.scenes import recipe_scene
 from crowdgen.recipe.schema import MAX_ITERATIONS
-from crowdgen.report import write_report
+from crowdgen.report import MAX_SHEET_FACES, sample, write_report
 from crowdgen.synthesis.api import data_checks
 from crowdgen.validation import validate_records
 from crowdgen.validation.records import report as validation_report
@@ -493,12 +493,17 @@ class _Store:
 
 def _assembly_tasks(built, specs: dict, results: dict, reports, template, settings: AssemblySettings):
     """The characters' assembly tasks in recipe order, each result read back only as its task is
-    taken (a few at a time, never the crowd)."""
+    taken (a few at a time, never the crowd). Only the characters the report's contact sheet shows
+    (:func:`crowdgen.report.sample`) make a thumbnail: a larger crowd would render and keep one per
+    character for a sheet of :data:`~crowdgen.report.MAX_SHEET_FACES`."""
+    on_sheet = {e["name"] for e in sample([{"name": j.name} for j in built], MAX_SHEET_FACES)}
+    with_thumbnail = settings
+    without = dataclasses.replace(settings, thumbnail=False)
     for j in built:
         res = results[j.name]
         res = res.load() if isinstance(res, StoredResult) else res
         yield AssemblyTask(j.name, j, specs[j.name], res, template, any(j.name in r.cached for r in reports),
-                           settings)
+                           with_thumbnail if j.name in on_sheet else without)
 
 
 def _export(staging: Path, built, specs: dict, results: dict, reports, model, template, o: BuildOptions,
