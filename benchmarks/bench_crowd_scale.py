@@ -2,13 +2,14 @@
 stage open times (payloads unloaded / loaded) and USD validation, per crowd size.
 
     .venv/bin/python benchmarks/bench_crowd_scale.py [--sizes 24 200] [--job preview|synthesis]
-        [--max-iterations 30] [--jobs 2] [--usd-mode mesh|blendshapes|both] [--json out.json]
+        [--max-iterations 30] [--jobs 2] [--usd-mode mesh|blendshapes|both] [--no-glb] [--json out.json]
 
 Each size is built by ``crowdgen build`` in a fresh process (so its peak RSS is that build's alone),
 from an empty character cache, on the plaza scene (``plaza: N men, …``, six groups). The preview job
 (``--job preview``) places seeded faces without optimising them, so what is measured is the crowd
 pipeline itself (bodies, LODs, rig, clips, layers, glTF, report); ``--job synthesis`` runs the real
-search with ``--max-iterations``. Figures are printed, not asserted.
+search with ``--max-iterations``. ``--no-glb`` skips the .glb files (a 10,000-character build's would
+take ~59 GB beside its ~29 GB of USD). Figures are printed, not asserted.
 """
 from __future__ import annotations
 
@@ -39,7 +40,7 @@ def build_once(n: int, job: str, mode: str, args, tmp: Path) -> dict:
     out, cache = tmp / f"out-{n}-{mode}", tmp / f"cache-{n}-{mode}"
     cmd = [sys.executable, "-m", "crowdgen.cli.main", "build", recipe_text(n), "--out", str(out), "--jobs",
            str(args.jobs), "--format", "usdc", "--usd-mode", mode, "--cache", str(cache), "--job", job,
-           "--max-iterations", str(args.max_iterations)]
+           "--max-iterations", str(args.max_iterations)] + (["--no-glb"] if args.no_glb else [])
     t0 = time.perf_counter()
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     log, _ = proc.communicate()
@@ -52,7 +53,7 @@ def build_once(n: int, job: str, mode: str, args, tmp: Path) -> dict:
     found = re.search(r"seconds per computed character \(\d+\): median ([0-9.]+)",
                       (out / "report.md").read_text(encoding="utf-8"))
     median = float(found.group(1)) if found else None
-    return {"n": n, "mode": mode, "job": job, "wall_s": round(wall, 1),
+    return {"n": n, "mode": mode, "job": job, "glb": not args.no_glb, "wall_s": round(wall, 1),
             "face_median_s": round(median, 2) if median is not None else None,
             "run_bound_s": round(1.2 * n * median / args.jobs, 1) if median is not None else None,
             "main_peak_rss_mb": manifest["main_peak_rss_mb"], "worker_peak_rss_mb": manifest.get("worker_peak_rss_mb"),
@@ -100,6 +101,7 @@ def main() -> int:
     ap.add_argument("--max-iterations", type=int, default=30)
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--usd-mode", choices=("mesh", "blendshapes", "both"), default="mesh")
+    ap.add_argument("--no-glb", action="store_true", help="skip the .glb files (the stage only)")
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
     modes = ("mesh", "blendshapes") if args.usd_mode == "both" else (args.usd_mode,)
