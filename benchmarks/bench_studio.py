@@ -16,6 +16,12 @@ Playwright (headless, WebGL on SwiftShader: the CPU draws the frames):
   count, with their longer wait);
 - progress: one synthesis at the recipe's budget, the gaps between the events the page received
   (ticks while the search is prepared, one event per iteration after), overall and by phase.
+
+``--floor`` drags each slider twice more, interleaved with the normal drag (the same load for all
+three): with the head's meshes hidden (every reply still draws a WebGL frame, with nothing in it)
+and with ``renderer.render`` a no-op (no WebGL frame at all: the slider's own repaint, the request
+and the page's frame pacing). They bound what any cheaper drawing of the face could buy.
+``--drag-only`` leaves out the synthesis.
 """
 from __future__ import annotations
 
@@ -54,7 +60,17 @@ def drag(page, attribute: str, steps: int = 100) -> None:
     page.wait_for_timeout(500)
 
 
-def main(recipe: Path, drags: int) -> dict:
+#: --floor: what the page draws while a slider is dragged (set from the benchmark, restored after)
+FLOOR_MODES = {
+    "face": "() => {}",
+    "empty_frame": "() => { for (const m of Object.values(studio.three.meshes())) m.visible = false; }",
+    "no_frame": "() => { const r = studio.three.renderer; r._render = r.render; r.render = () => {}; }",
+}
+RESTORE = """() => { for (const m of Object.values(studio.three.meshes())) m.visible = true;
+  const r = studio.three.renderer; if (r._render) { r.render = r._render; delete r._render; } }"""
+
+
+def main(recipe: Path, drags: int, floor: bool = False, synthesis: bool = True) -> dict:
     from playwright.sync_api import sync_playwright
 
     tmp = Path(tempfile.mkdtemp(prefix="bench-studio-"))
@@ -80,13 +96,28 @@ def main(recipe: Path, drags: int) -> dict:
                 page.click(f'#characters li[data-name="{names[0]}"]')
                 page.wait_for_function("studio.loads >= 3", timeout=30_000)
             page.wait_for_function("studio.warmed === true", timeout=120_000)  # the input's scores read
+            by_mode = {m: ([], []) for m in (FLOOR_MODES if floor else ["face"])}
             for attribute in ("nose-base-down", "mouth-angles-up", "chin-jaw-drop-incr")[:drags]:
-                drag(page, attribute)
-            out["drag_to_screen_ms"] = percentiles(page.evaluate("studio.latencies"))
-            parts = page.evaluate("studio.parts")  # per request: input → reply, reply → frame on screen
+                for mode, (latencies, parts) in by_mode.items():
+                    page.evaluate(FLOOR_MODES[mode])
+                    n, k = page.evaluate("[studio.latencies.length, studio.parts.length]")
+                    drag(page, attribute)
+                    page.evaluate(RESTORE)
+                    latencies += page.evaluate(f"studio.latencies.slice({n})")
+                    parts += page.evaluate(f"studio.parts.slice({k})")  # per request: input → reply, reply → screen
+            latencies, parts = by_mode.pop("face")
+            out["drag_to_screen_ms"] = percentiles(latencies)
             out["drag_request_ms"] = percentiles([x["request"] for x in parts])
             out["drag_frame_ms"] = percentiles([x["screen"] for x in parts])
+            out["floor"] = {mode: {"drag_to_screen_ms": percentiles(latencies),
+                                   "drag_request_ms": percentiles([x["request"] for x in parts]),
+                                   "drag_frame_ms": percentiles([x["screen"] for x in parts])}
+                            for mode, (latencies, parts) in by_mode.items()}
             out["software_webgl"] = page.evaluate("studio.software")
+            out["load_average_after_drags"] = os.getloadavg()
+            if not synthesis:
+                browser.close()
+                return out
 
             page.click("#synthesize")
             page.wait_for_function("studio.events.some(e => ['done', 'failed', 'stopped'].includes(e.type))",
@@ -116,11 +147,13 @@ if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("recipe", nargs="?", default=str(ROOT / "recipes" / "office.toml"))
     ap.add_argument("--drags", type=int, default=3, choices=(1, 2, 3))
+    ap.add_argument("--floor", action="store_true", help="also drag with nothing / no WebGL frame drawn")
+    ap.add_argument("--drag-only", action="store_true", help="leave out the synthesis")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args()
     if CHROMIUM is None:
         sys.exit("bench_studio: chromium is not installed (scripts/setup.sh installs it)")
-    result = main(Path(a.recipe), a.drags)
+    result = main(Path(a.recipe), a.drags, floor=a.floor, synthesis=not a.drag_only)
     if a.json:
         print(json.dumps(result, indent=1))
     else:
@@ -132,6 +165,13 @@ if __name__ == "__main__":
               f"({d['n']} input events; software WebGL: {result['software_webgl']})")
         print(f"  of which request → reply {result['drag_request_ms']}, "
               f"reply → frame on screen {result['drag_frame_ms']}")
+        for mode, f in result["floor"].items():
+            d = f["drag_to_screen_ms"]
+            print(f"  floor, {mode.replace('_', ' ')}: p50 {d['p50']} ms, p90 {d['p90']} ms; request → reply "
+                  f"{f['drag_request_ms']}, reply → frame {f['drag_frame_ms']}")
+        print(f"load average after the drags: {', '.join(f'{x:.2f}' for x in result['load_average_after_drags'])}")
+        if "synthesis" not in result:
+            sys.exit(0)
         s = result["synthesis"]
         print(f"synthesis: {s['result']}, {s['iterations']} iterations, {s['seconds']} s, {s['events']} events")
         print(f"  gap between updates, whole run: {s['gap_s_all']}; while searching: {s['gap_s_searching']}")
