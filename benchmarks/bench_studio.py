@@ -13,7 +13,9 @@ Playwright (headless, WebGL on SwiftShader: the CPU draws the frames):
 - drag: the mouse drags an attribute slider across in 100 steps at ~60 Hz, ``--drags`` times; every
   input event's latency runs from the event to the animation frame after the one that drew a mesh
   holding its value or a later one (events a newer one superseded while a request was in flight
-  count, with their longer wait);
+  count, with their longer wait). Once the slider's direction has arrived (asked for when the pointer
+  enters it), the page draws a drag itself, with no request per event, and sends the value on release;
+  the frames it drew that way are counted apart;
 - progress: one synthesis at the recipe's budget, the gaps between the events the page received
   (ticks while the search is prepared, one event per iteration after), overall and by phase.
 
@@ -43,6 +45,8 @@ from test_studio_browser import CHROMIUM, launch, start_studio, stop_studio  # n
 
 def percentiles(values) -> dict:
     v = np.asarray(values, dtype=float)
+    if not v.size:
+        return {"n": 0}
     return {"n": int(v.size), "p50": round(float(np.percentile(v, 50)), 1),
             "p90": round(float(np.percentile(v, 90)), 1), "max": round(float(v.max()), 1)}
 
@@ -107,7 +111,9 @@ def main(recipe: Path, drags: int, floor: bool = False, synthesis: bool = True) 
                     parts += page.evaluate(f"studio.parts.slice({k})")  # per request: input → reply, reply → screen
             latencies, parts = by_mode.pop("face")
             out["drag_to_screen_ms"] = percentiles(latencies)
-            out["drag_request_ms"] = percentiles([x["request"] for x in parts])
+            # frames the page drew from its own preview (no request) and frames of a server reply
+            out["drag_previewed_frames"] = sum(bool(x.get("preview")) for x in parts)
+            out["drag_request_ms"] = percentiles([x["request"] for x in parts if not x.get("preview")])
             out["drag_frame_ms"] = percentiles([x["screen"] for x in parts])
             out["floor"] = {mode: {"drag_to_screen_ms": percentiles(latencies),
                                    "drag_request_ms": percentiles([x["request"] for x in parts]),
@@ -163,8 +169,9 @@ if __name__ == "__main__":
         d = result["drag_to_screen_ms"]
         print(f"slider drag → mesh on screen: p50 {d['p50']} ms, p90 {d['p90']} ms, max {d['max']} ms "
               f"({d['n']} input events; software WebGL: {result['software_webgl']})")
-        print(f"  of which request → reply {result['drag_request_ms']}, "
-              f"reply → frame on screen {result['drag_frame_ms']}")
+        print(f"  frames drawn by the page's preview (no request): {result['drag_previewed_frames']}; "
+              f"request → reply (the other frames) {result['drag_request_ms']}, "
+              f"reply or input → frame on screen {result['drag_frame_ms']}")
         for mode, f in result["floor"].items():
             d = f["drag_to_screen_ms"]
             print(f"  floor, {mode.replace('_', ' ')}: p50 {d['p50']} ms, p90 {d['p90']} ms; request → reply "

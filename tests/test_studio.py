@@ -170,6 +170,34 @@ def test_set_group_keys_edits_one_table_and_keeps_the_rest():
 
 
 # ------------------------------------------------------------------ the API
+def test_the_drag_preview_lands_where_the_server_puts_the_head(client):
+    """The page moves the head along GET …/direction while a slider is dragged: positions exactly where
+    the released value puts them, normals close; nothing changes on the server until then."""
+    c = client
+    r = c.get("/api/characters/hero-0/face.glb")
+    version = int(r.headers["X-Mesh-Version"])
+    ch = c.app.app.state.engine.project.characters["hero-0"]
+    start = {k: v.copy() for k, v in ch.sent.items()}
+    r = c.get("/api/characters/hero-0/direction?attribute=mouth-angles-up")
+    assert r.status_code == 200 and int(r.headers["X-Mesh-Version"]) == version and float(r.headers["X-Value"]) == 0
+    direction = edit.unpack_delta(r.content)
+    assert set(direction) == {"skin", "eyes", "teeth"} and ch.version == version  # a read: no new mesh
+    r = c.post("/api/characters/hero-0/attribute", json={"name": "mouth-angles-up", "value": 0.7, "base": version})
+    exact = edit.unpack_delta(r.content)["skin"]
+    index, rows = direction["skin"]
+    assert np.isin(exact[0], index).all() and 100 < len(index) < len(start["skin"]) / 4
+    preview = start["skin"][index] + 0.7 * rows
+    final = ch.sent["skin"][index]
+    np.testing.assert_allclose(preview[:, :3], final[:, :3], atol=2e-6)  # metres: the head is linear in β
+    normal = preview[:, 3:] / np.linalg.norm(preview[:, 3:], axis=1, keepdims=True)
+    cos = np.einsum("ij,ij->i", normal, final[:, 3:])  # a linear step of the normals: a preview's shading
+    assert np.quantile(cos, 0.99) > np.cos(np.radians(3)) and cos.min() > np.cos(np.radians(15))
+    r = c.get("/api/characters/hero-0/direction?attribute=tex-beard-shadow-more")
+    assert r.status_code == 400 and "geometry attribute" in r.json()["error"]
+    r = c.get("/api/characters/hero-0/direction?attribute=nose-bigger")
+    assert r.status_code == 400 and "unknown attribute 'nose-bigger'" in r.json()["error"]
+
+
 def test_bad_requests_get_a_message_naming_the_field(client):
     c = client
     r = c.post("/api/characters/hero-0/attribute", json={"name": "nose-base-down", "value": 5})

@@ -16,6 +16,7 @@ import tomllib
 import urllib.request
 from pathlib import Path
 
+import numpy as np
 import pytest
 from studio_recipes import one_character_recipe
 
@@ -86,6 +87,7 @@ def test_studio_in_chromium(browser_studio, tmp_path):
     from playwright.sync_api import sync_playwright
 
     from crowdgen.export import validate_glb
+    from crowdgen.studio import edit
 
     base, recipe = browser_studio
     with sync_playwright() as pw:
@@ -108,6 +110,28 @@ def test_studio_in_chromium(browser_studio, tmp_path):
         page.locator('input[data-lock="nose-base-down"]').check()
         page.wait_for_function("document.querySelector('.attr.locked') !== null", timeout=10_000)
         assert api(base, "/api/characters/hero-0")["locked"] == {"nose-base-down": 0.7}
+
+        # a mouse drag is drawn by the page itself (the head is linear in β); the release lands exactly
+        # on the server's mesh
+        page.fill("#search", "mouth-angles-up")
+        box = page.locator('input[data-attr="mouth-angles-up"]').bounding_box()
+        y = box["y"] + box["height"] / 2
+        page.mouse.move(box["x"] + box["width"] / 2, y)
+        page.wait_for_function("studio.previewReady('mouth-angles-up')", timeout=10_000)
+        page.mouse.down()
+        for k in range(1, 11):
+            page.mouse.move(box["x"] + box["width"] / 2 + 0.04 * box["width"] * k, y)
+            page.wait_for_timeout(30)
+        page.wait_for_function("studio.parts.some(p => p.preview)", timeout=10_000)
+        page.mouse.up()
+        page.wait_for_function("!studio.dragging() && studio.previewReady('mouth-angles-up') === false",
+                               timeout=10_000)  # the release sent, its exact rows applied
+        value = float(page.locator('input[data-attr="mouth-angles-up"]').input_value())
+        assert api(base, "/api/characters/hero-0")["values"]["mouth-angles-up"] == pytest.approx(value)
+        with urllib.request.urlopen(base + "api/characters/hero-0/mesh?base=-1", timeout=30) as r:
+            skin = edit.unpack_delta(r.read())["skin"][1][:, :3].astype(np.float64).ravel()
+        server_sum = float((skin * (np.arange(len(skin)) % 7 + 1)).sum())
+        assert page.evaluate("studio.positionSum('skin')") == pytest.approx(server_sum, rel=1e-9)
 
         page.click("#synthesize")
         page.wait_for_function("studio.events.some(e => e.type === 'progress')", timeout=60_000)

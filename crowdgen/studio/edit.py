@@ -127,13 +127,40 @@ def changed_rows(old: np.ndarray | None, new: np.ndarray, eps: float = CHANGE_EP
 def pack_delta(old: dict[str, np.ndarray] | None, new: dict[str, np.ndarray]) -> bytes:
     """The changed rows of each part, little-endian: ``u32 parts``, then per part ``u32 name length,
     name (padded to 4 bytes), u32 count, u32 indices[count], f32 rows[count][6]`` (position, normal)."""
-    chunks = [struct.pack("<I", len(new))]
-    for name, rows in new.items():
-        index = changed_rows(None if old is None else old.get(name), rows)
+    return pack_rows({name: (changed_rows(None if old is None else old.get(name), rows), rows)
+                      for name, rows in new.items()})
+
+
+def pack_rows(parts: dict[str, tuple[np.ndarray, np.ndarray]]) -> bytes:
+    """Part → ``(indices (k,), all rows (n, 6))`` in :func:`pack_delta`'s layout (the rows at the indices)."""
+    chunks = [struct.pack("<I", len(parts))]
+    for name, (index, rows) in parts.items():
+        index = np.ascontiguousarray(index, dtype="<u4")
         raw = name.encode()
         chunks += [struct.pack("<I", len(raw)), raw + b"\0" * (-len(raw) % 4), struct.pack("<I", len(index)),
                    index.tobytes(), np.ascontiguousarray(rows[index], dtype="<f4").tobytes()]
     return b"".join(chunks)
+
+
+#: β step of the central difference that :func:`attribute_direction` takes the normals' change from.
+NORMAL_STEP = 0.1
+
+
+def attribute_direction(model, vertices: np.ndarray, delta_vertices: np.ndarray, sources: dict,
+                        step: float = NORMAL_STEP) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """What one unit of a geometry attribute's β does to the head on screen, per exported part (skin,
+    eyes, teeth; not the hair, which a drag leaves in place): ``(indices, rows (n, 6))`` of the rows it
+    moves, each row the position change (metres; exact: the head is linear in β) and the normal's
+    change (a central difference over ±``step``). The page moves the head along it while a slider is
+    dragged, with no request per frame, and takes the exact rows from the server on release.
+    ``vertices`` (V, 3) decimetres on screen now, ``delta_vertices`` (V, 3) their change per unit β."""
+    dv = np.asarray(delta_vertices, dtype=np.float64)
+    up = vertex_normals(vertices + step * dv, model.triangles, fallback=NO_NORMAL)
+    down = vertex_normals(vertices - step * dv, model.triangles, fallback=NO_NORMAL)
+    rows = np.hstack([dv * METRES_PER_UNIT, (up - down) / (2.0 * step)])
+    moving = np.abs(rows).max(axis=1) > CHANGE_EPS
+    return {name: (np.flatnonzero(moving[src]).astype(np.uint32), rows[src].astype(np.float32))
+            for name, src in sources.items()}
 
 
 def unpack_delta(data: bytes) -> dict[str, tuple[np.ndarray, np.ndarray]]:

@@ -180,6 +180,21 @@ class Project:
         return edit.head_arrays(self.model, self.vertices(ch, snapshot, theta), ch.appearance, self.sources,
                                 ch.sent if keep_hair else None)
 
+    def direction(self, ch: Character, name: str) -> tuple[bytes, float]:
+        """``(packed rows, the slider's β now)`` of geometry attribute ``name`` on the head on screen
+        (:func:`crowdgen.studio.edit.attribute_direction`): what a drag of its slider moves, per unit β."""
+        if name not in self.model.attribute_names:
+            self._unknown(name)
+        if self.model.attribute(name).kind != "geometry":
+            raise CrowdgenError("only a geometry attribute moves the head linearly; a texture one is sent on "
+                                "release", where=f"attribute {name!r}")
+        theta = ch.current.theta
+        delta = self.model.decode_geometry(theta + self.model.attribute_delta_theta(name)) - \
+            self.model.decode_geometry(theta)
+        rows = edit.attribute_direction(self.model, self.vertices(ch), delta,
+                                        {k: v for k, v in self.sources.items() if k != "hair"})
+        return edit.pack_rows(rows), edit.effective(ch.current.inputs, ch.current.moved, name)
+
     def head_parts(self, ch: Character, vertices: np.ndarray | None = None) -> list:
         """The head on screen as the toolkit's exported face parts (``crowdgen.mesh.face_parts``)."""
         vertices = self.vertices(ch) if vertices is None else vertices

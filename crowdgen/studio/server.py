@@ -185,6 +185,16 @@ def create_app(project, *, job_fn=None, port_ref: dict | None = None) -> Starlet
             return mesh_response(ch, base, arrays,
                                  **{"X-Value": repr(value), "X-Reload": "texture" if kind == "texture" else ""})
 
+    async def direction(request):
+        """What one unit of a geometry attribute moves on the head on screen (the page's drag preview);
+        changes nothing (X-Mesh-Version: the mesh it applies to, X-Value: the slider's β now)."""
+        with p.lock:
+            ch = p.character(request.path_params["name"])
+            data, value = p.direction(ch, request.query_params.get("attribute", ""))
+            version = ch.version
+        return Response(data, media_type="application/octet-stream",
+                        headers={"X-Mesh-Version": str(version), "X-Value": repr(value), "Cache-Control": "no-store"})
+
     async def lock(request):
         data = await _json(request)
         with p.lock:
@@ -316,7 +326,8 @@ def create_app(project, *, job_fn=None, port_ref: dict | None = None) -> Starlet
         Route("/", index), Route("/favicon.ico", favicon), Route("/api/health", health),
         Route("/api/project", project_info),
         Route(c, character), Route(c + "/face.glb", face_glb), Route(c + "/mesh", mesh),
-        Route(c + "/attribute", attribute, methods=["POST"]), Route(c + "/lock", lock, methods=["POST"]),
+        Route(c + "/attribute", attribute, methods=["POST"]), Route(c + "/direction", direction),
+        Route(c + "/lock", lock, methods=["POST"]),
         Route(c + "/settings", settings, methods=["POST"]), Route(c + "/synthesize", synthesize, methods=["POST"]),
         Route(c + "/stop", stop, methods=["POST"]), Route(c + "/events", events),
         Route(c + "/undo", undo, methods=["POST"]), Route(c + "/redo", redo, methods=["POST"]),

@@ -114,8 +114,9 @@ const charPath = (suffix = "") => `/api/characters/${encodeURIComponent(state.na
 const guard = (f) => async (...a) => { try { return await f(...a); } catch (e) { message(e.message); } };
 
 // ------------------------------------------------------------------ mesh updates
-function applyDelta(buffer) {
-  const view = new DataView(buffer);
+// Rows of parts in the server's layout (crowdgen.studio.edit.pack_rows): [{name, index, rows (k × 6)}].
+function parseRows(buffer) {
+  const view = new DataView(buffer), out = [];
   let at = 0;
   const parts = view.getUint32(at, true); at += 4;
   for (let p = 0; p < parts; p++) {
@@ -124,20 +125,123 @@ function applyDelta(buffer) {
     const count = view.getUint32(at, true); at += 4;
     const index = new Uint32Array(buffer, at, count); at += 4 * count;
     const rows = new Float32Array(buffer, at, count * 6); at += 24 * count;
-    const mesh = state.meshes[name];
-    if (!mesh || !count) continue;
-    const pos = mesh.geometry.attributes.position, nrm = mesh.geometry.attributes.normal;
-    if (pos.count < count && index[count - 1] >= pos.count) continue;
-    for (let k = 0; k < count; k++) {
+    out.push({ name, index, rows });
+  }
+  return out;
+}
+
+// The part's position and normal attributes, when its mesh holds every row of `index`.
+function partAttributes(name, index) {
+  const mesh = state.meshes[name];
+  if (!mesh || !index.length) return null;
+  const pos = mesh.geometry.attributes.position;
+  if (index[index.length - 1] >= pos.count) return null;
+  return { mesh, pos, nrm: mesh.geometry.attributes.normal };
+}
+
+function applyDelta(buffer) {
+  directions.clear();  // the head moved: what a drag would move is read again
+  for (const { name, index, rows } of parseRows(buffer)) {
+    const a = partAttributes(name, index);
+    if (!a) continue;
+    const { pos, nrm } = a;
+    for (let k = 0; k < index.length; k++) {
       const i = index[k] * 3, r = k * 6;
       pos.array[i] = rows[r]; pos.array[i + 1] = rows[r + 1]; pos.array[i + 2] = rows[r + 2];
       if (nrm) { nrm.array[i] = rows[r + 3]; nrm.array[i + 1] = rows[r + 4]; nrm.array[i + 2] = rows[r + 5]; }
     }
     pos.needsUpdate = true;
     if (nrm) nrm.needsUpdate = true;
-    mesh.geometry.computeBoundingSphere();
+    a.mesh.geometry.computeBoundingSphere();
   }
 }
+
+// ------------------------------------------------------------------ drag preview
+// While a geometry slider is dragged the page moves the head itself: the head is linear in an
+// attribute's β, so the server sends once what one unit moves (GET …/direction: position change, and
+// the normals' change) and every input event is drawn in the next frame with no request. Releasing
+// the slider sends the value, and the server's exact rows (normals, hair) replace the preview.
+const directions = new Map();  // attribute → {version, value, parts: [{a, index, rows, base}]} or a pending promise
+
+function prefetchDirection(name) {
+  if (state.mode !== "head" || sliders[name].kind !== "geometry" || directions.has(name)) return;
+  const version = state.version;
+  const pending = call(charPath(`/direction?attribute=${encodeURIComponent(name)}`), undefined, { binary: true })
+    .then(async (r) => {
+      const buffer = await r.arrayBuffer();
+      if (directions.get(name) !== pending) return dropWaiting(name);  // the head moved meanwhile
+      if (Number(r.headers.get("X-Mesh-Version")) !== version || state.version !== version) {
+        directions.delete(name);
+        return dropWaiting(name);
+      }
+      const parts = [];
+      for (const { name: part, index, rows } of parseRows(buffer)) {
+        const a = partAttributes(part, index);
+        if (!a) continue;
+        const base = new Float32Array(index.length * 6);  // position and normal of each row now
+        for (let k = 0; k < index.length; k++) {
+          const i = index[k] * 3;
+          for (let c = 0; c < 3; c++) { base[k * 6 + c] = a.pos.array[i + c]; base[k * 6 + 3 + c] = a.nrm ? a.nrm.array[i + c] : 0; }
+        }
+        parts.push({ a, index, rows, base });
+      }
+      directions.set(name, { version, value: Number(r.headers.get("X-Value")), parts });
+      if (waiting && waiting.name === name) { const w = waiting; waiting = null; previewDrag(w.name, w.value); }
+    })
+    .catch(() => { if (directions.get(name) === pending) directions.delete(name); dropWaiting(name); });
+  directions.set(name, pending);
+}
+
+// The direction a drag waited for will not come: its last value goes to the server after all.
+function dropWaiting(name) {
+  if (!waiting || waiting.name !== name) return;
+  const w = waiting, times = leavePreview();
+  inputs.push(...times);
+  queued = { name: w.name, value: w.value, commit: false, t0: times.length ? times[times.length - 1] : performance.now() };
+  if (!inFlight) sendDrag();
+}
+
+// Ends a wait for a direction; the times of the input events it held.
+function leavePreview() {
+  waiting = null;
+  return previewInputs.splice(0);
+}
+
+// Moves the head to the slider's value along the attribute's direction, for the input events in
+// previewInputs; false when no direction is ready.
+function previewDrag(name, value) {
+  const d = directions.get(name);
+  if (!d || d instanceof Promise || d.version !== state.version || state.mode !== "head") return false;
+  const step = value - d.value;
+  for (const { a, index, rows, base } of d.parts) {
+    const { pos, nrm } = a;
+    for (let k = 0; k < index.length; k++) {
+      const i = index[k] * 3, r = k * 6;
+      for (let c = 0; c < 3; c++) pos.array[i + c] = base[r + c] + step * rows[r + c];
+      if (nrm) {
+        const x = base[r + 3] + step * rows[r + 3], y = base[r + 4] + step * rows[r + 4], z = base[r + 5] + step * rows[r + 5];
+        const n = Math.hypot(x, y, z) || 1;
+        nrm.array[i] = x / n; nrm.array[i + 1] = y / n; nrm.array[i + 2] = z / n;
+      }
+    }
+    pos.needsUpdate = true;
+    if (nrm) nrm.needsUpdate = true;
+  }
+  if (!previewTimed) {  // one timing per frame, for every input it shows
+    previewTimed = true;
+    requestRender(() => {
+      previewTimed = false;
+      const now = performance.now(), shown = previewInputs.splice(0);
+      shown.forEach((t) => studio.latencies.push(now - t));
+      studio.parts.push({ request: 0, screen: now - shown[shown.length - 1], superseded: shown.length - 1, preview: true });
+    });
+  } else requestRender();
+  return true;
+}
+const previewInputs = [];  // input events moved by the preview whose frame is not on screen yet
+let previewTimed = false;  // a frame that will time them is asked for
+let waiting = null;  // {name, value}: the last drag input of a slider whose direction is on its way
+studio.previewReady = (name) => { const d = directions.get(name); return !!d && !(d instanceof Promise) && d.version === state.version; };
 
 async function fetchMesh(query) {
   if (state.mode !== "head") return;
@@ -184,6 +288,7 @@ studio.three = { renderer, requestRender, meshes: () => state.meshes };  // for 
 // ------------------------------------------------------------------ attributes
 const sliders = {};
 let inFlight = false, queued = null;
+studio.dragging = () => inFlight || queued !== null;
 const inputs = [];  // times of slider input events whose mesh is not on screen yet
 
 function buildAttributes(list) {
@@ -207,6 +312,7 @@ function buildAttributes(list) {
     const range = row.querySelector("input[type=range]"), lock = row.querySelector("input[type=checkbox]");
     range.addEventListener("input", () => drag(a.name, Number(range.value), false));
     range.addEventListener("change", () => drag(a.name, Number(range.value), true));
+    for (const ev of ["pointerenter", "pointerdown", "focus"]) range.addEventListener(ev, () => prefetchDirection(a.name));
     lock.addEventListener("change", guard(async () => {
       state.char = await call(charPath("/lock"), { name: a.name, locked: lock.checked });
       refresh();
@@ -233,7 +339,16 @@ function drag(name, value, commit) {
   sliders[name].val.textContent = value.toFixed(2);
   dragResolution(!commit);
   const t0 = performance.now();
-  if (!commit) inputs.push(t0);
+  if (!commit && !queued && !inFlight && sliders[name].kind === "geometry" && state.mode === "head") {
+    // drawn here and sent on release; the first input waits for the slider's direction (one request)
+    previewInputs.push(t0);
+    if (previewDrag(name, value)) return;
+    prefetchDirection(name);
+    if (directions.get(name) instanceof Promise) { waiting = { name, value }; return; }
+    previewInputs.pop();
+  }
+  if (commit) inputs.push(...leavePreview());  // a release while the direction was on its way
+  else inputs.push(t0);
   queued = { name, value, commit: commit || (queued && queued.commit && queued.name === name), t0 };
   if (!inFlight) sendDrag();
 }
