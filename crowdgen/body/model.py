@@ -342,10 +342,11 @@ class Body:
         """The sparse form of :meth:`expression_targets`: ``(rows (m,), offsets (C, m, 3))``, the part's
         render vertices on the head (ascending; the others never move) and each channel's offset at
         them, metres. Exporters read this: a body's skin has ~8,000 vertices, ~4,500 on the head."""
-        on = np.flatnonzero(self.head_rows(name) >= 0) if self.expression else np.zeros(0, dtype=np.int64)
         if not self.expression:
-            return on, np.zeros((0, 0, 3))
-        return on, self.expression_offsets[:, self.head_rows(name)[on]]
+            return np.zeros(0, dtype=np.int64), np.zeros((0, 0, 3))
+        rows = self.head_rows(name)
+        on = np.flatnonzero(rows >= 0)
+        return on, self.expression_offsets[:, rows[on]]
 
     @property
     def joint_names(self) -> tuple[str, ...]:

@@ -497,13 +497,12 @@ def _assembly_tasks(built, specs: dict, results: dict, reports, template, settin
     (:func:`crowdgen.report.sample`) make a thumbnail: a larger crowd would render and keep one per
     character for a sheet of :data:`~crowdgen.report.MAX_SHEET_FACES`."""
     on_sheet = {e["name"] for e in sample([{"name": j.name} for j in built], MAX_SHEET_FACES)}
-    with_thumbnail = settings
     without = dataclasses.replace(settings, thumbnail=False)
     for j in built:
         res = results[j.name]
         res = res.load() if isinstance(res, StoredResult) else res
         yield AssemblyTask(j.name, j, specs[j.name], res, template, any(j.name in r.cached for r in reports),
-                           with_thumbnail if j.name in on_sheet else without)
+                           settings if j.name in on_sheet else without)
 
 
 def _export(staging: Path, built, specs: dict, results: dict, reports, model, template, o: BuildOptions,
