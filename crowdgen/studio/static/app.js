@@ -140,7 +140,6 @@ function partAttributes(name, index) {
 }
 
 function applyDelta(buffer) {
-  directions.clear();  // the head moved: what a drag would move is read again
   for (const { name, index, rows } of parseRows(buffer)) {
     const a = partAttributes(name, index);
     if (!a) continue;
@@ -163,14 +162,21 @@ function applyDelta(buffer) {
 // the slider sends the value, and the server's exact rows (normals, hair) replace the preview.
 const directions = new Map();  // attribute → {version, value, parts: [{a, index, rows, base}]} or a pending promise
 
+// The attribute's direction when it was read on the mesh the page holds now (every mesh update
+// brings a new version, so an older one is stale), else null.
+function readyDirection(name) {
+  const d = directions.get(name);
+  return d && !(d instanceof Promise) && d.version === state.version && state.mode === "head" ? d : null;
+}
+
 function prefetchDirection(name) {
-  if (state.mode !== "head" || sliders[name].kind !== "geometry" || directions.has(name)) return;
+  if (state.mode !== "head" || sliders[name].kind !== "geometry" || readyDirection(name) ||
+      directions.get(name) instanceof Promise) return;
   const version = state.version;
-  const pending = call(charPath(`/direction?attribute=${encodeURIComponent(name)}`), undefined, { binary: true })
+  const request = call(charPath(`/direction?attribute=${encodeURIComponent(name)}`), undefined, { binary: true })
     .then(async (r) => {
       const buffer = await r.arrayBuffer();
-      if (directions.get(name) !== pending) return dropWaiting(name);  // the head moved meanwhile
-      if (Number(r.headers.get("X-Mesh-Version")) !== version || state.version !== version) {
+      if (Number(r.headers.get("X-Mesh-Version")) !== version || state.version !== version) {  // the head moved
         directions.delete(name);
         return dropWaiting(name);
       }
@@ -188,8 +194,8 @@ function prefetchDirection(name) {
       directions.set(name, { version, value: Number(r.headers.get("X-Value")), parts });
       if (waiting && waiting.name === name) { const w = waiting; waiting = null; previewDrag(w.name, w.value); }
     })
-    .catch(() => { if (directions.get(name) === pending) directions.delete(name); dropWaiting(name); });
-  directions.set(name, pending);
+    .catch(() => { directions.delete(name); dropWaiting(name); });
+  directions.set(name, request);
 }
 
 // The direction a drag waited for will not come: its last value goes to the server after all.
@@ -210,8 +216,8 @@ function leavePreview() {
 // Moves the head to the slider's value along the attribute's direction, for the input events in
 // previewInputs; false when no direction is ready.
 function previewDrag(name, value) {
-  const d = directions.get(name);
-  if (!d || d instanceof Promise || d.version !== state.version || state.mode !== "head") return false;
+  const d = readyDirection(name);
+  if (!d) return false;
   const step = value - d.value;
   for (const { a, index, rows, base } of d.parts) {
     const { pos, nrm } = a;
@@ -241,7 +247,7 @@ function previewDrag(name, value) {
 const previewInputs = [];  // input events moved by the preview whose frame is not on screen yet
 let previewTimed = false;  // a frame that will time them is asked for
 let waiting = null;  // {name, value}: the last drag input of a slider whose direction is on its way
-studio.previewReady = (name) => { const d = directions.get(name); return !!d && !(d instanceof Promise) && d.version === state.version; };
+studio.previewReady = (name) => readyDirection(name) !== null;
 
 async function fetchMesh(query) {
   if (state.mode !== "head") return;
