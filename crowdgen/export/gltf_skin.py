@@ -88,16 +88,10 @@ class _Buffer:
         self.accessors.append(acc)
         return len(self.accessors) - 1
 
-    def sparse_vec3(self, array: np.ndarray) -> int:
-        """A FLOAT VEC3 accessor of (n, 3) ``array`` stored sparsely (only its non-zero rows): a morph
-        target moves a few hundred of a body part's thousands of vertices."""
-        array = np.ascontiguousarray(array, dtype=np.float32)
-        return self.sparse_vec3_targets(len(array), np.arange(len(array)), array[None])[0]
-
     def sparse_vec3_targets(self, count: int, rows: np.ndarray, values: np.ndarray) -> list[int]:
-        """One sparse FLOAT VEC3 accessor (see :meth:`sparse_vec3`) per target of ``values`` (T, m, 3):
-        each an array of ``count`` rows that is zero except at ``rows`` (m,), ascending. The same
-        accessors as :meth:`sparse_vec3` of the dense arrays, read in one pass over the m rows."""
+        """One FLOAT VEC3 accessor per target of ``values`` (T, m, 3), stored sparsely: each an array of
+        ``count`` rows that is zero except at ``rows`` (m,), ascending, and only its non-zero rows are
+        written (a morph target moves a few hundred of a body part's thousands of vertices)."""
         values = np.ascontiguousarray(values, dtype=np.float32)
         rows = np.asarray(rows, dtype=np.int64)
         if not len(rows):
