@@ -90,7 +90,8 @@ def main() -> int:
             parametric = real.render(res.vertices, model.texture(res.face), framing=framing, appearance=app)
             g, d_par = read_face(reader, parametric.image, parametric.landmarks)
             _, d_tex = read_face(reader, textured.image, textured.landmarks)
-            row[name] = {"gender": g, "kept": (g > 50) == rated_man, "identity": identity_distance(d_par, d_tex)}
+            row[name] = {"gender": g, "kept": (g > 50) == rated_man, "identity": identity_distance(d_par, d_tex),
+                         "macro_gender": res.face.macro.gender, "hair": app.hair, "prior_gender": attrs["gender"]}
             pics.append(textured.image if name == "photo" else None)
             pics.append(parametric.image)
         rows.append(row)
@@ -111,7 +112,9 @@ def main() -> int:
     for r in rows:
         if not r["photo"]["kept"]:
             print(f"  photo skin missed face {r['id']}: rated gender {r['rated_gender']:.0f}, "
-                  f"age {r['rated_age']:.0f}; read {r['photo']['gender']:.0f}")
+                  f"age {r['rated_age']:.0f}; read {r['photo']['gender']:.0f} "
+                  f"(the photo read {r['photo']['prior_gender']:.0f}, "
+                  f"macro gender {r['photo']['macro_gender']:.2f}, hair {r['photo']['hair']})")
     diff = np.array([r["procedural"]["identity"] - r["photo"]["identity"] for r in rows])
     print(f"photo closer than procedural in {(diff > 0).sum()} / {n}; mean improvement {diff.mean():.3f}")
     if args.sheet is not None:
