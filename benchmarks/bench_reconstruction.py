@@ -3,7 +3,9 @@
 A photo texture space is fitted without every 16th OMI face (``scripts/build_photo_texture_space.py
 --fold 0/16``, ~5 min on a cold cache for the photo textures); each held-out face (512 px) is then
 reconstructed as ``crowdgen reconstruct`` does (dlib landmarks, the impression model's predicted
-gender and age of the photo as the macro prior) with that space, and with the procedural skin.
+gender and age of the photo as the macro prior, a hair style of the photo's hair length, read by a
+reader fitted without the held-out faces as well) with that space, and with the procedural skin;
+the photo skin also with the hair drawn from the gender alone, as before the hair-length reader.
 Per face and skin: the parametric face (macro identity, attributes and, for the photo skin, its
 coefficients in the texture space) is rendered with the realism layers, as the right column of
 ``compare.png``, and read by the impression model (gender side against the photo's rated gender,
@@ -27,13 +29,16 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from crowdgen.face import load_face_model  # noqa: E402
+from crowdgen.face.hair import LONG_STYLES  # noqa: E402
 from crowdgen.face.macro import years_to_age  # noqa: E402
 from crowdgen.face.model import appearance_for  # noqa: E402
 from crowdgen.face.photo_space import load_photo_space_for  # noqa: E402
 from crowdgen.impression import load_default_model  # noqa: E402
 from crowdgen.impression.features import extract_features, load_image  # noqa: E402
+from crowdgen.impression.hair_length import fit_hair_length  # noqa: E402
+from crowdgen.impression.train import RIDGE_ALPHAS, load_dataset  # noqa: E402
 from crowdgen.impression.labels import read_ratings  # noqa: E402
-from crowdgen.reconstruct.fit import Reconstructor, detect_landmarks  # noqa: E402
+from crowdgen.reconstruct.fit import Reconstructor, detect_landmarks, with_hair_length  # noqa: E402
 from crowdgen.render import FaceRenderer, frame_face  # noqa: E402
 from crowdgen.similarity import identity_distance  # noqa: E402
 
@@ -70,30 +75,41 @@ def main() -> int:
     held = list(range(k, len(ratings.stimulus), of))[: args.limit]
     reader = load_default_model()
     rec = {name: Reconstructor(m) for name, m in models.items()}
+    # the hair-length reader of the photos, fitted without the held-out faces too
+    ds = load_dataset(DATA)
+    train = ~np.isin(np.asarray(ds.ratings.stimulus), [ratings.stimulus[i] for i in held])
+    hair_reader, _ = fit_hair_length(ds.X[train], ds.ratings.column("long-haired")[train], RIDGE_ALPHAS)
     rows, sheet = [], []
     renderers = {name: (FaceRenderer(m, 224, realism=False), FaceRenderer(m, 224)) for name, m in models.items()}
     for i in held:
         image = load_image(str(ratings.image_paths[i]).replace("/images/", "/images512/"))
         lm = detect_landmarks(image)
-        attrs = reader.predict_attributes(extract_features(image, landmarks68=lm))
+        photo_features = extract_features(image, landmarks68=lm)
+        attrs = reader.predict_attributes(photo_features)
+        length = hair_reader.length(photo_features)
         prior = {"gender": (attrs["gender"] / 100.0, 0.03), "age": (years_to_age(attrs["age"]), 0.03)}
         rated_man = ratings.column("gender")[i] > 50
         row = {"id": ratings.stimulus[i], "rated_man": rated_man, "rated_gender": float(ratings.column("gender")[i]),
-               "rated_age": float(ratings.column("age")[i])}
+               "rated_age": float(ratings.column("age")[i]), "rated_long": ratings.column("long-haired")[i] > 50}
         pics = [np.asarray(image[::2, ::2][16:240, 16:240])]
         for name, model in models.items():
             res = rec[name](image, lm, macro_prior=prior)
             framing = frame_face(model, res.vertices)
             bare, real = renderers[name]
             textured = bare.render(res.vertices, res.texture, framing=framing)
-            app = appearance_for(res.face)
-            parametric = real.render(res.vertices, model.texture(res.face), framing=framing, appearance=app)
-            g, d_par = read_face(reader, parametric.image, parametric.landmarks)
             _, d_tex = read_face(reader, textured.image, textured.landmarks)
-            row[name] = {"gender": g, "kept": (g > 50) == rated_man, "identity": identity_distance(d_par, d_tex),
-                         "macro_gender": res.face.macro.gender, "hair": app.hair, "prior_gender": attrs["gender"]}
+            shown = None  # the sheet shows the parametric face as crowdgen reconstruct makes it
+            for hair, face in (("", with_hair_length(res.face, length)), (" (hair by gender)", res.face)):
+                app = appearance_for(face)
+                parametric = real.render(res.vertices, model.texture(face), framing=framing, appearance=app)
+                shown = parametric.image if shown is None else shown
+                g, d_par = read_face(reader, parametric.image, parametric.landmarks)
+                row[name + hair] = {"gender": g, "kept": (g > 50) == rated_man,
+                                    "identity": identity_distance(d_par, d_tex), "macro_gender": face.macro.gender,
+                                    "hair": app.hair, "prior_gender": attrs["gender"],
+                                    "hair_as_rated": (app.hair in LONG_STYLES) == row["rated_long"]}
             pics.append(textured.image if name == "photo" else None)
-            pics.append(parametric.image)
+            pics.append(shown)
         rows.append(row)
         sheet.append(np.concatenate([p for p in pics if p is not None], axis=1))
     for bare, real in renderers.values():
@@ -101,14 +117,17 @@ def main() -> int:
         real.close()
     n = len(rows)
     print(f"{n} held-out OMI faces (fold {args.fold}), {time.perf_counter() - t0:.0f} s")
-    print(f"{'skin':11s} {'gender side kept':>16s} {'identity distance to the photo-textured render':>48s}")
-    for name in models:
+    print(f"{'skin':28s} {'gender side kept':>16s} {'identity distance to the photo-textured render':>48s}")
+    for name in rows[0]:
+        if not isinstance(rows[0][name], dict):
+            continue
         kept = sum(r[name]["kept"] for r in rows)
         ident = np.array([r[name]["identity"] for r in rows])
         men = np.array([r[name]["gender"] for r in rows if r["rated_man"]])
         women = np.array([r[name]["gender"] for r in rows if not r["rated_man"]])
-        print(f"{name:11s} {kept:>10d} / {n:<3d} {'median %.3f, mean %.3f' % (np.median(ident), ident.mean()):>48s}"
-              f"   read gender men {men.mean():.1f}, women {women.mean():.1f}")
+        hair = sum(r[name]["hair_as_rated"] for r in rows)
+        print(f"{name:28s} {kept:>10d} / {n:<3d} {'median %.3f, mean %.3f' % (np.median(ident), ident.mean()):>48s}"
+              f"   read gender men {men.mean():.1f}, women {women.mean():.1f}; hair length as rated {hair} / {n}")
     for r in rows:
         if not r["photo"]["kept"]:
             print(f"  photo skin missed face {r['id']}: rated gender {r['rated_gender']:.0f}, "

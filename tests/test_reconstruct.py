@@ -3,6 +3,7 @@ import pytest
 
 from crowdgen.errors import AssetError, UnknownNameError
 from crowdgen.face import Face, Macro
+from crowdgen.face.hair import LONG_STYLES
 from crowdgen.reconstruct import Reconstructor, load_priors, reconstruct
 from crowdgen.reconstruct.priors import PRIORS_PATH
 from damage import damaged_copy
@@ -80,6 +81,13 @@ def test_cli_reconstruct_and_bad_image(tmp_path, renders, capsys):
     record = json.loads((out / "face.json").read_text())
     assert record["format"] == "crowdgen.face/1" and len(record["reconstruction"]["theta"]) == 640
     assert (out / "compare.png").is_file()
+    # the hair is a style of the length read from the photo, and the face keeps it
+    hair = record["reconstruction"]["hair"]
+    assert hair["asked"] == "photo" and hair["length"] in ("long", "short") and 0 <= hair["long_haired_rating"] <= 100
+    assert record["face"]["hair"] == hair["style"] and (hair["style"] in LONG_STYLES) == (hair["length"] == "long")
+    capsys.readouterr()
+    assert main(["reconstruct", str(photo), "--out", str(tmp_path / "h"), "--hair", "curly"]) == 2
+    assert "unknown hair style 'curly'" in capsys.readouterr().err and not (tmp_path / "h").exists()
     bad = tmp_path / "bad.jpg"
     bad.write_bytes(b"not an image")
     capsys.readouterr()

@@ -82,11 +82,25 @@ def check_style(style: str) -> str:
     return style
 
 
-def choose_style(gender: float, age_years: float, seed: int) -> str:
-    """The "auto" style: a seeded draw among the styles usual for the gender (bald more likely with age)."""
+#: Styles by length, for a face whose hair length is known (a reconstructed photo).
+HAIR_LENGTHS = ("long", "short")
+LONG_STYLES = frozenset(style for style, spec in STYLE_SPECS.items() if spec.curtain)
+
+
+def choose_style(gender: float, age_years: float, seed: int, length: str | None = None) -> str:
+    """The "auto" style: a seeded draw among the styles usual for the gender (bald more likely with age).
+
+    ``length`` (``"long"`` or ``"short"``, e.g. read from a photo) keeps the draw to styles of that
+    length: long hair is drawn as a woman's styles are, short as a man's (a woman's short hair is
+    never bald)."""
+    if length is not None and length not in HAIR_LENGTHS:
+        raise unknown_name("hair length", length, HAIR_LENGTHS)
     rng = np.random.default_rng(seed)
-    styles = dict(MALE_STYLES if gender >= 0.5 else FEMALE_STYLES)
-    if gender >= 0.5:
+    short = gender >= 0.5 if length is None else length == "short"
+    styles = dict(MALE_STYLES if short else FEMALE_STYLES)
+    if short and gender < 0.5:
+        styles.pop("bald")
+    if short and gender >= 0.5:
         older = float(np.clip((age_years - 45.0) / 30.0, 0.0, 1.0))
         styles["bald"] += 0.25 * older
         styles["buzz"] += 0.08 * older

@@ -7,7 +7,7 @@ Public surface::
     priors = load_priors()                       # per-type normal priors over θ (CC BY-NC-SA 4.0 data)
 """
 from crowdgen.reconstruct.fit import (DEFAULT_ATTRIBUTES, Pose, ReconstructionResult, Reconstructor, detect_landmarks,
-                                      reconstruct)
+                                      reconstruct, with_hair_length)
 from crowdgen.reconstruct.priors import load_priors as _load
 
 
@@ -18,4 +18,4 @@ def load_priors(path=None):
 
 
 __all__ = ["DEFAULT_ATTRIBUTES", "Pose", "ReconstructionResult", "Reconstructor", "detect_landmarks",
-           "load_priors", "reconstruct"]
+           "load_priors", "reconstruct", "with_hair_length"]

@@ -30,7 +30,8 @@ from crowdgen.errors import ImageError, ValueRangeError
 from crowdgen.face import load_face_model
 from crowdgen.face.landmarks import eye_frame, from_eye_frame, to_eye_frame
 from crowdgen.face.macro import Macro, macro_weights
-from crowdgen.face.model import Face, FaceModel
+from crowdgen.face.hair import choose_style
+from crowdgen.face.model import Face, FaceModel, appearance_for
 from crowdgen.face.photo_space import mirror_texels
 from crowdgen.face.regions import REGIONS
 from crowdgen.face.sampling import random_face
@@ -116,6 +117,13 @@ class ReconstructionResult:
         return {"face": self.face.to_dict(), "pose": self.pose.to_dict(),
                 "residual_px": self.residual_px, "residual_inner_px": self.residual_inner_px,
                 "texture_coverage": self.texture_coverage, "texture_quality": self.texture_quality}
+
+
+def with_hair_length(face: Face, length: str) -> Face:
+    """The face with a hair style of this length (``"long"`` or ``"short"``, e.g. read from its photo by
+    :mod:`crowdgen.impression.hair_length`), drawn with the seed its ``"auto"`` style would use."""
+    seed = appearance_for(replace(face, hair="auto")).seed
+    return replace(face, hair=choose_style(face.macro.gender, face.macro.age_years, seed, length=length))
 
 
 def detect_landmarks(image: np.ndarray, path: str | None = None) -> np.ndarray:
