@@ -67,13 +67,13 @@ def _with_hair(face, hair: str, features) -> tuple[object, dict | None]:
     """(the parametric face with the hair ``--hair`` asks for, what was read of the photo's hair)."""
     from dataclasses import replace  # noqa: PLC0415
 
-    from crowdgen.impression.hair_length import load_hair_length_reader  # noqa: PLC0415
+    from crowdgen.impression.hair_length import LONG_ABOVE, load_hair_length_reader  # noqa: PLC0415
     from crowdgen.reconstruct.fit import with_hair_length  # noqa: PLC0415
 
     if hair != "photo":
         return replace(face, hair=hair), None
     rating = load_hair_length_reader().rating(features)
-    length = "long" if rating > 50.0 else "short"
+    length = "long" if rating > LONG_ABOVE else "short"
     face = with_hair_length(face, length)
     return face, {"long_haired_rating": round(rating, 2), "length": length, "style": face.hair}
 
@@ -84,12 +84,13 @@ def _reconstruct(args) -> int:
     from crowdgen.impression.features import load_image  # noqa: PLC0415
     from crowdgen.reconstruct.fit import detect_landmarks  # noqa: PLC0415
 
-    from crowdgen.face.hair import check_style  # noqa: PLC0415
+    from crowdgen.errors import unknown_name  # noqa: PLC0415
+    from crowdgen.face.hair import HAIR_STYLES  # noqa: PLC0415
 
     if not 16 <= args.resolution <= 2048:
         raise ValueRangeError(f"--resolution must be in [16, 2048], got {args.resolution}")
-    if args.hair != "photo":
-        check_style(args.hair)                         # UnknownNameError listing the styles
+    if args.hair not in ("photo", "auto", *HAIR_STYLES):
+        raise unknown_name("hair style", args.hair, ("photo", "auto", *HAIR_STYLES), where="--hair")
     path = str(args.photo)
     image = load_image(args.photo)                     # ImageError naming the file
     lm = detect_landmarks(image, path)                 # ImageError "no face detected"
