@@ -67,25 +67,23 @@ def _with_hair(face, hair: str, features) -> tuple[object, dict | None]:
     """(the parametric face with the hair ``--hair`` asks for, what was read of the photo's hair)."""
     from dataclasses import replace  # noqa: PLC0415
 
-    from crowdgen.impression.hair_length import LONG_ABOVE, load_hair_length_reader  # noqa: PLC0415
+    from crowdgen.impression.hair_length import load_hair_length_reader  # noqa: PLC0415
     from crowdgen.reconstruct.fit import with_hair_length  # noqa: PLC0415
 
     if hair != "photo":
         return replace(face, hair=hair), None
-    rating = load_hair_length_reader().rating(features)
-    length = "long" if rating > LONG_ABOVE else "short"
+    reader = load_hair_length_reader()
+    rating, length = reader.rating(features), reader.length(features)
     face = with_hair_length(face, length)
     return face, {"long_haired_rating": round(rating, 2), "length": length, "style": face.hair}
 
 
 def _reconstruct(args) -> int:
-    from crowdgen.errors import ValueRangeError  # noqa: PLC0415
+    from crowdgen.errors import ValueRangeError, unknown_name  # noqa: PLC0415
     from crowdgen.export.outdir import claim_output_dir  # noqa: PLC0415
+    from crowdgen.face.hair import HAIR_STYLES  # noqa: PLC0415
     from crowdgen.impression.features import load_image  # noqa: PLC0415
     from crowdgen.reconstruct.fit import detect_landmarks  # noqa: PLC0415
-
-    from crowdgen.errors import unknown_name  # noqa: PLC0415
-    from crowdgen.face.hair import HAIR_STYLES  # noqa: PLC0415
 
     if not 16 <= args.resolution <= 2048:
         raise ValueRangeError(f"--resolution must be in [16, 2048], got {args.resolution}")
