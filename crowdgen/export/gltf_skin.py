@@ -104,7 +104,7 @@ class _Buffer:
         for t in range(len(values)):
             acc = {"componentType": _FLOAT, "count": int(count), "type": "VEC3", "min": lo[t].tolist(),
                    "max": hi[t].tolist()}
-            hit = np.flatnonzero(moved[t]) if len(rows) else np.zeros(0, dtype=np.int64)
+            hit = np.flatnonzero(moved[t])
             if len(hit):
                 acc["sparse"] = {"count": int(len(hit)),
                                  "indices": {"bufferView": self.view(rows[hit].astype(np.uint32).tobytes()),

@@ -265,7 +265,7 @@ def sparse_blend_shapes(stage, mesh, binding, names: list[str], offsets: np.ndar
     With ``rows`` (m,), ``offsets`` (S, m, 3) are the offsets at those points only (the others stay)."""
     offsets = np.asarray(offsets, dtype=np.float64)
     rows = np.arange(offsets.shape[1]) if rows is None else np.asarray(rows, dtype=np.int64)
-    moving = np.abs(offsets).max(axis=2) > 0 if offsets.shape[1] else np.zeros(offsets.shape[:2], dtype=bool)
+    moving = np.abs(offsets).max(axis=2) > 0  # (S, m)
     used, paths = [], []
     for shape_name, shape_offsets, shape_moving in zip(names, offsets, moving):
         hit = np.flatnonzero(shape_moving)

@@ -100,7 +100,7 @@ def choose_style(gender: float, age_years: float, seed: int, length: str | None 
     styles = dict(MALE_STYLES if short else FEMALE_STYLES)
     if short and gender < 0.5:
         styles.pop("bald")
-    if short and gender >= 0.5:
+    elif short:
         older = float(np.clip((age_years - 45.0) / 30.0, 0.0, 1.0))
         styles["bald"] += 0.25 * older
         styles["buzz"] += 0.08 * older

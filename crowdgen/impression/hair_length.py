@@ -28,6 +28,11 @@ DEFAULT_PATH = Path(__file__).resolve().parents[1] / "data" / "hair_length.npz"
 LONG_ABOVE = 50.0
 
 
+def length_of(rating: float) -> str:
+    """The hair length of a long-haired rating: ``"long"`` above :data:`LONG_ABOVE`, else ``"short"``."""
+    return "long" if rating > LONG_ABOVE else "short"
+
+
 @dataclass(frozen=True)
 class HairLengthReader:
     """``rating = clip(((x - mean) / std) · w + b, 0, 100)`` over the impression features ``x``."""
@@ -46,7 +51,7 @@ class HairLengthReader:
 
     def length(self, features) -> str:
         """``"long"`` or ``"short"``, the length a hair style should have for this face."""
-        return "long" if self.rating(features) > LONG_ABOVE else "short"
+        return length_of(self.rating(features))
 
     def save(self, path: str | os.PathLike) -> Path:
         meta = dict(self.meta, format=FORMAT, licence=LICENSE)
@@ -71,12 +76,8 @@ def fit_hair_length(X: np.ndarray, rating: np.ndarray, alphas: np.ndarray, meta:
     return HairLengthReader(mean, std, W[0], float(b[0]), info), np.clip(loo[:, 0], 0.0, 100.0)
 
 
-@functools.lru_cache(maxsize=4)
-def _load_cached(path: str, mtime_ns: int) -> HairLengthReader:
-    return HairLengthReader.load(path)
-
-
+@functools.lru_cache(maxsize=2)
 def load_hair_length_reader(path: str | os.PathLike | None = None) -> HairLengthReader:
-    """The shipped reader (or the one at ``path``); :class:`~crowdgen.errors.AssetError` if missing or damaged."""
-    p = Path(path) if path is not None else DEFAULT_PATH
-    return _load_cached(str(p), p.stat().st_mtime_ns if p.is_file() else 0)
+    """The shipped reader (or the one at ``path``), cached; :class:`~crowdgen.errors.AssetError` if missing
+    or damaged."""
+    return HairLengthReader.load(DEFAULT_PATH if path is None else path)

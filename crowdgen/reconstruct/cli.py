@@ -67,13 +67,13 @@ def _with_hair(face, hair: str, features) -> tuple[object, dict | None]:
     """(the parametric face with the hair ``--hair`` asks for, what was read of the photo's hair)."""
     from dataclasses import replace  # noqa: PLC0415
 
-    from crowdgen.impression.hair_length import load_hair_length_reader  # noqa: PLC0415
+    from crowdgen.impression.hair_length import length_of, load_hair_length_reader  # noqa: PLC0415
     from crowdgen.reconstruct.fit import with_hair_length  # noqa: PLC0415
 
     if hair != "photo":
         return replace(face, hair=hair), None
-    reader = load_hair_length_reader()
-    rating, length = reader.rating(features), reader.length(features)
+    rating = load_hair_length_reader().rating(features)
+    length = length_of(rating)
     face = with_hair_length(face, length)
     return face, {"long_haired_rating": round(rating, 2), "length": length, "style": face.hair}
 
