@@ -14,9 +14,19 @@ with the residual ``r`` drawn from its joint covariance over all regions, one pe
 :meth:`PhotoTextureSpace.sample_code` draws ``ε`` from a seed, so a 70-year-old man gets an old
 man's skin and another seed another old man's.
 
-The data file ``crowdgen/data/photo_texture_space.npz`` derives from One Million Impressions
-photos and is therefore **CC BY-NC-SA 4.0** (``photo_texture_space.LICENSE.txt``). It holds
-per-texel arrays of one head layout, and loading checks that layout against the model's.
+*Named directions* (:func:`fit_direction`): the change of the coefficients that comes with a
+named property of the photographed skin (rated age, fitted skin tone, a measured beard shadow),
+regressed over the kept faces with the other demographics held fixed, per two population SDs of
+the property. They are means over hundreds of faces, so they stay smooth across the region
+borders; ``scripts/build_photo_texture_directions.py`` writes them for the shipped space
+(``crowdgen/data/photo_texture_directions.npz``), and the face model offers them as texture
+attributes (``tex-photo-*``, :data:`crowdgen.face.catalogue.PHOTO_DIRECTIONS`).
+
+The data files ``crowdgen/data/photo_texture_space.npz`` and ``photo_texture_directions.npz``
+derive from One Million Impressions photos and are therefore **CC BY-NC-SA 4.0**
+(``photo_texture_space.LICENSE.txt``, ``photo_texture_directions.LICENSE.txt``). The space holds
+per-texel arrays of one head layout, and loading checks that layout against the model's; the
+directions record the digest of the space they were fitted in.
 """
 from __future__ import annotations
 
@@ -38,6 +48,12 @@ LICENSE = "CC BY-NC-SA 4.0 (derived from One Million Impressions photos; see pho
 #: Demographic predictors, in this order: rated gender / 100, age in decades, African share, Asian
 #: share, fitted skin tone.
 PREDICTORS = ("gender", "age_decades", "african", "asian", "skin_tone")
+DIRECTIONS_PATH = SPACE_PATH.with_name("photo_texture_directions.npz")
+DIRECTIONS_FORMAT = "crowdgen-photo-texture-directions-v1"
+DIRECTIONS_LICENSE = ("CC BY-NC-SA 4.0 (derived from One Million Impressions photos and ratings; "
+                      "see photo_texture_directions.LICENSE.txt)")
+#: A named direction's unit (β = 1): this many population SDs of its property.
+DIRECTION_SDS = 2.0
 
 
 def layout_digest(flat_index: np.ndarray, region: np.ndarray) -> str:
@@ -189,6 +205,7 @@ class PhotoTextureSpace:
     slopes: np.ndarray            # (5, R·m)
     residual_factor: np.ndarray   # (2, R·m, R·m) L with L Lᵀ the residual covariance of women, of men
     n_texels: int
+    digest: str                   # the file's SHA-256 (what named directions are tied to)
     meta: dict
 
     @property
@@ -246,12 +263,68 @@ def _load(path: str, digest: str) -> PhotoTextureSpace:
         idx = np.flatnonzero(arrays["texel_region"] == r)
         basis = _orthonormal(arrays[f"basis_{r}"].astype(np.float64) * arrays[f"basis_scale_{r}"].astype(np.float64))
         blocks.append((idx, arrays[f"mean_{r}"].astype(np.float64), basis, arrays[f"sd_{r}"].astype(np.float64)))
+    with np.load(path, allow_pickle=False) as npz:
+        stored = str(npz["sha256"])
     return PhotoTextureSpace(tuple(blocks), arrays["demographic_centre"], arrays["demographic_intercept"],
                              arrays["demographic_slopes"], arrays["residual_factor"].astype(np.float64),
-                             len(arrays["texel_flat"]), meta)
+                             len(arrays["texel_flat"]), stored, meta)
 
 
 def load_photo_space_for(flat_index: np.ndarray, region: np.ndarray, path: str | Path | None = None
                          ) -> PhotoTextureSpace:
     """The shipped photo texture space, checked against a texel layout (atlas texels and regions)."""
     return _load(str(path or SPACE_PATH), layout_digest(flat_index, region))
+
+
+# ------------------------------------------------------------------ named directions
+def luminance(rgb: np.ndarray) -> np.ndarray:
+    """Rec. 709 luma of sRGB values (..., 3)."""
+    return np.asarray(rgb, dtype=np.float64) @ np.array([0.2126, 0.7152, 0.0722])
+
+
+def beard_shadow(albedo: np.ndarray, texel_region: np.ndarray) -> np.ndarray:
+    """(N,) how much darker the beard area (jaw and chin regions) is than the cheeks, per albedo
+    (N, P, 3): the measure the beard direction is regressed on."""
+    lum = luminance(albedo)
+    beard = np.isin(texel_region, [REGIONS.index("jaw"), REGIONS.index("chin")])
+    return lum[:, texel_region == REGIONS.index("cheeks")].mean(axis=1) - lum[:, beard].mean(axis=1)
+
+
+def fit_direction(codes: np.ndarray, prop: np.ndarray, covariates: np.ndarray, sds: float = DIRECTION_SDS
+                  ) -> tuple[np.ndarray, dict]:
+    """The coefficient change (R·m,) per ``sds`` population SDs of ``prop`` (N,), the
+    ``covariates`` (N, k) held fixed (multiple least squares over the N faces' ``codes``
+    (N, R·m)); and its fit statistics (the property's SD, the share of the codes' variance it
+    explains)."""
+    codes, prop = np.asarray(codes, dtype=np.float64), np.asarray(prop, dtype=np.float64)
+    cov = np.asarray(covariates, dtype=np.float64).reshape(len(prop), -1)
+    sd = float(prop.std())
+    if sd <= 0:
+        raise ValueRangeError("a direction's property does not vary over the faces")
+    X = np.column_stack([np.ones(len(prop)), (prop - prop.mean()) / sd, cov - cov.mean(axis=0)])
+    coef, *_ = np.linalg.lstsq(X, codes, rcond=None)
+    alone = np.column_stack([np.ones(len(prop)), cov - cov.mean(axis=0)])
+    rest, *_ = np.linalg.lstsq(alone, codes, rcond=None)
+    gain = float(((codes - alone @ rest) ** 2).sum() - ((codes - X @ coef) ** 2).sum())
+    return coef[1] * sds, {"n_faces": int(len(prop)), "property_sd": round(sd, 6),
+                           "explained_share": round(gain / max(float(((codes - codes.mean(0)) ** 2).sum()), 1e-12), 5)}
+
+
+def load_directions_for(space: PhotoTextureSpace, path: str | Path | None = None) -> dict[str, np.ndarray]:
+    """Name → (R·m,) coefficient change of the named directions fitted in ``space`` (the shipped
+    file); :class:`AssetError` when the file was fitted in another space."""
+    path = str(path or DIRECTIONS_PATH)
+    arrays, meta = _load_directions(path)
+    if meta.get("space_digest") != space.digest:
+        raise AssetError("the photo texture directions were fitted in another photo texture space", where=path,
+                         hint="rebuild them: python scripts/build_photo_texture_directions.py")
+    codes = arrays["codes"]
+    if codes.shape[1] != len(space.blocks) * space.n_components:
+        raise AssetError(f"the photo texture directions have {codes.shape[1]} coefficients, the space "
+                         f"{len(space.blocks) * space.n_components}", where=path)
+    return {name: codes[k].astype(np.float64) for k, name in enumerate(meta["names"])}
+
+
+@lru_cache(maxsize=2)
+def _load_directions(path: str) -> tuple[dict, dict]:
+    return load_checked_npz(path, DIRECTIONS_FORMAT, "photo texture directions")
