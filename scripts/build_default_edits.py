@@ -44,7 +44,7 @@ def main() -> None:
     model = load_face_model()
     # one front view with the projected landmarks: the reading these edits were first measured with
     evaluator = FaceEvaluator(model, load_ensemble(), _renderer(224), views=1, landmarks="mesh")
-    names = model.attribute_names
+    names = model.base_attribute_names
     records = []
     for b, macro in enumerate(BASES):
         # the face synthesis starts from (macro plus the photographic demographic offset), framed

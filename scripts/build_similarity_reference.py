@@ -85,7 +85,7 @@ def report(n_faces: int) -> None:
     model = load_face_model()
     ref = load_reference()
     rng = np.random.default_rng(0)
-    names = model.attribute_names
+    names = model.base_attribute_names
     rows: dict[str, list[float]] = {}
     cs_rows: dict[str, list[float]] = {}
     lights = {

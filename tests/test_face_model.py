@@ -18,7 +18,10 @@ def test_catalogue_has_160_plus_named_attributes_in_every_region(model):
 
 
 def test_every_attribute_is_confined_to_its_region(model):
+    base = set(model.base_attribute_names)  # the named photo directions act on the whole face (their own test)
     for spec in model.attributes:
+        if spec.name not in base:
+            continue
         dv, dt = model.attribute_delta(spec.name)
         if dv is not None:
             outside = model.region != spec.region_index

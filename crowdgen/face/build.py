@@ -66,7 +66,8 @@ def build_key(config: BuildConfig) -> str:
         digest.update(str(assets.asset_root()).encode())
     if config.appearance == "photo":
         digest.update(Path(photo_space.__file__).read_bytes())
-        digest.update(photo_space.SPACE_PATH.read_bytes() if photo_space.SPACE_PATH.is_file() else b"missing")
+        for data in (photo_space.SPACE_PATH, photo_space.DIRECTIONS_PATH):
+            digest.update(data.read_bytes() if data.is_file() else b"missing")
     return digest.hexdigest()[:16]
 
 
@@ -393,7 +394,7 @@ def _photo_texture_blocks(config: BuildConfig, tmap, arrays: dict, report: dict)
     if space.n_components != config.n_components:
         raise AssetError(f"the photo texture space has {space.n_components} components per region, the model "
                          f"{config.n_components}", where=str(photo_space.SPACE_PATH))
-    arrays.update(photo_space_arrays(space))
+    arrays.update(photo_space_arrays(space, photo_space.load_directions_for(space)))
     stats = space.meta.get("stats", {})
     out = {k: v for k, v in report.items() if not k.endswith("/tex")}
     for name in regions.REGIONS:
@@ -402,10 +403,15 @@ def _photo_texture_blocks(config: BuildConfig, tmap, arrays: dict, report: dict)
     return out
 
 
-def photo_space_arrays(space: photo_space.PhotoTextureSpace) -> dict[str, np.ndarray]:
-    """The face-model arrays of a photo texture space: its blocks as θ's texture blocks, and its
-    demographic regression."""
+def photo_space_arrays(space: photo_space.PhotoTextureSpace, directions: dict[str, np.ndarray]
+                       ) -> dict[str, np.ndarray]:
+    """The face-model arrays of a photo texture space: its blocks as θ's texture blocks, its
+    demographic regression and the named directions (name → coefficient change) in it."""
     out: dict[str, np.ndarray] = {}
+    names = [n for n in catalogue.PHOTO_DIRECTIONS if n in directions]
+    out["photo_direction_names"] = np.array(names, dtype="U32")
+    out["photo_direction_codes"] = np.array([directions[n] for n in names], dtype=np.float64).reshape(
+        len(names), len(space.blocks) * space.n_components)
     for r, (idx, mean, basis, sd) in enumerate(space.blocks):
         out[f"pca_tex_index_{r}"] = idx
         out[f"pca_tex_mean_{r}"] = mean.astype(np.float32)

@@ -160,6 +160,29 @@ def texture_attributes() -> list[AttributeSpec]:
     return specs
 
 
+#: Texture directions learned from the photographed skins (photo appearance only;
+#: :func:`crowdgen.face.photo_space.fit_direction`): name → (the region Region-Move files it under,
+#: label of the + end, label of the − end). Each acts on the whole face, β = 1 being two population
+#: SDs of its property with the other demographics held fixed.
+PHOTO_DIRECTIONS: dict[str, tuple[str, str, str]] = {
+    "age": ("face_contour", "skin older, as photographed", "skin younger, as photographed"),
+    "tone": ("cheeks", "skin darker, as photographed", "skin lighter, as photographed"),
+    "beard": ("chin", "beard shadow heavier, as photographed", "beard shadow lighter, as photographed"),
+}
+#: What a photo direction's AttributeSpec names as its source (``photo:<name>``).
+PHOTO_SOURCE = "photo:"
+
+
+def photo_direction_attributes(names=tuple(PHOTO_DIRECTIONS)) -> list[AttributeSpec]:
+    """The ``tex-photo-<name>-more`` / ``-less`` attributes of the named photo directions."""
+    specs = []
+    for name in names:
+        region, plus, minus = PHOTO_DIRECTIONS[name]
+        specs.append(AttributeSpec(f"tex-photo-{name}-more", plus, region, "texture", "+", (PHOTO_SOURCE + name,)))
+        specs.append(AttributeSpec(f"tex-photo-{name}-less", minus, region, "texture", "-", (PHOTO_SOURCE + name,)))
+    return specs
+
+
 def geometry_attributes(list_targets) -> list[AttributeSpec]:
     """Geometry attributes from the target folders; ``list_targets(folder)`` lists stems."""
     merged: dict[str, tuple[str, list[str]]] = {}

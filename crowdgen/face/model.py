@@ -20,13 +20,14 @@ from pathlib import Path
 import numpy as np
 
 from crowdgen.checked_npz import load_sidecar_npz, save_sidecar_npz
-from crowdgen.errors import AssetError, ValueRangeError, unknown_name
+from crowdgen.errors import AssetError, UnknownNameError, ValueRangeError, unknown_name
 from crowdgen.face import brows as brows_mod
 from crowdgen.face import build as build_mod
 from crowdgen.face import hair as hair_mod
 from crowdgen.face import photo_space
 from crowdgen.face import texture as tex
-from crowdgen.face.catalogue import BETA_RANGE, AttributeSpec, texture_attributes
+from crowdgen.face.catalogue import (BETA_RANGE, PHOTO_SOURCE, AttributeSpec, photo_direction_attributes,
+                                    texture_attributes)
 from crowdgen.face.landmarks import load_landmarks
 from crowdgen.face.macro import Macro, macro_weights
 from crowdgen.face.regions import REGIONS
@@ -166,7 +167,10 @@ class FaceModel:
             a["texel_pad_index"], a["texel_pad_source"],
         )
         geo_specs = [AttributeSpec(**{**d, "sources": tuple(d["sources"])}) for d in meta["geometry_attributes"]]
-        self.attributes: list[AttributeSpec] = geo_specs + texture_attributes()
+        # the named photo directions exist where the model's texture space is the photo one
+        self._photo_directions = {str(n): k for k, n in enumerate(a.get("photo_direction_names", ()))}
+        self.attributes: list[AttributeSpec] = (geo_specs + texture_attributes()
+                                                + photo_direction_attributes(tuple(self._photo_directions)))
         self._index = {s.name: i for i, s in enumerate(self.attributes)}
         self._n_geometry = len(geo_specs)
         self._layer_index = {name: i for i, name in enumerate(tex.LAYER_NAMES)}
@@ -190,11 +194,25 @@ class FaceModel:
     def attribute_names(self) -> list[str]:
         return [s.name for s in self.attributes]
 
+    @property
+    def base_attribute_names(self) -> list[str]:
+        """The attributes every appearance has (geometry and texture layers), without the named
+        photo directions: what random faces draw from and the model's signature covers (the data
+        files built on the model do not depend on the photo directions)."""
+        return [s.name for s in self.attributes if not s.sources[0].startswith(PHOTO_SOURCE)]
+
     def attribute(self, name: str) -> AttributeSpec:
         try:
             return self.attributes[self._index[name]]
         except KeyError:
-            raise unknown_name("attribute", name, self._index) from None
+            raise self._unknown_attribute(name) from None
+
+    def _unknown_attribute(self, name: str) -> UnknownNameError:
+        if str(name).startswith("tex-photo-") and not self._photo_directions:
+            return UnknownNameError(f"unknown attribute {name!r}: the named photo directions (tex-photo-*) "
+                                    f"need the photo skin, this face model's is {self.appearance!r}",
+                                    hint="use the photo skin (crowdgen --appearance photo), or drop the attribute")
+        return unknown_name("attribute", name, self._index)
 
     def check_beta(self, name: str, beta: float) -> float:
         self.attribute(name)
@@ -219,12 +237,19 @@ class FaceModel:
         """(ΔV_a (n, 3) or None, ΔT_a (P, 3) or None) of one attribute at β = 1."""
         i = self._index.get(name)
         if i is None:
-            raise unknown_name("attribute", name, self._index)
+            raise self._unknown_attribute(name)
         if i < self._n_geometry:
             return self.attr_geom[i].astype(np.float64), None
         spec = self.attributes[i]
-        layer = self._layer_index[spec.sources[0]]
         sign = 1.0 if spec.direction == "+" else -1.0
+        if spec.sources[0].startswith(PHOTO_SOURCE):  # a named photo direction: every region's block
+            code = sign * self._photo_direction_code(spec)
+            delta = np.zeros((self.texel_map.n_texels, 3))
+            m = self.n_components
+            for r, (idx, _, basis, sd) in enumerate(self._tex_blocks):
+                delta[idx] = (basis @ (code[r * m:(r + 1) * m] * sd)).reshape(-1, 3)
+            return None, delta
+        layer = self._layer_index[spec.sources[0]]
         delta = sign * self.layer_fields[layer][:, None].astype(np.float64) * self._colours[layer]
         if self.appearance == "photo":  # what the photo texture space holds of it: its region's projection
             idx, _, basis, _ = self._tex_blocks[spec.region_index]
@@ -243,8 +268,14 @@ class FaceModel:
                 geo[i] += value
             else:
                 spec = self.attributes[i]
-                layers[self._layer_index[spec.sources[0]]] += value if spec.direction == "+" else -value
+                if spec.sources[0] in self._layer_index:  # photo directions act through θ (_photo_texture)
+                    layers[self._layer_index[spec.sources[0]]] += value if spec.direction == "+" else -value
         return geo, layers
+
+    def _photo_direction_code(self, spec: AttributeSpec) -> np.ndarray:
+        """(R·m,) the coefficient change of a named photo direction at β = 1 (its + end)."""
+        k = self._photo_directions[spec.sources[0][len(PHOTO_SOURCE):]]
+        return np.asarray(self.arrays["photo_direction_codes"][k], dtype=np.float64)
 
     def geometry(self, face: Face) -> np.ndarray:
         geo, _ = self._betas(face)
@@ -378,7 +409,7 @@ class FaceModel:
         """Δθ_a: the attribute's delta projected into its region's θ block."""
         i = self._index.get(name)
         if i is None:
-            raise unknown_name("attribute", name, self._index)
+            raise self._unknown_attribute(name)
         return self._delta_theta_table[i]
 
     @property
@@ -399,6 +430,8 @@ class FaceModel:
             if dv is not None:
                 idx, _, basis, sd = self._geo_blocks[r]
                 table[i, r * m : (r + 1) * m] = (dv[idx].ravel() @ basis) / sd
+            elif spec.sources[0].startswith(PHOTO_SOURCE):  # given in θ's texture coordinates, all regions
+                table[i, half:] = (1.0 if spec.direction == "+" else -1.0) * self._photo_direction_code(spec)
             else:
                 idx, _, basis, sd = self._tex_blocks[r]
                 table[i, half + r * m : half + (r + 1) * m] = (dt[idx].ravel() @ basis) / sd
@@ -456,9 +489,20 @@ class FaceModel:
     def with_photo_space(self, space: photo_space.PhotoTextureSpace) -> "FaceModel":
         """This model with another photo texture space (e.g. one fitted without some faces, for a
         cross-validated check); the geometry is shared."""
-        arrays = {**self.arrays, **build_mod.photo_space_arrays(space)}
+        arrays = {**self.arrays, **build_mod.photo_space_arrays(space, self._directions_in(space))}
         meta = {**self.meta, "config": {**self.meta["config"], "appearance": "photo"}}
         return FaceModel(arrays, meta)
+
+    def _directions_in(self, space: photo_space.PhotoTextureSpace) -> dict[str, np.ndarray]:
+        """This model's named photo directions carried into another texture space: each one's albedo
+        change, projected onto the space's blocks."""
+        out = {}
+        for name in self._photo_directions:
+            spec = self.attribute(f"tex-photo-{name}-more")
+            _, delta = self.attribute_delta(spec.name)
+            out[name] = np.concatenate([(delta[idx].ravel() @ basis) / np.where(sd > 0, sd, 1.0)
+                                        for idx, _, basis, sd in space.blocks])
+        return out
 
     # ------------------------------------------------------------ utilities
     def fingerprint(self, theta_only: bool = False) -> str:

@@ -32,7 +32,7 @@ def random_face(model: FaceModel, seed: int, n_attributes: int = 6, scale: float
     """A face with a random macro identity and ``n_attributes`` random edits, |β| ≤ ``scale``; with
     the photo appearance, its skin is a random photographed skin of its demographics (``skin_seed``)."""
     rng = np.random.default_rng(seed)
-    names = model.attribute_names
+    names = model.base_attribute_names
     chosen = rng.choice(len(names), size=min(n_attributes, len(names)), replace=False)
     attributes = {names[i]: round(float(rng.uniform(-scale, scale)), 4) for i in sorted(chosen)}
     face = Face(random_macro(rng, **macro), float(rng.uniform(0.2, 0.8)), attributes)

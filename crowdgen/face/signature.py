@@ -82,14 +82,14 @@ def topology_digest(model: FaceModel) -> str:
     for name in ("base_index", "triangles", "triangle_uv", "part", "region", "texel_flat", "texel_region"):
         a = np.ascontiguousarray(model.arrays[name], dtype=np.int64)
         h.update(f"{name}{a.shape}".encode() + a.tobytes())
-    h.update(repr((model.theta_size, model.texture_size, model.attribute_names)).encode())
+    h.update(repr((model.theta_size, model.texture_size, model.base_attribute_names)).encode())
     return h.hexdigest()[:16]
 
 
 def probe_faces(model: FaceModel) -> list[Face]:
     """Four fixed faces, each with 8 attributes (geometry and texture) drawn with a fixed seed."""
     rng = np.random.default_rng(20261216)
-    names = model.attribute_names
+    names = model.base_attribute_names
     faces = []
     for i, macro in enumerate(_PROBE_MACROS):
         chosen = rng.choice(len(names), size=8, replace=False)
