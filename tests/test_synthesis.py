@@ -11,7 +11,8 @@ from crowdgen.impression.strength import Strength, parse_strength
 from crowdgen.synthesis import SynthesisConfig, parse_impressions, synthesize
 from crowdgen.synthesis.edits import EditRecord, edit_statistics, header, read_edits, write_edits
 from crowdgen.synthesis.optimizer import (FACIAL_HAIR_ATTRIBUTES, MoveSampler, plausibility_penalty,
-                                          sex_bound_directions, sex_bound_penalty, should_stop, temperature)
+                                          searched_attributes, sex_bound_directions, sex_bound_penalty,
+                                          should_stop, temperature)
 from crowdgen.synthesis.targets import type_needs
 
 FACE = Face(Macro(gender=1.0, age=0.6, african=0.0, asian=0.0, caucasian=1.0))
@@ -168,7 +169,10 @@ def test_sampler_keeps_locked_attributes_and_bounds_beta(model):
 
 def test_women_do_not_gain_facial_hair_but_keep_what_they_have(model):
     woman, man = sex_bound_directions(model, 0.0), sex_bound_directions(model, 1.0)
-    assert woman.shape == (len(FACIAL_HAIR_ATTRIBUTES), model.theta_size) and len(man) == 0
+    # the photo beard counts where the search moves the photo directions (SynthesisConfig.photo_directions)
+    assert woman.shape == (len(FACIAL_HAIR_ATTRIBUTES) - 1, model.theta_size) and len(man) == 0
+    with_photo = sex_bound_directions(model, 0.0, searched_attributes(model, photo_directions=True))
+    assert with_photo.shape == (len(FACIAL_HAIR_ATTRIBUTES), model.theta_size)
     start = np.zeros(model.theta_size)
     moustache = model.attribute_delta_theta("tex-moustache-shadow-more")
     assert sex_bound_penalty(start, start, woman) == 0.0

@@ -37,9 +37,9 @@ from crowdgen.similarity.metric import check_reference
 from crowdgen.synthesis.edits import DEFAULT_EDITS, check_edits, edit_statistics, read_edits
 from crowdgen.synthesis.evaluator import Evaluation, FaceEvaluator
 from crowdgen.synthesis.optimizer import (MoveSampler, SynthesisConfig, block_norm_bounds, plausibility_penalty,
-                                          scalp_penalty, scalp_rows, seam_operator, seam_penalty,
-                                          sex_bound_attributes, sex_bound_directions,
-                                          sex_bound_penalty, should_stop, temperature)
+                                          scalp_penalty, scalp_rows, searched_attributes, seam_operator,
+                                          seam_penalty, sex_bound_directions, sex_bound_penalty, should_stop,
+                                          temperature, unproposed_attributes)
 from crowdgen.synthesis.sensitivity import check_sensitivity, load_sensitivity
 from crowdgen.synthesis.targets import parse_impressions, parse_strength, type_needs
 
@@ -364,8 +364,10 @@ class _Search:
         # a woman does not grow facial hair to read as an impression (what she starts with stays)
         gender = (input_face.macro.gender if input_face is not None
                   else model.estimate_identity(model.decode_geometry(theta_input))[0])
-        self.sex_bound = sex_bound_directions(model, gender)
-        proposable = ~np.isin(names, sex_bound_attributes(model, gender))  # Region-Move does not propose them
+        searched = searched_attributes(model, config.photo_directions)
+        self.sex_bound = sex_bound_directions(model, gender, searched)
+        # Region-Move does not propose them
+        proposable = ~np.isin(names, unproposed_attributes(model, gender, searched))
         self.theta_start = self.theta.copy()  # what a user set stays allowed
         # the skin under the hair stays where the start face has it (locked attributes included)
         self.scalp = scalp_rows(model, self.v_in)

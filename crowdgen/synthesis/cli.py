@@ -137,7 +137,8 @@ def cmd_face_synth(args) -> int:
     locked = _locked(args.lock)
     if not (math.isfinite(args.lam) and 0 <= args.lam <= LAMBDA_RANGE[1]):
         raise ValueRangeError(f"must be in [0, {LAMBDA_RANGE[1]:g}], got {args.lam}", where="--lambda")
-    config = SynthesisConfig(max_iterations=args.max_iterations, sampler=args.sampler)
+    config = SynthesisConfig(max_iterations=args.max_iterations, sampler=args.sampler,
+                             photo_directions=args.photo_directions)
     if args.input and args.macro:
         raise CrowdgenError("give either --input or --macro, not both")
     if args.input:
@@ -227,6 +228,9 @@ def register(sub) -> None:
                        help="resting (default): the search may also set a mild resting expression, "
                             "exported as its own blend shapes; none: identity edits only")
     synth.add_argument("--sampler", choices=("data-driven", "baseline"), default="data-driven")
+    synth.add_argument("--photo-directions", action="store_true",
+                       help="Region-Move may also age the skin and, for men, add or take away beard shadow "
+                            "(the named photo skin directions; off by default)")
     synth.add_argument("--out", required=True)
     synth.add_argument("--quiet", action="store_true")
     synth.add_argument("--force", action="store_true", help="write into a folder that holds no crowdgen output")

@@ -72,6 +72,9 @@ class SynthesisConfig:
     landmarks: str = "detected"  # or "mesh": projected vertices instead of landmarks found on the image
     agreement_spread: float = 0.5  # member SDs of disagreement taken off the ensemble's mean change
     retries: int = 2  # extra rounds (from the best state, other seeds) when the level is not reached
+    # Region-Move may also propose the named photo skin directions (skin age; beard shadow for men).
+    # Off: on the held-out benchmark faces they cost first-rank share (docs/performance.md)
+    photo_directions: bool = False
     guided: float = 0.7  # share of Region- and Expression-Moves drawn from the measured sensitivity
     # a target type should also rise this much (SD) more than every type not asked for; None: off
     specificity_margin: float | None = 0.75
@@ -101,6 +104,8 @@ class SynthesisConfig:
             raise ValueRangeError(f"landmarks must be 'detected' or 'mesh', got {self.landmarks!r}")
         if not 0.0 <= self.guided <= 1.0:
             raise ValueRangeError(f"guided must be in [0, 1], got {self.guided}")
+        if not isinstance(self.photo_directions, bool):
+            raise ValueRangeError(f"photo_directions must be true or false, got {self.photo_directions!r}")
         if not 0 <= self.retries <= 5:
             raise ValueRangeError(f"retries must be between 0 and 5, got {self.retries}")
         if self.sampler not in ("data-driven", "baseline"):
@@ -144,20 +149,45 @@ def plausibility_penalty(theta: np.ndarray, bound, block_bound=None, components:
 #: they are a shortcut to the impressions photographed men carry (hostile, confident), not a
 #: face a person would see as hostile: synthesis does not add them to women (a user may still set
 #: them, e.g. as a locked attribute or in the input face).
-FACIAL_HAIR_ATTRIBUTES = ("tex-moustache-shadow-more", "tex-beard-shadow-more", "tex-jaw-stubble-more")
+FACIAL_HAIR_ATTRIBUTES = ("tex-moustache-shadow-more", "tex-beard-shadow-more", "tex-jaw-stubble-more",
+                          "tex-photo-beard-more")
 #: How much of each (in β units) the optimiser may add before the penalty starts.
 FACIAL_HAIR_TOLERANCE = 0.1
 
 
-def sex_bound_attributes(model, gender: float) -> list[str]:
-    """The attributes a character of ``gender`` may not gain: facial hair for women, none for men."""
-    return [] if gender >= 0.5 else [n for n in FACIAL_HAIR_ATTRIBUTES if n in model.attribute_names]
+#: Attributes the search never proposes: the skin's tone is part of who the character is, and a
+#: search that darkened or lightened it to raise an impression would be learning the raters' biases
+#: (a user may still set it, as for any attribute).
+UNSEARCHED_ATTRIBUTES = ("tex-photo-tone-more", "tex-photo-tone-less")
 
 
-def sex_bound_directions(model, gender: float) -> np.ndarray:
+def searched_attributes(model, photo_directions: bool = False) -> list[str]:
+    """The attributes a search may move: the model's base attributes and, with ``photo_directions``
+    (:attr:`SynthesisConfig.photo_directions`), the named photo directions, never
+    :data:`UNSEARCHED_ATTRIBUTES`."""
+    names = model.attribute_names if photo_directions else model.base_attribute_names
+    return [n for n in names if n not in UNSEARCHED_ATTRIBUTES]
+
+
+def sex_bound_attributes(model, gender: float, searched=None) -> list[str]:
+    """The attributes a character of ``gender`` may not gain: facial hair for women, none for men
+    (among ``searched``, default :func:`searched_attributes`)."""
+    searched = set(searched_attributes(model) if searched is None else searched)
+    return [] if gender >= 0.5 else [n for n in FACIAL_HAIR_ATTRIBUTES if n in searched]
+
+
+def unproposed_attributes(model, gender: float, searched=None) -> list[str]:
+    """The attributes Region-Move and the baseline sampler do not propose for a character of
+    ``gender``: those outside ``searched`` (default :func:`searched_attributes`) and the sex-bound ones."""
+    searched = searched_attributes(model) if searched is None else list(searched)
+    outside = [n for n in model.attribute_names if n not in set(searched)]
+    return outside + sex_bound_attributes(model, gender, searched)
+
+
+def sex_bound_directions(model, gender: float, searched=None) -> np.ndarray:
     """(K, D) rows ``Δθ_a / ‖Δθ_a‖²`` of :func:`sex_bound_attributes`: ``(θ − θ_input) @ row``
     is the β the change adds."""
-    rows = [model.attribute_delta_theta(n) for n in sex_bound_attributes(model, gender)]
+    rows = [model.attribute_delta_theta(n) for n in sex_bound_attributes(model, gender, searched)]
     return np.array([r / max(float(r @ r), 1e-12) for r in rows]).reshape(len(rows), model.theta_size)
 
 
@@ -293,6 +323,9 @@ class MoveSampler:
         self.region_probs = p / p.sum()
         half = len(region_probs) * components
         self.is_texture = np.abs(delta_theta[:, half:]).sum(axis=1) > 0
+        # the regions whose texture block each attribute changes (a named photo direction: all)
+        blocks = np.abs(delta_theta[:, half:]).reshape(len(delta_theta), n_regions, components).sum(axis=2) > 0
+        self.texture_regions = [tuple(int(r) for r in np.flatnonzero(row)) for row in blocks]
         self.prior_regions = np.array([not np.any((attribute_region == r) & ~movable) for r in range(len(region_probs))])
         # per channel of the resting expression, its largest weight (no channels: the channel is off)
         self.expression_bounds = np.zeros(0) if expression_bounds is None else np.asarray(expression_bounds, float)
@@ -355,7 +388,7 @@ class MoveSampler:
         betas2 = betas.copy()
         betas2[a] = new_beta
         # only texture attributes change texels; geometry moves need no texture decode
-        changed = (int(self.region_of[a]),) if self.is_texture[a] else ()
+        changed = self.texture_regions[a]
         return Proposal(theta2, betas2, changed, move, np.zeros(0))
 
     def _region_move(self, theta, betas, rng) -> Proposal:
