@@ -179,9 +179,8 @@ def sex_bound_attributes(model, gender: float, searched=None) -> list[str]:
 def unproposed_attributes(model, gender: float, searched=None) -> list[str]:
     """The attributes Region-Move and the baseline sampler do not propose for a character of
     ``gender``: those outside ``searched`` (default :func:`searched_attributes`) and the sex-bound ones."""
-    searched = searched_attributes(model) if searched is None else list(searched)
-    outside = [n for n in model.attribute_names if n not in set(searched)]
-    return outside + sex_bound_attributes(model, gender, searched)
+    searched = set(searched_attributes(model) if searched is None else searched)
+    return [n for n in model.attribute_names if n not in searched] + sex_bound_attributes(model, gender, searched)
 
 
 def sex_bound_directions(model, gender: float, searched=None) -> np.ndarray:
