@@ -34,8 +34,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "scripts"))
 
-from build_photo_texture_space import extract, kept  # noqa: E402
-from reconstruct_omi import ethnicity_shares  # noqa: E402
+from build_photo_texture_space import extract, kept, omi_demographics  # noqa: E402
 
 from crowdgen.checked_npz import save_checked_npz  # noqa: E402
 from crowdgen.face import load_face_model, photo_space  # noqa: E402
@@ -64,13 +63,9 @@ def main() -> int:
     x = 0.5 * (x + x[:, mirror])  # as the space was fitted
     codes = np.stack([space.encode(a) for a in x])
     coded = np.stack([space.texture(c) for c in codes])
-    R = ratings.subset(np.arange(len(records)))
-    shares = ethnicity_shares({k: R.column(k) for k in ("black", "asian", "white", "middle-eastern", "hispanic")})
-    none, clear = photo_space.share_calibration(shares[:, :2])
-    shares = photo_space.macro_shares(shares[:, :2], none, clear)[keep]
-    gender = R.column("gender")[keep] / 100.0
-    age = R.column("age")[keep] / 10.0
-    tone = np.array([r.get("skin_tone", 0.5) for r in records])[keep]
+    # the predictors as the space was fitted on them: age in decades, the shares in its macro units
+    d, _, _ = photo_space.predictor_matrix(omi_demographics(ratings, records)[keep])
+    gender, age, shares, tone = d[:, 0], d[:, 1], d[:, 2:4], d[:, 4]
     men = gender * 100.0 > MEN_ABOVE
     plans = {  # name → (property, covariates held fixed, faces)
         "age": (age, np.column_stack([gender, shares, tone]), np.ones(len(age), bool)),

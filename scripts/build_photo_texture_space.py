@@ -120,6 +120,15 @@ def extract(ratings, model, n_jobs: int, limit: int | None):
     return albedo, weight, records
 
 
+def omi_demographics(ratings, records: list[dict]) -> np.ndarray:
+    """(N, 5) demographics of the first N = len(records) faces, as :func:`crowdgen.face.photo_space.fit_space`
+    takes them: rated gender / 100, rated age, rated African and Asian shares, the skin tone fitted to the photo."""
+    R = ratings.subset(np.arange(len(records)))
+    shares = ethnicity_shares({k: R.column(k) for k in ("black", "asian", "white", "middle-eastern", "hispanic")})
+    tone = np.array([r.get("skin_tone", 0.5) for r in records])
+    return np.column_stack([R.column("gender") / 100.0, R.column("age"), shares[:, 0], shares[:, 1], tone])
+
+
 def kept(record: dict) -> str | None:
     """Why a face is dropped (None when kept)."""
     if "error" in record:
@@ -164,10 +173,7 @@ def main() -> int:
         v = np.array([r.get(key, np.nan) for r in records], dtype=float)
         lo, hi = np.nanquantile(v, [0.05, 0.95])
         print(f"  {key}: median {np.nanmedian(v):.3f}, 5-95% {lo:.3f}-{hi:.3f}")
-    R = ratings.subset(np.arange(n))
-    shares = ethnicity_shares({k: R.column(k) for k in ("black", "asian", "white", "middle-eastern", "hispanic")})
-    tone = np.array([r.get("skin_tone", 0.5) for r in records])
-    demographics = np.column_stack([R.column("gender") / 100.0, R.column("age"), shares[:, 0], shares[:, 1], tone])
+    demographics = omi_demographics(ratings, records)
     arrays, stats = photo_space.fit_space(model, albedo[keep], demographics[keep], args.components)
     print(f"texture space: {stats}")
     out = args.out if args.out is not None else (None if args.fold or args.limit else photo_space.SPACE_PATH)

@@ -48,7 +48,8 @@ def test_the_directions_do_what_they_are_named(model):
     bearded = model.texture(replace(man, attributes={"tex-photo-beard-more": 1.0}))
     shaved = model.texture(replace(man, attributes={"tex-photo-beard-less": 1.0}))
     shadow = photo_space.beard_shadow(np.stack([shaved, base, bearded]), tm.region)
-    sd = photo_space._load_directions(str(photo_space.DIRECTIONS_PATH))[1]["stats"]["beard"]["property_sd"]
+    _, meta = load_checked_npz(photo_space.DIRECTIONS_PATH, photo_space.DIRECTIONS_FORMAT)
+    sd = meta["stats"]["beard"]["property_sd"]
     assert shadow[0] < shadow[1] < shadow[2] and shadow[2] - shadow[1] > 0.5 * sd
     darker = model.texture(replace(man, attributes={"tex-photo-tone-more": 1.0}))
     assert photo_space.luminance(darker).mean() < photo_space.luminance(base).mean() - 0.03

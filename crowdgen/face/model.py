@@ -497,11 +497,11 @@ class FaceModel:
         """This model's named photo directions carried into another texture space: each one's albedo
         change, projected onto the space's blocks."""
         out = {}
-        for name in self._photo_directions:
-            spec = self.attribute(f"tex-photo-{name}-more")
-            _, delta = self.attribute_delta(spec.name)
-            out[name] = np.concatenate([(delta[idx].ravel() @ basis) / np.where(sd > 0, sd, 1.0)
-                                        for idx, _, basis, sd in space.blocks])
+        for spec in self.attributes:
+            if spec.sources[0].startswith(PHOTO_SOURCE) and spec.direction == "+":
+                _, delta = self.attribute_delta(spec.name)
+                out[spec.sources[0][len(PHOTO_SOURCE):]] = np.concatenate(
+                    [(delta[idx].ravel() @ basis) / np.where(sd > 0, sd, 1.0) for idx, _, basis, sd in space.blocks])
         return out
 
     # ------------------------------------------------------------ utilities

@@ -106,21 +106,28 @@ def macro_shares(shares: np.ndarray, none: np.ndarray, clear: np.ndarray) -> np.
     return (np.asarray(shares, dtype=np.float64) - none) / np.maximum(clear - none, 1e-9)
 
 
+def predictor_matrix(demographics: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(N, 5) :data:`PREDICTORS` of (N, 5) demographics (rated gender 0–100 / 100, age in years, rated
+    African and Asian shares, skin tone): age in decades and the shares in macro units
+    (:func:`share_calibration` over these faces); and the calibration (none, clear)."""
+    d = np.array(demographics, dtype=np.float64)
+    share_none, share_clear = share_calibration(d[:, 2:4])
+    d[:, 2:4] = macro_shares(d[:, 2:4], share_none, share_clear)
+    return d * (1.0, 0.1, 1.0, 1.0, 1.0), share_none, share_clear
+
+
 def fit_space(model, albedo_u8: np.ndarray, demographics: np.ndarray, m: int = 40) -> tuple[dict, dict]:
     """Arrays of the texture space from (N, P, 3) uint8 albedos and (N, 5) demographics
     (rated gender 0–100 / 100, age in years, rated African and Asian shares, skin tone); and fit
     statistics. The shares are regressed in macro units (:func:`share_calibration`), so that the
     code of a macro-African face is that of the photographed faces raters see as Black."""
-    demographics = np.array(demographics, dtype=np.float64)
-    share_none, share_clear = share_calibration(demographics[:, 2:4])
-    demographics[:, 2:4] = macro_shares(demographics[:, 2:4], share_none, share_clear)
+    d, share_none, share_clear = predictor_matrix(demographics)
     tm = model.texel_map
     mirror = mirror_texels(model.texel_positions)
     x = albedo_u8.astype(np.float32) / 255.0
     # symmetrised faces: what is left of the photo's light after its removal is mostly one-sided,
     # and a face's own asymmetries are small beside it
     x = 0.5 * (x + x[:, mirror])
-    d = np.asarray(demographics, dtype=np.float64) * (1.0, 0.1, 1.0, 1.0, 1.0)
     n_half = len(albedo_u8)
     arrays: dict[str, np.ndarray] = {"texel_flat": tm.flat_index, "texel_region": tm.region}
     coeffs, stats = [], {"n_faces": int(n_half), "explained": {}, "rms_8bit": {}}

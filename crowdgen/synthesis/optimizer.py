@@ -321,10 +321,10 @@ class MoveSampler:
         p = mixed * np.array([len(a) > 0 for a in self.by_region])
         self.region_probs = p / p.sum()
         half = len(region_probs) * components
-        self.is_texture = np.abs(delta_theta[:, half:]).sum(axis=1) > 0
         # the regions whose texture block each attribute changes (a named photo direction: all)
         blocks = np.abs(delta_theta[:, half:]).reshape(len(delta_theta), n_regions, components).sum(axis=2) > 0
         self.texture_regions = [tuple(int(r) for r in np.flatnonzero(row)) for row in blocks]
+        self.is_texture = blocks.any(axis=1)
         self.prior_regions = np.array([not np.any((attribute_region == r) & ~movable) for r in range(len(region_probs))])
         # per channel of the resting expression, its largest weight (no channels: the channel is off)
         self.expression_bounds = np.zeros(0) if expression_bounds is None else np.asarray(expression_bounds, float)
