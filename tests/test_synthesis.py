@@ -404,6 +404,25 @@ def test_the_skin_under_the_hair_may_not_move_far(model):
     assert scalp_penalty(face, start, rows, 10.0) == 0.0
 
 
+def test_identity_bound_keeps_the_result_the_same_person(model):
+    """λ·Cs alone lets a strong pull carry the face past the same-person line; the bound does not."""
+    from crowdgen.face.sampling import random_face
+    from crowdgen.synthesis.optimizer import identity_penalty
+
+    assert identity_penalty(0.5, 0.55) == 0.0 and identity_penalty(0.9, None) == 0.0
+    assert identity_penalty(0.66, 0.55) == pytest.approx(100.0 * 0.2 ** 2)
+    face = random_face(model, 5)
+    limit = 0.04
+    free, bound = (synthesize(face, "hostile", lam=0.0, seed=3,
+                              config=SynthesisConfig(max_iterations=8, retries=0, identity_limit=lim))
+                   for lim in (None, limit))
+    assert free.identity_distance > 1.2 * limit  # nothing else held this face near its input
+    # the best state costs at most the start's ≤ 3 (impression term), so its bound term is < 3:
+    # d < limit · (1 + √0.03)
+    assert bound.identity_distance < 1.2 * limit
+    assert bound.details["cost_parts"]["identity_bound"] < 3.0
+
+
 def test_seam_penalty_reads_colour_steps_across_region_borders(model):
     """A texture edit confined to one region's block draws that region's border; the penalty
     reads the step, not the edit itself."""

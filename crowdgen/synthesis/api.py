@@ -36,10 +36,10 @@ from crowdgen.similarity import SimilarityCost, identity_distance
 from crowdgen.similarity.metric import check_reference
 from crowdgen.synthesis.edits import DEFAULT_EDITS, check_edits, edit_statistics, read_edits
 from crowdgen.synthesis.evaluator import Evaluation, FaceEvaluator
-from crowdgen.synthesis.optimizer import (MoveSampler, SynthesisConfig, block_norm_bounds, plausibility_penalty,
-                                          scalp_penalty, scalp_rows, searched_attributes, seam_operator,
-                                          seam_penalty, sex_bound_directions, sex_bound_penalty, should_stop,
-                                          temperature, unproposed_attributes)
+from crowdgen.synthesis.optimizer import (MoveSampler, SynthesisConfig, block_norm_bounds, identity_penalty,
+                                          plausibility_penalty, scalp_penalty, scalp_rows, searched_attributes,
+                                          seam_operator, seam_penalty, sex_bound_directions, sex_bound_penalty,
+                                          should_stop, temperature, unproposed_attributes)
 from crowdgen.synthesis.sensitivity import check_sensitivity, load_sensitivity
 from crowdgen.synthesis.targets import parse_impressions, parse_strength, type_needs
 
@@ -407,8 +407,9 @@ class _Search:
                  + sex_bound_penalty(th, self.theta_start, self.sex_bound)
                  + scalp_penalty(vertices, self.v_start, self.scalp, config.scalp_limit_mm)
                  + seam_penalty(th, self.theta_start, self.seam, config.seam_limit))
-        c = float(self.w @ cp + self.lam * cs + config.plausibility_weight * plaus)
-        return c, {"cp": cp, "cs": cs, "plausibility": plaus, "change": change}
+        identity = identity_penalty(self.similarity.distance(ev.descriptor), config.identity_limit)
+        c = float(self.w @ cp + self.lam * cs + config.plausibility_weight * plaus + identity)
+        return c, {"cp": cp, "cs": cs, "plausibility": plaus, "identity_bound": identity, "change": change}
 
     def first_state(self) -> _State:
         """Where the chain starts: the input itself, or the input with the locked attributes."""
@@ -527,7 +528,8 @@ class _Search:
             "start_cost": stats["start_cost"],
             "best_cost": best.cost,
             "cost_parts": {"impression": float(self.w @ best.parts["cp"]), "similarity": float(best.parts["cs"]),
-                           "plausibility": float(best.parts["plausibility"])},
+                           "plausibility": float(best.parts["plausibility"]),
+                           "identity_bound": float(best.parts["identity_bound"])},
             "acceptance_rate": stats["accepted"] / max(iterations, 1),
             "moves": stats["moves"],
             "rounds": stats["rounds"],

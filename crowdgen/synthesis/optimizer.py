@@ -80,6 +80,9 @@ class SynthesisConfig:
     specificity_margin: float | None = 0.75
     scalp_limit_mm: float | None = 10.0  # how far the skin under the hair may move (scalp_penalty); None: off
     seam_limit: float | None = 3.0  # colour step (8-bit) an edit may make across region borders (seam_penalty)
+    # identity distance (dlib descriptor, front view) beyond which the result stops being the same person
+    # in the cost's eyes (identity_penalty; dlib's convention is < 0.6); None: off
+    identity_limit: float | None = 0.55
 
     def __post_init__(self):
         if not 0.0 <= self.alpha <= 1.0:
@@ -108,6 +111,8 @@ class SynthesisConfig:
             raise ValueRangeError(f"photo_directions must be true or false, got {self.photo_directions!r}")
         if not 0 <= self.retries <= 5:
             raise ValueRangeError(f"retries must be between 0 and 5, got {self.retries}")
+        if self.identity_limit is not None and not 0.0 < self.identity_limit <= 2.0:
+            raise ValueRangeError(f"identity_limit must be in (0, 2] or None, got {self.identity_limit}")
         if self.sampler not in ("data-driven", "baseline"):
             raise ValueRangeError(f"sampler must be 'data-driven' or 'baseline', got {self.sampler!r}")
 
@@ -222,6 +227,16 @@ def scalp_penalty(vertices: np.ndarray, start: np.ndarray, rows: np.ndarray, lim
     return 100.0 * max(0.0, d / limit_mm - 1.0) ** 2
 
 
+def identity_penalty(distance: float, limit: float | None) -> float:
+    """``100 × max(0, d / limit − 1)²`` with ``d`` the identity distance of the result's descriptor to
+    the input's: λ·Cs trades identity for impression smoothly, so alone it lets a strong pull carry
+    a face past dlib's same-person line (0.6); this keeps the result on the input's side of it.
+    0 within the limit or without one."""
+    if limit is None:
+        return 0.0
+    return 100.0 * max(0.0, float(distance) / limit - 1.0) ** 2
+
+
 #: Share of the region-border texel pairs whose step :func:`seam_penalty` reads (the largest 2 %).
 SEAM_QUANTILE = 0.98
 
@@ -325,7 +340,8 @@ class MoveSampler:
         blocks = np.abs(delta_theta[:, half:]).reshape(len(delta_theta), n_regions, components).sum(axis=2) > 0
         self.texture_regions = [tuple(int(r) for r in np.flatnonzero(row)) for row in blocks]
         self.is_texture = blocks.any(axis=1)
-        self.prior_regions = np.array([not np.any((attribute_region == r) & ~movable) for r in range(len(region_probs))])
+        self.prior_regions = np.array([not np.any((attribute_region == r) & ~movable)
+                                       for r in range(len(region_probs))])
         # per channel of the resting expression, its largest weight (no channels: the channel is off)
         self.expression_bounds = np.zeros(0) if expression_bounds is None else np.asarray(expression_bounds, float)
         # the measured gains of the target: (A, 2) per attribute and step sign (+, −), (C,) per channel
