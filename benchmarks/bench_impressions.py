@@ -64,6 +64,10 @@ def summary_of(paths: list[str]) -> dict:
     s = summarise(changes[single], [list(records[i]["impressions"]) for i in single]) if single else {}
     own = [records[i]["levels"][t]["change"] for i in single for t in records[i]["impressions"]]
     unchanged = [r for r in records if r.get("unchanged")]
+
+    def over_single(key, reduce):
+        return float(reduce([records[i][key] for i in single])) if single else None
+
     out = {
         "runs": len(single),
         "validator": s,
@@ -71,9 +75,9 @@ def summary_of(paths: list[str]) -> dict:
         "reached": sum(bool(records[i]["reached"]) for i in single),
         "unchanged": len(unchanged),
         "unchanged_without_reached_false": sum(bool(r["reached"]) for r in unchanged),
-        "identity_distance_mean": float(np.mean([records[i]["identity_distance"] for i in single])),
-        "identity_distance_max": float(np.max([records[i]["identity_distance"] for i in single])),
-        "seconds_median": float(np.median([records[i]["seconds"] for i in single])),
+        "identity_distance_mean": over_single("identity_distance", np.mean),
+        "identity_distance_max": over_single("identity_distance", np.max),
+        "seconds_median": over_single("seconds", np.median),
         "per_run": [{"name": records[i].get("name"), "validator_change": results[i]["target_change"],
                      "validator_rank": results[i]["target_rank"],
                      "optimizer_change": {t: records[i]["levels"][t]["change"] for t in records[i]["impressions"]},
@@ -84,13 +88,23 @@ def summary_of(paths: list[str]) -> dict:
     if multi:
         both = [all(results[i]["target_change"][t] >= 0.5 for t in records[i]["impressions"]) for i in multi]
         out["multi"] = {"runs": len(multi), "share_both_rise_0.5": float(np.mean(both)),
-                        "reached": sum(bool(records[i]["reached"]) for i in multi)}
+                        "reached": sum(bool(records[i]["reached"]) for i in multi),
+                        "seconds_median": float(np.median([records[i]["seconds"] for i in multi]))}
     return out
 
 
 def print_summary(mode: str, s: dict) -> None:
     v = s["validator"]
     print(f"\n== expression = {mode!r}: {s['runs']} single-type runs ==")
+    if s["runs"]:
+        print_single(s, v)
+    if "multi" in s:
+        m = s["multi"]
+        print(f"two-type targets: both rose ≥ 0.5 validator SD in {m['share_both_rise_0.5']:.0%} of {m['runs']} "
+              f"(reached {m['reached']}/{m['runs']}; median {m['seconds_median']:.1f} s per face)")
+
+
+def print_single(s: dict, v: dict) -> None:
     print(f"target ranked first of 8 (validator): {v['share_target_first']:.0%}   target rose: "
           f"{v['share_target_rose']:.0%}   mean target change: {v['mean_target_change']:+.2f} validator SD")
     print(f"optimizer's own agreed change: {s['optimizer_mean_agreed_change']:+.2f} population SD; "
@@ -100,10 +114,6 @@ def print_summary(mode: str, s: dict) -> None:
     print(f"identity distance mean {s['identity_distance_mean']:.3f}, max {s['identity_distance_max']:.3f}; "
           f"results equal to the input: {s['unchanged']} ({s['unchanged_without_reached_false']} without "
           f"reached: false); median {s['seconds_median']:.1f} s per face")
-    if "multi" in s:
-        m = s["multi"]
-        print(f"two-type targets: both rose ≥ 0.5 validator SD in {m['share_both_rise_0.5']:.0%} of {m['runs']} "
-              f"(reached {m['reached']}/{m['runs']})")
 
 
 def main() -> None:
@@ -124,13 +134,22 @@ def main() -> None:
     out.mkdir(parents=True, exist_ok=True)
     seeds = list(range(args.first_seed, args.first_seed + args.faces))
     types = [t.strip() for t in args.types.split(",") if t.strip()]
+    unknown = [t for t in types if t not in IMPRESSION_TYPES]
+    if unknown:
+        ap.error(f"--types: unknown type(s) {', '.join(unknown)}; choose from {', '.join(IMPRESSION_TYPES)}")
     targets = [(t,) for t in types]
     modes = ("resting", "none") if args.expression == "both" else (args.expression,)
     overrides = {}
     for item in args.set:
-        name, value = item.split("=", 1)
+        name, sep, value = item.partition("=")
+        if not sep or not hasattr(SynthesisConfig(), name):
+            ap.error(f"--set {item!r}: expected FIELD=VALUE with a SynthesisConfig field")
+        if name == "max_iterations":
+            ap.error("--set max_iterations: use --max-iterations")
         default = getattr(SynthesisConfig(), name)
         overrides[name] = None if value == "none" else type(default if default is not None else 0.0)(value)
+    if not targets and not args.multi:
+        ap.error("nothing to run: --types is empty and --multi is 0")
     summaries = {}
     for mode in modes:
         folder = out / mode
