@@ -95,6 +95,26 @@ def test_brow_attributes_move_brow_pixels_and_brow_landmarks(model, renderer):
     assert lm_vee[[17, 26], 1].mean() < lm0[[17, 26], 1].mean()  # the tails rise (MakeHuman's target)
 
 
+def test_brows_pushed_back_stay_on_the_skin(model, renderer):
+    """Pushing the brow ridge back used to sink the brow strip under the skin around it, and the brows
+    vanished from the render (the search found it: 9 of 60 results lost > 40 % of their brow pixels)."""
+    framing = frame_face(model, model.geometry(WOMAN), face=WOMAN)
+    on, off = set(renderer.layers), set(renderer.layers) - {"brows"}
+
+    def brow_pixels(attributes, framing):
+        a = _render(renderer, model, WOMAN, attributes, on, framing).image.astype(int)
+        b = _render(renderer, model, WOMAN, attributes, off, framing).image.astype(int)
+        return int((np.abs(a - b).sum(-1) > 30).sum())
+
+    back = {"eyebrows-trans-forward": -0.6}
+    start = brow_pixels({}, framing)
+    assert brow_pixels(back, dataclasses.replace(framing, brow_floor=None)) < 0.5 * start  # the old placement
+    assert brow_pixels(back, framing) > 0.9 * start
+    # the start face itself is drawn exactly as without the floor
+    plain = _render(renderer, model, WOMAN, {}, on, dataclasses.replace(framing, brow_floor=None)).image
+    np.testing.assert_array_equal(_render(renderer, model, WOMAN, {}, on, framing).image, plain)
+
+
 def test_several_views_reduce_score_noise(model, renderer):
     # a camera shifted by a pixel or two changes what the image-detected landmarks find; averaging
     # the views (head turns of ±7°) makes the scores steadier

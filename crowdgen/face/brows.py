@@ -3,7 +3,7 @@
 A painted brow is a blob of darker skin; a real brow is a band of short hairs
 with a blunt inner head, an arch and a tapering tail, and its shape is one of
 the strongest cues of gender and expression. Each brow here is a thin ribbon
-that floats 0.3 mm above the skin along a centre curve given by parameters
+that floats 1.5 mm above the skin along a centre curve given by parameters
 (inner and outer height, arch, angle, thickness and taper, density, length,
 colour) and carries an RGBA texture of individual hair strokes drawn from the
 same parameters.
@@ -11,9 +11,16 @@ same parameters.
 The ribbon's vertices are anchored to the nearest vertices of the eyebrows
 region, weighted by the region's falloff (``b = Σ w_k V[a_k] + o``), so every
 geometric brow attribute (``eyebrows-angle-down``, ``eyebrows-trans-down`` …)
-moves the drawn brow with the brow ridge, as it moves the brow landmarks. The
-brow texture layers of the face model (darkness, density, thickness, warmth)
-still tint the skin under the hairs. Everything is deterministic in its seed.
+moves the drawn brow with the brow ridge, as it moves the brow landmarks. Those
+anchors are the region's strongly moved vertices, and the skin at the ribbon's
+edges moves less: pushed back (``eyebrows-trans-forward`` below 0), the ribbon
+sank under the skin and the brows vanished from the render. So each ribbon
+vertex also knows the skin triangle under it, and the camera framing of a
+character (fixed from its start face) records how far above the skin each
+vertex lies there: no edit of that face sinks a vertex deeper
+(``BrowMesh.floor_for``, ``place(vertices, floor)``). The brow texture layers of
+the face model (darkness, density, thickness, warmth) still tint the skin under
+the hairs. Everything is deterministic in its seed.
 """
 from __future__ import annotations
 
@@ -32,6 +39,8 @@ from crowdgen.face.topology import vertex_normals
 
 N_ALONG = 64
 N_ACROSS = 7
+#: Lift of the ribbon above the neutral skin (decimetres: 1.5 mm).
+LIFT = 0.015
 TEXTURE_SHAPE = (64, 384)  # (across, along)
 
 
@@ -98,9 +107,27 @@ class BrowMesh:
     anchor_weight: np.ndarray
     offset: np.ndarray
     texture: np.ndarray  # (H, W, 4) uint8 RGBA
+    near_index: np.ndarray  # (N, K) the skin vertices around each ribbon vertex (front view, neutral head)
 
-    def place(self, vertices: np.ndarray) -> np.ndarray:
+    def _anchored(self, vertices: np.ndarray) -> np.ndarray:
         return np.einsum("nk,nkd->nd", self.anchor_weight, vertices[self.anchor_index]) + self.offset
+
+    def floor_for(self, vertices: np.ndarray) -> np.ndarray:
+        """(N, 1 + K) what :meth:`place` keeps on edits of the head ``vertices``: each anchored ribbon
+        vertex's depth (z, toward the camera) there and the depths of the skin vertices around it."""
+        v = np.asarray(vertices, dtype=np.float64)
+        return np.column_stack([self._anchored(v)[:, 2], v[self.near_index, 2]])
+
+    def place(self, vertices: np.ndarray, floor: np.ndarray | None = None) -> np.ndarray:
+        """Ribbon vertices on a head: with the brow ridge; with ``floor`` (:meth:`floor_for` of the start
+        face), also brought forward by as much as the skin around a vertex came forward more than the
+        vertex did, so no edit sinks a brow into the skin deeper than the start face had it."""
+        p = self._anchored(vertices)
+        if floor is None:
+            return p
+        rise = (vertices[self.near_index, 2] - floor[:, 1:]).max(axis=1) - (p[:, 2] - floor[:, 0])
+        p[:, 2] += np.maximum(rise, 0.0)
+        return p
 
 
 @lru_cache(maxsize=4)
@@ -219,9 +246,10 @@ def _build_cached(key: int, model, params: BrowParams, seed: int) -> BrowMesh:
         good = np.flatnonzero(~bad)
         n[bad] = n[good[cKDTree(pts2[good]).query(pts2[bad])[1]]]
     n = n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-9)
-    right = np.column_stack([pts2, z]) + 0.015 * n
+    right = np.column_stack([pts2, z]) + LIFT * n
     left = right * np.array([-1.0, 1.0, 1.0])
     positions = np.concatenate([right, left])
+    near_index = _skin_around(model, positions[:, :2])
     u = np.clip((t - 0.0) / 1.0, 0, 1)
     uv_one = np.stack([np.repeat(u, N_ACROSS), np.tile((s + 1) / 2, N_ALONG)], axis=1)
     uv = np.concatenate([uv_one, uv_one])
@@ -238,7 +266,27 @@ def _build_cached(key: int, model, params: BrowParams, seed: int) -> BrowMesh:
     w = falloff[anchor] / np.maximum(d, 1e-3) ** 2
     w /= w.sum(axis=1, keepdims=True)
     offset = positions - np.einsum("nk,nkd->nd", w, model.v0[anchor])
-    return BrowMesh(positions, triangles, uv.astype(np.float32), anchor, w, offset, _strokes(params, seed))
+    return BrowMesh(positions, triangles, uv.astype(np.float32), anchor, w, offset, _strokes(params, seed),
+                    near_index)
+
+
+#: Skin vertices around a ribbon vertex whose forward motion the ribbon follows (2.5 mm around it, seen from
+#: the front); at most NEAR_SKIN of them.
+NEAR_RADIUS = 0.025
+NEAR_SKIN = 12
+
+
+def _skin_around(model, points: np.ndarray) -> np.ndarray:
+    """(N, NEAR_SKIN) front skin vertices of the neutral head nearest each (x, y) of ``points``, seen from
+    the front (a vertex's own index repeated where fewer lie within NEAR_RADIUS)."""
+    tri = model.triangles[model.triangle_part == 0]
+    normals = vertex_normals(model.v0, tri)
+    front = np.flatnonzero((model.part == 0) & (normals[:, 2] > 0.2)
+                           & (np.abs(model.v0[:, 1] - points[:, 1].mean()) < 0.6))
+    d, idx = cKDTree(model.v0[front, :2]).query(points, k=NEAR_SKIN)
+    idx = np.where(d <= NEAR_RADIUS, idx, idx[:, :1])
+    return front[idx]
+
 
 
 def build_brows(model, params: BrowParams, seed: int) -> BrowMesh:

@@ -13,6 +13,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from crowdgen.face import brows as brows_mod
 from crowdgen.face.model import appearance_for
 
 
@@ -22,6 +23,9 @@ class Framing:
     half_size: float  # half the image side in model units
     pivot: np.ndarray  # (3,) centre of rotation for ¾ and profile views
     appearance: object = None  # the character's Appearance (hair, brows, …), fixed with the camera
+    # per brow-ribbon vertex, the least lift above the skin it keeps (crowdgen.face.brows.BrowMesh.floor_for
+    # of the start face); None: the ribbon follows its anchors alone
+    brow_floor: np.ndarray | None = None
 
     def shifted(self, dx_px: float, dy_px: float, resolution: int) -> "Framing":
         """The same shot moved by (dx, dy) pixels (x right, y down): for jittered renders."""
@@ -81,7 +85,11 @@ def frame_face(model, vertices: np.ndarray, texture: np.ndarray | None = None, a
             appearance = appearance_for(face)
         elif hasattr(model, "estimate_appearance"):
             appearance = model.estimate_appearance(vertices, texture)
-    return frame_points(eyes[0], eyes[1], mouth[0], mouth[1], pivot, appearance)
+    framing = frame_points(eyes[0], eyes[1], mouth[0], mouth[1], pivot, appearance)
+    if getattr(appearance, "brows", None) is not None:
+        ribbon = brows_mod.build_brows(model, appearance.brows, appearance.seed)
+        framing = replace(framing, brow_floor=ribbon.floor_for(np.asarray(vertices, dtype=np.float64)))
+    return framing
 
 
 def rotate_about(vertices: np.ndarray, pivot: np.ndarray, yaw_degrees: float) -> np.ndarray:

@@ -251,7 +251,8 @@ class FaceRenderer:
             prep["hair_tex"] = self._texture(("hair", app.hair, app.seed, app.hair_colour), hair.texture, "RGB")
         if "brows" in on:
             brows = brows_mod.build_brows(model, app.brows, app.seed)
-            bp = cam.rotate_about(brows.place(vertices), framing.pivot, yaw)
+            floor = framing.brow_floor if app is framing.appearance else None  # fitted to that ribbon
+            bp = cam.rotate_about(brows.place(vertices, floor), framing.pivot, yaw)
             prep["brows"] = brows
             prep["brow_pos"] = bp
             prep["brow_normals"] = vertex_normals(bp, brows.triangles)
