@@ -14,10 +14,11 @@ geometric brow attribute (``eyebrows-angle-down``, ``eyebrows-trans-down`` …)
 moves the drawn brow with the brow ridge, as it moves the brow landmarks. Those
 anchors are the region's strongly moved vertices, and the skin at the ribbon's
 edges moves less: pushed back (``eyebrows-trans-forward`` below 0), the ribbon
-sank under the skin and the brows vanished from the render. So each ribbon
-vertex also knows the skin triangle under it, and the camera framing of a
-character (fixed from its start face) records how far above the skin each
-vertex lies there: no edit of that face sinks a vertex deeper
+sank under the skin and the brows vanished from the render. So the camera
+framing of a character (fixed from its start face) records the depth of each
+ribbon vertex and of the skin vertices around it there, and on an edit of that
+face a ribbon vertex comes forward by as much as that skin came forward more
+than it did: no edit sinks the brows deeper into the skin
 (``BrowMesh.floor_for``, ``place(vertices, floor)``). The brow texture layers of
 the face model (darkness, density, thickness, warmth) still tint the skin under
 the hairs. Everything is deterministic in its seed.
@@ -286,7 +287,6 @@ def _skin_around(model, points: np.ndarray) -> np.ndarray:
     d, idx = cKDTree(model.v0[front, :2]).query(points, k=NEAR_SKIN)
     idx = np.where(d <= NEAR_RADIUS, idx, idx[:, :1])
     return front[idx]
-
 
 
 def build_brows(model, params: BrowParams, seed: int) -> BrowMesh:

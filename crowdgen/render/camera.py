@@ -23,8 +23,8 @@ class Framing:
     half_size: float  # half the image side in model units
     pivot: np.ndarray  # (3,) centre of rotation for ¾ and profile views
     appearance: object = None  # the character's Appearance (hair, brows, …), fixed with the camera
-    # per brow-ribbon vertex, the least lift above the skin it keeps (crowdgen.face.brows.BrowMesh.floor_for
-    # of the start face); None: the ribbon follows its anchors alone
+    # the start face's depths of each brow-ribbon vertex and of the skin around it (BrowMesh.floor_for), so
+    # no edit sinks the brows into the skin; None: the ribbon follows its anchors alone
     brow_floor: np.ndarray | None = None
 
     def shifted(self, dx_px: float, dy_px: float, resolution: int) -> "Framing":
