@@ -407,10 +407,10 @@ def test_the_skin_under_the_hair_may_not_move_far(model):
 def test_identity_bound_keeps_the_result_the_same_person(model):
     """λ·Cs alone lets a strong pull carry the face past the same-person line; the bound does not."""
     from crowdgen.face.sampling import random_face
-    from crowdgen.synthesis.optimizer import identity_penalty
+    from crowdgen.synthesis.optimizer import limit_penalty
 
-    assert identity_penalty(0.5, 0.55) == 0.0 and identity_penalty(0.9, None) == 0.0
-    assert identity_penalty(0.66, 0.55) == pytest.approx(100.0 * 0.2 ** 2)
+    assert limit_penalty(0.5, 0.55) == 0.0 and limit_penalty(0.9, None) == 0.0
+    assert limit_penalty(0.66, 0.55) == pytest.approx(100.0 * 0.2 ** 2)
     face = random_face(model, 5)
     limit = 0.04
     free, bound = (synthesize(face, "hostile", lam=0.0, seed=3,

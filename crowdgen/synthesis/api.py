@@ -36,7 +36,7 @@ from crowdgen.similarity import SimilarityCost, identity_distance
 from crowdgen.similarity.metric import check_reference
 from crowdgen.synthesis.edits import DEFAULT_EDITS, check_edits, edit_statistics, read_edits
 from crowdgen.synthesis.evaluator import Evaluation, FaceEvaluator
-from crowdgen.synthesis.optimizer import (MoveSampler, SynthesisConfig, block_norm_bounds, identity_penalty,
+from crowdgen.synthesis.optimizer import (MoveSampler, SynthesisConfig, block_norm_bounds, limit_penalty,
                                           plausibility_penalty, scalp_penalty, scalp_rows, searched_attributes,
                                           seam_operator, seam_penalty, sex_bound_directions, sex_bound_penalty,
                                           should_stop, temperature, unproposed_attributes)
@@ -402,12 +402,13 @@ class _Search:
         if len(self.others) and config.specificity_margin is not None:
             lead = all_change[self.others].max() + config.specificity_margin - change
             cp = cp + np.where(need > 0, np.clip(lead / scale, 0.0, 1.0), 0.0)
-        cs = self.similarity(ev.descriptor)
+        distance = self.similarity.distance(ev.descriptor)
+        cs = distance / self.similarity.g_max
         plaus = (plausibility_penalty(th, self.bound, self.block_bound, self.model.n_components)
                  + sex_bound_penalty(th, self.theta_start, self.sex_bound)
                  + scalp_penalty(vertices, self.v_start, self.scalp, config.scalp_limit_mm)
                  + seam_penalty(th, self.theta_start, self.seam, config.seam_limit))
-        identity = identity_penalty(self.similarity.distance(ev.descriptor), config.identity_limit)
+        identity = limit_penalty(distance, config.identity_limit)
         c = float(self.w @ cp + self.lam * cs + config.plausibility_weight * plaus + identity)
         return c, {"cp": cp, "cs": cs, "plausibility": plaus, "identity_bound": identity, "change": change}
 

@@ -81,7 +81,7 @@ class SynthesisConfig:
     scalp_limit_mm: float | None = 10.0  # how far the skin under the hair may move (scalp_penalty); None: off
     seam_limit: float | None = 3.0  # colour step (8-bit) an edit may make across region borders (seam_penalty)
     # identity distance (dlib descriptor, front view) beyond which the result stops being the same person
-    # in the cost's eyes (identity_penalty; dlib's convention is < 0.6); None: off
+    # in the cost's eyes (limit_penalty; dlib's convention is < 0.6); None: off
     identity_limit: float | None = 0.55
 
     def __post_init__(self):
@@ -224,17 +224,18 @@ def scalp_penalty(vertices: np.ndarray, start: np.ndarray, rows: np.ndarray, lim
     if limit_mm is None or not len(rows):
         return 0.0
     d = float(np.linalg.norm(np.asarray(vertices)[rows] - np.asarray(start)[rows], axis=1).max()) * 100.0
-    return 100.0 * max(0.0, d / limit_mm - 1.0) ** 2
+    return limit_penalty(d, limit_mm)
 
 
-def identity_penalty(distance: float, limit: float | None) -> float:
-    """``100 × max(0, d / limit − 1)²`` with ``d`` the identity distance of the result's descriptor to
-    the input's: λ·Cs trades identity for impression smoothly, so alone it lets a strong pull carry
-    a face past dlib's same-person line (0.6); this keeps the result on the input's side of it.
-    0 within the limit or without one."""
+def limit_penalty(value: float, limit: float | None) -> float:
+    """``100 × max(0, value / limit − 1)²``: 0 within the limit or without one, then steeply more
+    than any impression gain (the bounds on scalp, seams and identity). The identity bound applies
+    it to the identity distance of the result's descriptor to the input's: λ·Cs trades identity
+    for impression smoothly, so alone it lets a strong pull carry a face past dlib's same-person
+    line (0.6)."""
     if limit is None:
         return 0.0
-    return 100.0 * max(0.0, float(distance) / limit - 1.0) ** 2
+    return 100.0 * max(0.0, float(value) / limit - 1.0) ** 2
 
 
 #: Share of the region-border texel pairs whose step :func:`seam_penalty` reads (the largest 2 %).
@@ -283,7 +284,7 @@ def seam_penalty(theta: np.ndarray, theta_start: np.ndarray, operator: np.ndarra
         return 0.0
     step = np.abs(operator @ delta)
     q = float(np.partition(step, int(SEAM_QUANTILE * (len(step) - 1)))[int(SEAM_QUANTILE * (len(step) - 1))])
-    return 100.0 * max(0.0, q / limit - 1.0) ** 2
+    return limit_penalty(q, limit)
 
 
 def block_norm_bounds(model, theta_input: np.ndarray, quantile: float = 0.99) -> np.ndarray:
