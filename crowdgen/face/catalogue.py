@@ -173,6 +173,12 @@ PHOTO_DIRECTIONS: dict[str, tuple[str, str, str]] = {
 PHOTO_SOURCE = "photo:"
 
 
+def photo_direction_of(spec: AttributeSpec) -> str | None:
+    """The named photo direction an attribute is (``age``, ``tone`` …), or None for any other."""
+    source = spec.sources[0]
+    return source[len(PHOTO_SOURCE):] if source.startswith(PHOTO_SOURCE) else None
+
+
 def photo_direction_attributes(names=tuple(PHOTO_DIRECTIONS)) -> list[AttributeSpec]:
     """The ``tex-photo-<name>-more`` / ``-less`` attributes of the named photo directions."""
     specs = []

@@ -26,7 +26,7 @@ from crowdgen.face import build as build_mod
 from crowdgen.face import hair as hair_mod
 from crowdgen.face import photo_space
 from crowdgen.face import texture as tex
-from crowdgen.face.catalogue import (BETA_RANGE, PHOTO_SOURCE, AttributeSpec, photo_direction_attributes,
+from crowdgen.face.catalogue import (BETA_RANGE, AttributeSpec, photo_direction_attributes, photo_direction_of,
                                     texture_attributes)
 from crowdgen.face.landmarks import load_landmarks
 from crowdgen.face.macro import Macro, macro_weights
@@ -199,7 +199,7 @@ class FaceModel:
         """The attributes every appearance has (geometry and texture layers), without the named
         photo directions: what random faces draw from and the model's signature covers (the data
         files built on the model do not depend on the photo directions)."""
-        return [s.name for s in self.attributes if not s.sources[0].startswith(PHOTO_SOURCE)]
+        return [s.name for s in self.attributes if photo_direction_of(s) is None]
 
     def attribute(self, name: str) -> AttributeSpec:
         try:
@@ -242,7 +242,7 @@ class FaceModel:
             return self.attr_geom[i].astype(np.float64), None
         spec = self.attributes[i]
         sign = 1.0 if spec.direction == "+" else -1.0
-        if spec.sources[0].startswith(PHOTO_SOURCE):  # a named photo direction: every region's block
+        if photo_direction_of(spec) is not None:  # a named photo direction: every region's block
             code = sign * self._photo_direction_code(spec)
             delta = np.zeros((self.texel_map.n_texels, 3))
             m = self.n_components
@@ -274,7 +274,7 @@ class FaceModel:
 
     def _photo_direction_code(self, spec: AttributeSpec) -> np.ndarray:
         """(R·m,) the coefficient change of a named photo direction at β = 1 (its + end)."""
-        k = self._photo_directions[spec.sources[0][len(PHOTO_SOURCE):]]
+        k = self._photo_directions[photo_direction_of(spec)]
         return np.asarray(self.arrays["photo_direction_codes"][k], dtype=np.float64)
 
     def geometry(self, face: Face) -> np.ndarray:
@@ -430,7 +430,7 @@ class FaceModel:
             if dv is not None:
                 idx, _, basis, sd = self._geo_blocks[r]
                 table[i, r * m : (r + 1) * m] = (dv[idx].ravel() @ basis) / sd
-            elif spec.sources[0].startswith(PHOTO_SOURCE):  # given in θ's texture coordinates, all regions
+            elif photo_direction_of(spec) is not None:  # given in θ's texture coordinates, all regions
                 table[i, half:] = (1.0 if spec.direction == "+" else -1.0) * self._photo_direction_code(spec)
             else:
                 idx, _, basis, sd = self._tex_blocks[r]
@@ -498,9 +498,10 @@ class FaceModel:
         change, projected onto the space's blocks."""
         out = {}
         for spec in self.attributes:
-            if spec.sources[0].startswith(PHOTO_SOURCE) and spec.direction == "+":
+            name = photo_direction_of(spec)
+            if name is not None and spec.direction == "+":
                 _, delta = self.attribute_delta(spec.name)
-                out[spec.sources[0][len(PHOTO_SOURCE):]] = np.concatenate(
+                out[name] = np.concatenate(
                     [(delta[idx].ravel() @ basis) / np.where(sd > 0, sd, 1.0) for idx, _, basis, sd in space.blocks])
         return out
 
