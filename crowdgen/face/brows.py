@@ -280,13 +280,19 @@ NEAR_SKIN = 12
 def _skin_around(model, points: np.ndarray) -> np.ndarray:
     """(N, NEAR_SKIN) front skin vertices of the neutral head nearest each (x, y) of ``points``, seen from
     the front (a vertex's own index repeated where fewer lie within NEAR_RADIUS)."""
-    tri = model.triangles[model.triangle_part == 0]
-    normals = vertex_normals(model.v0, tri)
-    front = np.flatnonzero((model.part == 0) & (normals[:, 2] > 0.2)
-                           & (np.abs(model.v0[:, 1] - points[:, 1].mean()) < 0.6))
-    d, idx = cKDTree(model.v0[front, :2]).query(points, k=NEAR_SKIN)
+    front, tree = _front_skin(id(model), model)
+    d, idx = tree.query(points, k=NEAR_SKIN)
     idx = np.where(d <= NEAR_RADIUS, idx, idx[:, :1])
     return front[idx]
+
+
+@lru_cache(maxsize=4)
+def _front_skin(key: int, model) -> tuple[np.ndarray, cKDTree]:
+    """The neutral head's front-facing skin vertices around the brows and a tree of their (x, y)."""
+    normals = vertex_normals(model.v0, model.triangles[model.triangle_part == 0])
+    eye_y = float(model.arrays["anchor_eyes"][:, 1].mean())
+    front = np.flatnonzero((model.part == 0) & (normals[:, 2] > 0.2) & (np.abs(model.v0[:, 1] - eye_y) < 0.8))
+    return front, cKDTree(model.v0[front, :2])
 
 
 def build_brows(model, params: BrowParams, seed: int) -> BrowMesh:
