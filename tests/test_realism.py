@@ -98,12 +98,12 @@ def test_brow_attributes_move_brow_pixels_and_brow_landmarks(model, renderer):
 def test_brows_pushed_back_stay_on_the_skin(model, renderer):
     """Pushing the brow ridge back used to sink the brow strip under the skin around it, and the brows
     vanished from the render (the search found it: 9 of 60 results lost > 40 % of their brow pixels)."""
-    framing = frame_face(model, model.geometry(WOMAN), face=WOMAN)
+    framing = frame_face(model, model.geometry(MAN), face=MAN)  # over the photo skin, women draw no strip
     on, off = set(renderer.layers), set(renderer.layers) - {"brows"}
 
     def brow_pixels(attributes, framing):
-        a = _render(renderer, model, WOMAN, attributes, on, framing).image.astype(int)
-        b = _render(renderer, model, WOMAN, attributes, off, framing).image.astype(int)
+        a = _render(renderer, model, MAN, attributes, on, framing).image.astype(int)
+        b = _render(renderer, model, MAN, attributes, off, framing).image.astype(int)
         return int((np.abs(a - b).sum(-1) > 30).sum())
 
     back = {"eyebrows-trans-forward": -0.6}
@@ -111,8 +111,33 @@ def test_brows_pushed_back_stay_on_the_skin(model, renderer):
     assert brow_pixels(back, dataclasses.replace(framing, brow_floor=None)) < 0.5 * start  # the old placement
     assert brow_pixels(back, framing) > 0.9 * start
     # the start face itself is drawn exactly as without the floor
-    plain = _render(renderer, model, WOMAN, {}, on, dataclasses.replace(framing, brow_floor=None)).image
-    np.testing.assert_array_equal(_render(renderer, model, WOMAN, {}, on, framing).image, plain)
+    plain = _render(renderer, model, MAN, {}, on, dataclasses.replace(framing, brow_floor=None)).image
+    np.testing.assert_array_equal(_render(renderer, model, MAN, {}, on, framing).image, plain)
+
+
+def test_photo_skin_draws_brow_strips_only_where_its_albedo_lacks_them(model, renderer):
+    """The photo skin's albedo holds the photographed brows; full strips on top drew them twice
+    (1.8x the photographed darkness for women, benchmarks/bench_brows.py). Over it women draw no
+    strip and men a quarter of one; the procedural skin keeps the whole strip."""
+    from types import SimpleNamespace
+
+    from crowdgen.face.brows import PHOTO_SKIN_STRIP_SHARE, drawn_over
+
+    params = appearance_for(MAN).brows
+    assert drawn_over(SimpleNamespace(appearance="procedural"), params, 1.0) == params
+    photo = SimpleNamespace(appearance="photo")
+    assert drawn_over(photo, params, 0.0).density == 0.0
+    assert drawn_over(photo, params, 1.0).density == pytest.approx(PHOTO_SKIN_STRIP_SHARE * params.density)
+    assert model.appearance == "photo"
+    on, off = set(renderer.layers), set(renderer.layers) - {"brows"}
+
+    def strip_pixels(face):
+        a = _render(renderer, model, face, None, on).image.astype(int)
+        b = _render(renderer, model, face, None, off).image.astype(int)
+        return int((np.abs(a - b).sum(-1) > 30).sum())
+
+    assert strip_pixels(WOMAN) == 0
+    assert strip_pixels(MAN) > 50
 
 
 def test_several_views_reduce_score_noise(model, renderer):

@@ -21,7 +21,10 @@ face a ribbon vertex comes forward by as much as that skin came forward more
 than it did: no edit sinks the brows deeper into the skin
 (``BrowMesh.floor_for``, ``place(vertices, floor)``). The brow texture layers of
 the face model (darkness, density, thickness, warmth) still tint the skin under
-the hairs. Everything is deterministic in its seed.
+the hairs. Over the photo skin, whose albedo already holds the photographed
+brows, only a share of the hairs is drawn, by gender (``drawn_over``:
+``benchmarks/bench_brows.py`` measures it against OMI photographs). Everything
+is deterministic in its seed.
 """
 from __future__ import annotations
 
@@ -43,6 +46,14 @@ N_ACROSS = 7
 #: Lift of the ribbon above the neutral skin (decimetres: 1.5 mm).
 LIFT = 0.015
 TEXTURE_SHAPE = (64, 384)  # (across, along)
+#: Share of a brow strip's hairs drawn over the photographed skin, per unit of male gender. That
+#: skin's albedo already holds the brows of the photographed faces, and full strips on top drew
+#: them twice. In the descriptor's aligned 150 px chips (``benchmarks/bench_brows.py``) the brow
+#: band's summed darkness is 2.55 for 57 OMI women (rated gender < 30) and 3.92 for 60 men (> 70);
+#: character starts gave 4.53 / 4.63 with full strips and 2.62 / 3.57 without; with a quarter of
+#: the strip for men they give 2.67 / 3.89 (peak darkness 0.38 / 0.54, photographed 0.40 / 0.55).
+#: The procedural skin keeps full strips.
+PHOTO_SKIN_STRIP_SHARE = 0.25
 
 
 @dataclass(frozen=True)
@@ -302,6 +313,15 @@ def build_brows(model, params: BrowParams, seed: int) -> BrowMesh:
 
 def with_changes(params: BrowParams, **changes) -> BrowParams:
     return replace(params, **changes)
+
+
+def drawn_over(model, params: BrowParams, gender: float) -> BrowParams:
+    """The strip drawn over ``model``'s skin for a face of this gender (0 woman … 1 man): all of
+    it over the procedural skin, :data:`PHOTO_SKIN_STRIP_SHARE` × gender of its hairs over the photo skin."""
+    if getattr(model, "appearance", "procedural") != "photo":
+        return params
+    share = PHOTO_SKIN_STRIP_SHARE * float(np.clip(gender, 0.0, 1.0))
+    return replace(params, density=params.density * share)
 
 
 def paint_on_texels(model, params: BrowParams, seed: int, texel_pos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -78,7 +78,8 @@ def realistic_albedo(model, albedo: np.ndarray, appearance) -> np.ndarray:
     """Head-texel albedo with the render's skin overlay and the brow hairs painted in."""
     out = realism.skin_overlay(model, appearance).apply(np.asarray(albedo, dtype=np.float64))
     pos = realism.texel_geometry(model).pos
-    alpha, colour = brows_mod.paint_on_texels(model, appearance.brows, appearance.seed, pos)
+    drawn = brows_mod.drawn_over(model, appearance.brows, appearance.gender)
+    alpha, colour = brows_mod.paint_on_texels(model, drawn, appearance.seed, pos)
     return out * (1 - alpha[:, None]) + colour * alpha[:, None]
 
 

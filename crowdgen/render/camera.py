@@ -87,7 +87,8 @@ def frame_face(model, vertices: np.ndarray, texture: np.ndarray | None = None, a
             appearance = model.estimate_appearance(vertices, texture)
     framing = frame_points(eyes[0], eyes[1], mouth[0], mouth[1], pivot, appearance)
     if getattr(appearance, "brows", None) is not None:
-        ribbon = brows_mod.build_brows(model, appearance.brows, appearance.seed)
+        drawn = brows_mod.drawn_over(model, appearance.brows, appearance.gender)
+        ribbon = brows_mod.build_brows(model, drawn, appearance.seed)
         framing = replace(framing, brow_floor=ribbon.floor_for(np.asarray(vertices, dtype=np.float64)))
     return framing
 

@@ -250,13 +250,14 @@ class FaceRenderer:
             prep["hair_sheen"] = realism.hair_sheen(tangent) * 0.035 / max(base, 0.02) * h_ao
             prep["hair_tex"] = self._texture(("hair", app.hair, app.seed, app.hair_colour), hair.texture, "RGB")
         if "brows" in on:
-            brows = brows_mod.build_brows(model, app.brows, app.seed)
+            drawn = brows_mod.drawn_over(model, app.brows, app.gender)
+            brows = brows_mod.build_brows(model, drawn, app.seed)
             floor = framing.brow_floor if app is framing.appearance else None  # fitted to that ribbon
             bp = cam.rotate_about(brows.place(vertices, floor), framing.pivot, yaw)
             prep["brows"] = brows
             prep["brow_pos"] = bp
             prep["brow_normals"] = vertex_normals(bp, brows.triangles)
-            prep["brow_tex"] = self._texture(("brows", app.brows, app.seed), brows.texture, "RGBA")
+            prep["brow_tex"] = self._texture(("brows", drawn, app.seed), brows.texture, "RGBA")
         return prep
 
     def _skin_texture(self, texture: np.ndarray, app: Appearance, overlay: bool):
