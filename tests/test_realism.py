@@ -2,12 +2,14 @@
 from __future__ import annotations
 
 import dataclasses
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
 from crowdgen.errors import CrowdgenError
 from crowdgen.face import Face, Macro
+from crowdgen.face.brows import PHOTO_SKIN_STRIP_SHARE, drawn_over
 from crowdgen.face.model import Appearance, appearance_for
 from crowdgen.render import frame_face
 
@@ -119,10 +121,6 @@ def test_photo_skin_draws_brow_strips_only_where_its_albedo_lacks_them(model, re
     """The photo skin's albedo holds the photographed brows; full strips on top drew them twice
     (1.8x the photographed darkness for women, benchmarks/bench_brows.py). Over it women draw no
     strip and men a quarter of one; the procedural skin keeps the whole strip."""
-    from types import SimpleNamespace
-
-    from crowdgen.face.brows import PHOTO_SKIN_STRIP_SHARE, drawn_over
-
     params = appearance_for(MAN).brows
     assert drawn_over(SimpleNamespace(appearance="procedural"), params, 1.0) == params
     photo = SimpleNamespace(appearance="photo")
