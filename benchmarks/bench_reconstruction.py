@@ -10,7 +10,9 @@ Per face and skin: the parametric face (macro identity, attributes and, for the 
 coefficients in the texture space) is rendered with the realism layers, as the right column of
 ``compare.png``, and read by the impression model (gender side against the photo's rated gender,
 0–100 scale split at 50), and its dlib descriptor is compared with the photo-textured
-reconstruction's render (``identity_distance``; < 0.6 usually the same person).
+reconstruction's render (``identity_distance``; < 0.6 usually the same person). That render
+(the photo's own light-removed albedo on the head, no realism layers) is read too: the gender
+side that the photo's skin itself keeps on the fitted head.
 
 Usage: .venv/bin/python benchmarks/bench_reconstruction.py [--fold 0/16] [--limit 50] [--sheet FILE]
 """
@@ -97,7 +99,9 @@ def main() -> int:
             framing = frame_face(model, res.vertices)
             bare, real = renderers[name]
             textured = bare.render(res.vertices, res.texture, framing=framing)
-            _, d_tex = read_face(reader, textured.image, textured.landmarks)
+            g_tex, d_tex = read_face(reader, textured.image, textured.landmarks)
+            if name == "photo":  # the photo's own albedo on the head, bare: what any texture space could keep
+                row["photo-textured (bare)"] = {"gender": g_tex, "kept": (g_tex > 50) == rated_man}
             shown = None  # the sheet shows the parametric face as crowdgen reconstruct makes it
             for hair, face in (("", with_hair_length(res.face, length)), (" (hair by gender)", res.face)):
                 app = appearance_for(face)
@@ -122,9 +126,13 @@ def main() -> int:
         if not isinstance(rows[0][name], dict):
             continue
         kept = sum(r[name]["kept"] for r in rows)
-        ident = np.array([r[name]["identity"] for r in rows])
         men = np.array([r[name]["gender"] for r in rows if r["rated_man"]])
         women = np.array([r[name]["gender"] for r in rows if not r["rated_man"]])
+        if "identity" not in rows[0][name]:  # the reference render itself
+            print(f"{name:28s} {kept:>10d} / {n:<3d} {'(the reference)':>48s}"
+                  f"   read gender men {men.mean():.1f}, women {women.mean():.1f}")
+            continue
+        ident = np.array([r[name]["identity"] for r in rows])
         hair = sum(r[name]["hair_as_rated"] for r in rows)
         print(f"{name:28s} {kept:>10d} / {n:<3d} {'median %.3f, mean %.3f' % (np.median(ident), ident.mean()):>48s}"
               f"   read gender men {men.mean():.1f}, women {women.mean():.1f}; hair length as rated {hair} / {n}")
