@@ -63,8 +63,9 @@ def test_exact_landmarks_fit_closely_and_texture_reproduces_the_image(model, ren
     err_recon = np.abs(recon[inner] - src.image[inner]).mean()
     err_plain = np.abs(plain[inner] - src.image[inner]).mean()
     # the light is fitted, not assumed, so the render's own light is recovered only approximately
-    # (measured: 8.7 against 11.5 for the plain face of the same macro identity)
-    assert err_recon < 10 and err_recon < 0.8 * err_plain
+    # (measured: 7.9 against 9.0 for the plain face of the same macro identity; 8.7 against 11.5
+    # while full brow strips were drawn over the photo skin, which the plain face lacks)
+    assert err_recon < 10 and err_recon < 0.9 * err_plain
 
 
 def test_cli_reconstruct_and_bad_image(tmp_path, renders, capsys):
