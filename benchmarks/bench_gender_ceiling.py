@@ -49,7 +49,6 @@ from crowdgen.impression.features import FIVE_FROM_68, FaceFeatures, extract_fea
 from crowdgen.impression.geometry import geometry_features  # noqa: E402
 from crowdgen.impression.labels import read_ratings  # noqa: E402
 from crowdgen.reconstruct.fit import Reconstructor, detect_landmarks, with_hair_length  # noqa: E402
-from crowdgen.reconstruct.photo_texture import not_skin, seen_skin  # noqa: E402
 from crowdgen.render import FaceRenderer, frame_face  # noqa: E402
 
 DATA = ROOT.parent / "shared" / "data" / "omi"
@@ -130,20 +129,19 @@ def main() -> int:
     for i in men + women:
         image = load_image(str(ratings.image_paths[i]).replace("/images/", "/images512/"))
         lm = detect_landmarks(image)
-        read = {"photo": gender(image, lm)}
         attrs = reader.predict_attributes(extract_features(image, landmarks68=lm))
+        read = {"photo": attrs["gender"]}
         prior = {"gender": (attrs["gender"] / 100.0, 0.03), "age": (years_to_age(attrs["age"]), 0.03)}
         res = rec(image, lm, macro_prior=prior)
         framing = frame_face(model, res.vertices)
         view = rec.texel_view(image, res.vertices, res.pose)
-        seen = seen_skin(view, not_skin(image, lm), rec._mirror)
         w = np.minimum(view.weight, res.texture_weight)[:, None]
         pixels = w * view.colour + (1.0 - w) * res.texture
         face = with_hair_length(res.face, "short" if rated[i] > 50 else "long")
         app = appearance_for(face)
         shots = {}
         shots["photo pixels, flat light"] = flat.render(res.vertices, pixels, framing=framing)
-        with FaceRenderer(model, 224, realism=False, sh=seen.light) as own:
+        with FaceRenderer(model, 224, realism=False, sh=res.light) as own:
             shots["photo albedo, photo light"] = own.render(res.vertices, res.texture, framing=framing)
         shots["photo albedo, default light"] = bare.render(res.vertices, res.texture, framing=framing)
         shots["photo albedo, layers and hair"] = real.render(res.vertices, res.texture, framing=framing, appearance=app)

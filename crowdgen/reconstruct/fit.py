@@ -112,6 +112,7 @@ class ReconstructionResult:
     residual_inner_px: float = 0.0  # mean over points 17-67
     cost: float = 0.0
     texture_quality: dict = field(default_factory=dict)  # see crowdgen.reconstruct.photo_texture
+    light: np.ndarray | None = field(default=None, repr=False)  # (3, 9) the photo's fitted SH light
 
     def summary(self) -> dict:
         return {"face": self.face.to_dict(), "pose": self.pose.to_dict(),
@@ -494,6 +495,7 @@ class Reconstructor:
             residual_px=float(d.mean()), texture_coverage=float(weight.mean()),
             vertices=vertices, texture=texture, texture_weight=weight, landmarks_photo=lm,
             landmarks_fit=fit2d, residual_inner_px=float(d[17:].mean()), cost=cost, texture_quality=photo.quality,
+            light=photo.light,
         )
 
 
